@@ -1,0 +1,24 @@
+"""dloshape: data-driven 3D shape control of deformable linear objects held by a dual-arm robot.
+
+Quick use::
+
+    from dloshape import CABLES, DualArmCableEnv
+    env = DualArmCableEnv(CABLES["original"], seed=0)
+    obs = env.reset()
+    obs = env.step(u)  # u: (12,) joint velocities, left arm (UR5e) then right arm (RB5-850E)
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+
+from dloshape.errors import ConfigError, DataError, DloShapeError, SimulationDivergedError
+from dloshape.sim import CABLES, CableSpec, DualArmCableEnv, EnvConfig, Observation, SceneConfig, Status
+
+try:
+    __version__ = version("dloshape")
+except PackageNotFoundError:  # running from a source tree without installing
+    __version__ = "0.0.0+local"
+
+__all__ = ["CABLES", "CableSpec", "ConfigError", "DataError", "DloShapeError", "DualArmCableEnv", "EnvConfig",
+           "Observation", "SceneConfig", "SimulationDivergedError", "Status", "__version__"]

@@ -1,0 +1,65 @@
+"""Benchmarks behind ``dloshape bench``: each returns a JSON-ready dict of figures."""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+__all__ = ["bench_sim"]
+
+
+def _pin_one_core() -> int | None:
+    """Run on one core (the benchmark's definition); returns the core used, or None if unsupported."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return core
+
+
+def bench_sim(cable: str = "original", steps: int = 600, seed: int = 0, hold: int = 5,
+              speed_fraction: float = 0.3) -> dict[str, Any]:
+    """Time the full cell under random joint-velocity commands on one core.
+
+    Commands are uniform in ``+-speed_fraction * max_joint_speed`` per joint, held for ``hold``
+    control periods; an episode that ends in a failure status is reset (reset time excluded).
+    """
+    from dloshape.errors import SimulationDivergedError
+    from dloshape.sim import DualArmCableEnv
+
+    core = _pin_one_core()
+    env = DualArmCableEnv(cable, seed=seed)
+    rng = np.random.default_rng(seed)
+    vmax = env.config.max_joint_speed * speed_fraction
+    env.reset(perturb=1.0)
+    elapsed = 0.0
+    resets = 0
+    u = np.zeros(12)
+    for k in range(steps):
+        if k % hold == 0:
+            u = rng.uniform(-vmax, vmax, 12)
+        start = time.perf_counter()
+        try:
+            obs = env.step(u)
+            failed = not obs.status.ok
+        except SimulationDivergedError:
+            failed = True
+        elapsed += time.perf_counter() - start
+        if failed:
+            env.reset(perturb=1.0)
+            resets += 1
+    simulated = steps * env.config.control_period
+    return {
+        "real_time_factor": simulated / elapsed,
+        "steps_per_second": steps / elapsed,
+        "physics_steps_per_second": steps * env.substeps / elapsed,
+        "control_period_s": env.config.control_period,
+        "timestep_s": float(env.model.opt.timestep),
+        "steps": steps,
+        "resets": resets,
+        "cable": cable,
+        "core": core,
+    }

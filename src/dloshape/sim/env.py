@@ -1,0 +1,372 @@
+"""The simulated cell as an environment: ``reset()`` and ``step(u)`` with joint-velocity commands.
+
+Glossary: N cable nodes, A = 12 command entries (left arm's 6 joint velocities, then the right's).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from dloshape.errors import ConfigError, SimulationDivergedError
+from dloshape.sim.cable import CABLES, CableSpec
+from dloshape.sim.kinematics import rot_y, sag_shape, solve_ik
+from dloshape.sim.scene import CellIndex, SceneConfig, build_scene
+
+__all__ = ["N_JOINTS", "DualArmCableEnv", "EnvConfig", "Observation", "Status"]
+
+N_JOINTS = 12
+# IK seeds (elbow-up branches) for the default mount; found by random-restart IK on the cell.
+_IK_SEEDS = (np.array([-2.0, -1.6, 1.6, 1.1, 1.4, -2.0]), np.array([0.35, 0.0, 1.55, 2.7, -1.4, 1.26]))
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings of the simulated cell's episode logic.
+
+    Attributes:
+        control_period: Seconds one ``step`` lasts (1/20 s: the dataset's 20 fps).
+        max_joint_speed: Velocity bound applied to every command entry, rad/s (180 deg/s).
+        joint_limit_margin: Commands are clipped so no joint setpoint comes closer than this to a
+            joint limit, rad; reaching it sets ``Status.joint_limit``.
+        overextension_ratio: d_L as a fraction of the cable length. ``Status.overextended`` is set
+            when the grippers holding the two ends are d_L or more apart, or when the held right end
+            has been pulled more than ``max_end_gap`` out of its gripper.
+        max_end_gap: Largest tolerated distance between the right end and its gripper, metres.
+        settle_time: Seconds the cell runs with still arms in ``reset`` before the first observation.
+        start_chord: Gripper-to-gripper distance at reset as a fraction of the cable length.
+        start_chord_max: Upper bound of that distance, metres (keeps long cables inside the workspace).
+        start_height: Height of the grippers at reset, metres (raised when the cable would touch the table).
+        start_offset_y: Offset of the start configuration along y (towards the front camera: negative).
+        max_node_speed: A node faster than this (m/s) means the simulation diverged.
+        scene: Geometry and solver settings.
+    """
+
+    control_period: float = 0.05
+    max_joint_speed: float = math.pi
+    joint_limit_margin: float = 0.05
+    overextension_ratio: float = 0.97
+    max_end_gap: float = 0.02
+    settle_time: float = 1.5
+    start_chord: float = 0.8
+    start_chord_max: float = 0.6
+    start_height: float = 0.40
+    start_offset_y: float = -0.15
+    max_node_speed: float = 50.0
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("control_period", "max_joint_speed", "overextension_ratio", "start_chord", "start_height",
+                     "max_node_speed", "start_chord_max", "max_end_gap"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"EnvConfig.{name} must be positive, got {value!r}")
+        if self.max_joint_speed > math.pi + 1e-9:
+            raise ConfigError(f"EnvConfig.max_joint_speed must be <= pi rad/s (180 deg/s), got {self.max_joint_speed}")
+        if not 0 < self.start_chord < 1:
+            raise ConfigError(f"EnvConfig.start_chord must be in (0, 1), got {self.start_chord}")
+        if self.settle_time < 0 or self.joint_limit_margin < 0:
+            raise ConfigError("EnvConfig.settle_time and joint_limit_margin must be >= 0")
+        substeps = self.control_period / self.scene.timestep
+        if abs(substeps - round(substeps)) > 1e-6:
+            raise ConfigError(f"EnvConfig.control_period ({self.control_period}) must be a multiple of the "
+                              f"physics timestep ({self.scene.timestep})")
+
+
+@dataclass(frozen=True)
+class Status:
+    """What happened during the last control period. Failures end a trial; clipping only informs."""
+
+    table_contact: bool = False
+    arm_contact: bool = False
+    overextended: bool = False
+    joint_limit: bool = False
+    diverged: bool = False
+    speed_clipped: bool = False
+    limit_clipped: bool = False
+
+    FAILURES = ("diverged", "table_contact", "arm_contact", "overextended", "joint_limit")
+
+    @property
+    def failures(self) -> tuple[str, ...]:
+        """Names of the failure flags that are set, most severe first."""
+        return tuple(name for name in self.FAILURES if getattr(self, name))
+
+    @property
+    def failure(self) -> str | None:
+        """The most severe failure, or ``None``."""
+        failures = self.failures
+        return failures[0] if failures else None
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One observation of the cell, all in the world frame (metres, seconds, radians).
+
+    Attributes:
+        positions: (N, 3) node positions; node j is the centre-line point at arc length
+            (j + 0.5) * length / N from the left gripper.
+        velocities: (N, 3) node velocities.
+        joint_positions: (12,) measured joint angles, left arm then right arm.
+        joint_velocities: (12,) measured joint velocities.
+        command: (12,) the command actually applied in the last period (after clipping).
+        time: Seconds since the end of ``reset``.
+        status: Failure and clipping flags.
+        end_gap: Distance between the cable's right end and the right gripper, metres.
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    joint_positions: np.ndarray
+    joint_velocities: np.ndarray
+    command: np.ndarray
+    time: float
+    status: Status
+    end_gap: float
+
+
+class DualArmCableEnv:
+    """A UR5e (left) and an RB5-850E (right) holding the two ends of a cable.
+
+    Args:
+        cable: A :class:`CableSpec` or the name of a preset in ``CABLES``.
+        seed: Seed of the environment's own random generator (start perturbations).
+        config: Episode settings.
+    """
+
+    def __init__(self, cable: CableSpec | str = "original", seed: int = 0, config: EnvConfig | None = None):
+        if isinstance(cable, str):
+            if cable not in CABLES:
+                raise ConfigError(f"unknown cable preset {cable!r}; choose one of {', '.join(CABLES)}")
+            cable = CABLES[cable]
+        if not isinstance(cable, CableSpec):
+            raise ConfigError(f"cable must be a CableSpec or a preset name, got {type(cable).__name__}")
+        self.cable = cable
+        self.config = config or EnvConfig()
+        self.model, self.index = build_scene(cable, self.config.scene)
+        self.data = mujoco.MjData(self.model)
+        self.substeps = round(self.config.control_period / self.model.opt.timestep)
+        self._seed = seed
+        self.rng = np.random.default_rng(seed)
+        self._node_weights = _node_weights(cable)
+        self.d_L = self.config.overextension_ratio * cable.length
+        self._geom_group = _geom_groups(self.model, self.index)
+        lo, hi = self.index.joint_range[:, 0], self.index.joint_range[:, 1]
+        self._setpoint_lo = lo + self.config.joint_limit_margin
+        self._setpoint_hi = hi - self.config.joint_limit_margin
+        self._time0 = 0.0
+        self._last: Observation | None = None
+
+    # ----------------------------------------------------------------------------------------
+    @property
+    def n_nodes(self) -> int:
+        return self.cable.n_nodes
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time - self._time0)
+
+    @property
+    def last_observation(self) -> Observation | None:
+        return self._last
+
+    def reset(self, seed: int | None = None, perturb: float = 0.0) -> Observation:
+        """Place both grippers on a sagging arc of the cable, let it settle, and observe.
+
+        Args:
+            seed: Reseed the environment's generator first (``None`` keeps its stream).
+            perturb: 0 gives the nominal start; 1 draws the start chord, height, depth offset and
+                a tilt of the cable's plane from their full random ranges.
+        """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        if not 0.0 <= perturb <= 1.0:
+            raise ConfigError(f"perturb must be in [0, 1], got {perturb}")
+        cfg, cable, m, d, idx = self.config, self.cable, self.model, self.data, self.index
+        mujoco.mj_resetData(m, d)
+        r = self.rng.uniform(-1.0, 1.0, 4) * perturb
+        chord = min(cfg.start_chord * (1 + 0.15 * r[0]), 0.97) * cable.length
+        chord = min(chord, cfg.start_chord_max * (1 + 0.1 * r[0]))
+        pitches = sag_shape(cable.segments, cable.length, chord)
+        sag = cable.segment_length * np.sin(pitches[: cable.segments // 2]).sum()
+        height = max(cfg.start_height, sag + cable.diameter + 0.15) + 0.08 * r[1]
+        centre = np.array([0.0, cfg.start_offset_y + 0.12 * r[2], height])
+        yaw = 0.3 * r[3]  # rotate the cable's plane about z
+        c, s = math.cos(yaw), math.sin(yaw)
+        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        half = rz @ np.array([chord / 2, 0.0, 0.0])
+        targets = ((centre - half, rz @ rot_y(pitches[0])), (centre + half, rz @ rot_y(pitches[-1])))
+        q = np.zeros(N_JOINTS)
+        for k in range(2):
+            sl = slice(6 * k, 6 * k + 6)
+            q[sl], err = solve_ik(m, d, idx.grip_sites[k], idx.arm_qpos[sl], idx.arm_dof[sl], idx.joint_range[sl],
+                                  targets[k][0], targets[k][1], _IK_SEEDS[k])
+            if err > 1e-3:
+                raise ConfigError(f"start configuration unreachable for cable {cable.name!r} (IK error {err:.3g})")
+        d.qpos[idx.arm_qpos] = q
+        # Cable joint i turns segment i - 1 into segment i: a rotation about the local y axis.
+        turn = np.diff(pitches)
+        joint_quats = np.stack([np.cos(turn / 2), np.zeros_like(turn), np.sin(turn / 2), np.zeros_like(turn)], axis=1)
+        d.qpos[idx.cable_qpos] = joint_quats.ravel()
+        d.act[:] = q
+        mujoco.mj_forward(m, d)
+        for _ in range(round(cfg.settle_time / cfg.control_period)):
+            mujoco.mj_step(m, d, nstep=self.substeps)
+        self._check_finite()
+        self._time0 = float(d.time)
+        self._last = self._observe(np.zeros(N_JOINTS), Status())
+        return self._last
+
+    def step(self, command: np.ndarray) -> Observation:
+        """Apply joint velocities for one control period and observe.
+
+        Args:
+            command: (12,) joint velocities in rad/s, left arm's 6 then right arm's 6. Entries beyond
+                ``max_joint_speed`` or that would drive a setpoint past a joint limit are clipped;
+                the observation's status says so.
+
+        Raises:
+            ConfigError: A wrong-shaped or non-finite command.
+            SimulationDivergedError: The physics diverged (the status is kept in ``last_observation``).
+        """
+        if self._last is None:
+            raise ConfigError("call reset() before step()")
+        u = np.asarray(command, dtype=float)
+        if u.shape != (N_JOINTS,):
+            raise ConfigError(f"command must have shape (12,), got {u.shape}")
+        if not np.isfinite(u).all():
+            raise ConfigError("command contains NaN or inf")
+        vmax = self.config.max_joint_speed
+        speed_clipped = bool((np.abs(u) > vmax + 1e-12).any())
+        u = np.clip(u, -vmax, vmax)
+        period = self.config.control_period
+        setpoint = self.data.act.copy()
+        lo = (self._setpoint_lo - setpoint) / period
+        hi = (self._setpoint_hi - setpoint) / period
+        limited = np.clip(u, np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+        limit_clipped = bool((np.abs(limited - u) > 1e-12).any())
+        u = limited
+        self.data.ctrl[:N_JOINTS] = u  # integrated-position servo
+        self.data.ctrl[N_JOINTS:] = u  # its velocity feed-forward
+        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        new_setpoint = self.data.act
+        at_limit = bool(((new_setpoint <= self._setpoint_lo + 1e-6) | (new_setpoint >= self._setpoint_hi - 1e-6)).any())
+        diverged = not self._finite()
+        status = Status(joint_limit=at_limit, speed_clipped=speed_clipped, limit_clipped=limit_clipped,
+                        diverged=diverged, **({} if diverged else self._contacts()))
+        if diverged:
+            self._last = dataclasses.replace(self._last, status=status)
+            raise SimulationDivergedError(f"simulation diverged at t = {self.time:.3f} s (NaN or runaway velocity)")
+        obs = self._observe(u, status)
+        if float(np.abs(obs.velocities).max()) > self.config.max_node_speed:
+            self._last = dataclasses.replace(obs, status=dataclasses.replace(status, diverged=True))
+            raise SimulationDivergedError(f"simulation diverged at t = {self.time:.3f} s (a cable node moves faster "
+                                          f"than {self.config.max_node_speed} m/s)")
+        grips = self.grip_positions()
+        if np.linalg.norm(grips[0] - grips[1]) >= self.d_L or obs.end_gap > self.config.max_end_gap:
+            obs = dataclasses.replace(obs, status=dataclasses.replace(status, overextended=True))
+        self._last = obs
+        return obs
+
+    # ----------------------------------------------------------------------------------------
+    def cable_vertices(self) -> np.ndarray:
+        """(S + 1, 3) segment end points along the cable, left gripper to right."""
+        d, idx = self.data, self.index
+        return np.vstack([d.xpos[idx.cable_bodies], d.site_xpos[idx.tip_site][None]])
+
+    def _vertex_velocities(self) -> np.ndarray:
+        d, idx = self.data, self.index
+        bodies = np.append(idx.cable_bodies, idx.cable_bodies[-1])
+        points = self.cable_vertices()
+        ref = d.subtree_com[self.model.body_rootid[bodies]]
+        cvel = d.cvel[bodies]
+        return cvel[:, 3:] + np.cross(cvel[:, :3], points - ref)
+
+    def twist_to_command(self, twists: np.ndarray, damping: float = 1e-4) -> np.ndarray:
+        """Joint velocities (12,) that move the two grippers with the given twists (resolved rate).
+
+        Args:
+            twists: (2, 6) per gripper: linear velocity (m/s) then angular velocity (rad/s), world frame.
+            damping: Damping of the least-squares inverse (keeps it finite near singularities).
+        """
+        tw = np.asarray(twists, dtype=float)
+        if tw.shape != (2, 6) or not np.isfinite(tw).all():
+            raise ConfigError(f"twists must be a finite (2, 6) array, got shape {tw.shape}")
+        m, d, idx = self.model, self.data, self.index
+        jacp = np.zeros((3, m.nv))
+        jacr = np.zeros((3, m.nv))
+        u = np.zeros(N_JOINTS)
+        for k in range(2):
+            mujoco.mj_jacSite(m, d, jacp, jacr, idx.grip_sites[k])
+            dofs = idx.arm_dof[6 * k: 6 * k + 6]
+            jac = np.vstack([jacp[:, dofs], jacr[:, dofs]])
+            u[6 * k: 6 * k + 6] = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), tw[k])
+        return u
+
+    def joint_positions(self) -> np.ndarray:
+        return self.data.qpos[self.index.arm_qpos].copy()
+
+    def grip_positions(self) -> np.ndarray:
+        """(2, 3) positions of the left and right gripper points (where the cable ends are held)."""
+        return self.data.site_xpos[list(self.index.grip_sites)].copy()
+
+    def _observe(self, command: np.ndarray, status: Status) -> Observation:
+        d, idx = self.data, self.index
+        w = self._node_weights
+        positions = w @ self.cable_vertices()
+        velocities = w @ self._vertex_velocities()
+        gap = float(np.linalg.norm(d.site_xpos[idx.tip_site] - d.site_xpos[idx.grip_sites[1]]))
+        return Observation(positions=positions, velocities=velocities, joint_positions=d.qpos[idx.arm_qpos].copy(),
+                           joint_velocities=d.qvel[idx.arm_dof].copy(), command=np.array(command, dtype=float),
+                           time=self.time, status=status, end_gap=gap)
+
+    def _contacts(self) -> dict[str, bool]:
+        ncon = self.data.ncon
+        if ncon == 0:
+            return {"table_contact": False, "arm_contact": False}
+        groups = self._geom_group[self.data.contact.geom[:ncon]]  # (ncon, 2): 0 table 1 cable 2/3 arms
+        g_min, g_max = groups.min(axis=1), groups.max(axis=1)
+        table = bool(((g_min == 0) & (g_max >= 2)).any())
+        arms = bool(((g_min == 2) & (g_max == 3)).any())
+        return {"table_contact": table, "arm_contact": arms}
+
+    def _finite(self) -> bool:
+        d = self.data
+        # MuJoCo resets the state by itself after a bad acceleration and only counts a warning;
+        # that count must be read, or a blown-up episode would silently restart from qpos0.
+        bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+        return bool(not bad and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+                    and np.abs(d.qvel).max() < 1e4)
+
+    def _check_finite(self) -> None:
+        if not self._finite():
+            raise SimulationDivergedError(f"simulation diverged while settling cable {self.cable.name!r}")
+
+
+def _node_weights(cable: CableSpec) -> np.ndarray:
+    """(N, S + 1) linear weights that turn segment end points into node positions."""
+    n, s = cable.n_nodes, cable.segments
+    arc = (np.arange(n) + 0.5) * s / n  # in segment units
+    k = np.minimum(np.floor(arc).astype(int), s - 1)
+    frac = arc - k
+    w = np.zeros((n, s + 1))
+    w[np.arange(n), k] = 1 - frac
+    w[np.arange(n), k + 1] += frac
+    return w
+
+
+def _geom_groups(model: mujoco.MjModel, index: CellIndex) -> np.ndarray:
+    groups = np.full(model.ngeom, -1, dtype=int)
+    groups[index.table_geom] = 0
+    groups[index.cable_geoms] = 1
+    groups[index.arm_geoms[0]] = 2
+    groups[index.arm_geoms[1]] = 3
+    return groups

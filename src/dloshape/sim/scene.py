@@ -1,0 +1,220 @@
+"""Assemble the cell — table, UR5e (left), RB5-850E (right), grippers, cable, cameras — into one
+MuJoCo model, and look up every id the environment needs once (:class:`CellIndex`).
+
+World frame: table top is the plane z = 0, x points from the left arm (UR5e, base at x = -0.65)
+to the right arm (RB5-850E, base at x = +0.65), z up. Collision classes (contype / conaffinity):
+table 1/0, cable 2/1, left arm 4/9, right arm 8/5, so the table touches everything, the arms touch
+each other, and nothing touches itself or the cable (the cable is fatter than its segments are
+long, so cable self-contact would be permanent).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from dloshape.sim.cable import CableSpec
+from dloshape.sim.robots import RB5_850E, UR5E, ArmSpec, arm_xml
+
+__all__ = ["ARMS", "CellIndex", "SceneConfig", "build_scene"]
+
+ARMS: tuple[tuple[str, ArmSpec], ...] = (("left", UR5E), ("right", RB5_850E))
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Geometry and solver settings of the cell.
+
+    Attributes:
+        base_separation: Distance between the two arm bases along x, metres.
+        gripper_length: Flange-to-cable-end distance of the simple grippers, metres.
+        timestep: Physics step, seconds.
+        weld_timeconst: Time constant of the weld that holds the cable's right end, seconds (>= 2 dt).
+        servo_kp: Position gain of the (shoulder/elbow, wrist) joint servos, N*m/rad.
+        servo_kv: Damping gain of the servos, N*m*s/rad.
+        cable_armature: Rotor inertia added to each cable joint, kg*m^2 (keeps the stiff chain stable).
+    """
+
+    base_separation: float = 1.3
+    gripper_length: float = 0.07
+    timestep: float = 0.005
+    weld_timeconst: float = 0.01
+    servo_kp: tuple[float, float] = (5000.0, 1000.0)
+    servo_kv: tuple[float, float] = (200.0, 20.0)
+    cable_armature: float = 2e-5
+
+
+def _lookat(eye: tuple[float, float, float], target: tuple[float, float, float]) -> str:
+    e, t = np.asarray(eye), np.asarray(target)
+    z = e - t
+    z /= np.linalg.norm(z)
+    x = np.cross((0.0, 0.0, 1.0), z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return " ".join(f"{v:.5f}" for v in (*x, *y))
+
+
+def _cable_xml(cable: CableSpec, armature: float) -> str:
+    seg = cable.segment_length
+    radius = cable.diameter / 2
+    mass = cable.mass / cable.segments
+    joint = (f'<joint name="cable/J{{i}}" type="ball" stiffness="{cable.joint_stiffness:.6g}" '
+             f'damping="{cable.joint_damping:.6g}" armature="{armature:.6g}"/>')
+    parts = []
+    for i in range(cable.segments):
+        pos = "0 0 0" if i == 0 else f"{seg:.6g} 0 0"
+        parts.append(f'<body name="cable/B{i}" pos="{pos}">')
+        if i > 0:
+            parts.append(joint.format(i=i))
+        parts.append(f'<geom name="cable/G{i}" class="cable" size="{radius:.6g}" '
+                     f'fromto="0 0 0 {seg:.6g} 0 0" mass="{mass:.6g}"/>')
+        if i == cable.segments - 1:
+            parts.append(f'<site name="cable/tip" pos="{seg:.6g} 0 0" size="0.004"/>')
+    parts.extend(["</body>"] * cable.segments)
+    return "\n".join(parts)
+
+
+def _gripper_xml(prefix: str, length: float, inner: str) -> str:
+    # Flange frame: +z is the outward normal. The gripper is a capsule along +z; the cable end sits
+    # at its tip. Left: cable body frame x along +z. Right: weld site frame x along -z (into it).
+    h = math.sqrt(0.5)
+    site_quat = f"{h} 0 {h} 0" if prefix == "right" else f"{h} 0 {-h} 0"
+    return (f'<geom name="{prefix}/gripper_geom" class="{prefix}_arm" type="capsule" size="0.03" '
+            f'fromto="0 0 0.01 0 0 {length - 0.035:.6g}"/>'
+            f'<body name="{prefix}/grip" pos="0 0 {length:.6g}" quat="{site_quat}">'
+            f'<site name="{prefix}/grip_site" size="0.006" rgba="1 0.6 0 1"/>{inner}</body>')
+
+
+def build_xml(cable: CableSpec, config: SceneConfig | None = None) -> str:
+    """The cell's MJCF text."""
+    cfg = config or SceneConfig()
+    half = cfg.base_separation / 2
+    kp_big, kp_small = cfg.servo_kp
+    kv_big, kv_small = cfg.servo_kv
+    left = arm_xml(UR5E, "left", (-half, 0, 0), (1, 0, 0, 0),
+                   _gripper_xml("left", cfg.gripper_length, _cable_xml(cable, cfg.cable_armature)), "left_arm")
+    right = arm_xml(RB5_850E, "right", (half, 0, 0), (0, 0, 0, 1),
+                    _gripper_xml("right", cfg.gripper_length, ""), "right_arm")
+    # Joint servo = PD on the integrated command with velocity feed-forward:
+    #   tau = kp * (q_ref - q) + kv * (u - qdot),  q_ref = integral of u.
+    # MuJoCo has no single actuator for that, so each joint gets an intvelocity (the kp part, whose
+    # activation is q_ref) and a velocity actuator (the kv part); both receive the same command u.
+    actuators = []
+    feedforward = []
+    excludes = []
+    for prefix, arm in ARMS:
+        excludes.append(f'<exclude body1="table" body2="{prefix}/{arm.links[0].name}"/>')
+        for link in arm.links:
+            big = link.big
+            kp, kv = (kp_big, kv_big) if big else (kp_small, kv_small)
+            torque = arm.torque_big if big else arm.torque_small
+            actuators.append(
+                f'<intvelocity name="{prefix}/{link.joint}" joint="{prefix}/{link.joint}" kp="{kp:g}" '
+                f'ctrlrange="{-arm.max_speed:.6g} {arm.max_speed:.6g}" forcerange="{-torque:g} {torque:g}" '
+                f'actrange="{link.range[0]:.6g} {link.range[1]:.6g}"/>')
+            feedforward.append(
+                f'<velocity name="{prefix}/{link.joint}_ff" joint="{prefix}/{link.joint}" kv="{kv:g}" '
+                f'ctrlrange="{-arm.max_speed:.6g} {arm.max_speed:.6g}" forcerange="{-torque:g} {torque:g}"/>')
+    cameras = "\n".join([
+        f'<camera name="front" pos="0 -1.45 0.7" xyaxes="{_lookat((0, -1.45, 0.7), (0, -0.1, 0.3))}" fovy="45"/>',
+        f'<camera name="side" pos="1.6 -1.2 0.9" xyaxes="{_lookat((1.6, -1.2, 0.9), (0, 0, 0.3))}" fovy="50"/>',
+        f'<camera name="top" pos="0 -0.3 2.0" xyaxes="{_lookat((0, -0.3, 2.0), (0, 0, 0.2))}" fovy="50"/>',
+    ])
+    return f"""<mujoco model="dloshape_cell">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{cfg.timestep:g}" integrator="implicitfast"/>
+  <visual><global offwidth="1280" offheight="960"/><quality shadowsize="2048"/></visual>
+  <default>
+    <joint damping="0"/>
+    <default class="joint_big"><joint armature="0.1" damping="1"/></default>
+    <default class="joint_small"><joint armature="0.1" damping="0.5"/></default>
+    <default class="left_arm"><geom contype="4" conaffinity="9" rgba="0.55 0.65 0.8 1" density="0"/></default>
+    <default class="right_arm"><geom contype="8" conaffinity="5" rgba="0.85 0.85 0.85 1" density="0"/></default>
+    <default class="cable"><geom type="capsule" contype="2" conaffinity="1" rgba="0.15 0.15 0.15 1"
+      friction="0.6 0.005 0.0001"/></default>
+  </default>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.78 0.7" rgb2="0.75 0.71 0.63" width="256"
+      height="256"/>
+    <material name="table" texture="grid" texrepeat="6 4"/>
+  </asset>
+  <worldbody>
+    <light pos="0 -0.5 2.5" dir="0 0.2 -1" diffuse="0.8 0.8 0.8"/>
+    <light pos="0 1 2" dir="0 -0.3 -1" diffuse="0.3 0.3 0.3" castshadow="false"/>
+    <body name="table">
+      <geom name="table" type="box" size="1.0 0.7 0.025" pos="0 0 -0.025" contype="1" conaffinity="0"
+        material="table"/>
+    </body>
+    {cameras}
+    {left}
+    {right}
+  </worldbody>
+  <contact>{''.join(excludes)}</contact>
+  <equality>
+    <weld name="right_hold" site1="cable/tip" site2="right/grip_site" solref="{cfg.weld_timeconst:g} 1"/>
+  </equality>
+  <actuator>
+    {chr(10).join(actuators + feedforward)}
+  </actuator>
+</mujoco>"""
+
+
+@dataclass(frozen=True)
+class CellIndex:
+    """Ids and addresses looked up once in a built model."""
+
+    arm_qpos: np.ndarray  # (12,) qpos addresses, left arm's 6 then right arm's 6
+    arm_dof: np.ndarray  # (12,) dof addresses
+    joint_range: np.ndarray  # (12, 2)
+    cable_bodies: np.ndarray  # (S,) body ids of the segments
+    cable_qpos: np.ndarray  # qpos addresses of the cable's ball joints
+    cable_dof: np.ndarray
+    tip_site: int
+    grip_sites: tuple[int, int]
+    flange_sites: tuple[int, int]
+    table_geom: int
+    arm_geoms: tuple[np.ndarray, np.ndarray]  # geom ids of the left and the right arm (incl. gripper)
+    cable_geoms: np.ndarray
+    root_body: int  # root of the kinematic tree that holds the cable (left/mount)
+
+
+def build_scene(cable: CableSpec, config: SceneConfig | None = None) -> tuple[mujoco.MjModel, CellIndex]:
+    """Compile the cell for ``cable`` and return the model with its :class:`CellIndex`."""
+    model = mujoco.MjModel.from_xml_string(build_xml(cable, config))
+
+    def jid(name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+    def sid(name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
+
+    arm_joints = [jid(f"{prefix}/{j}") for prefix, arm in ARMS for j in arm.joint_names]
+    cable_joints = [jid(f"cable/J{i}") for i in range(1, cable.segments)]
+    bodies = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"cable/B{i}")
+                       for i in range(cable.segments)])
+    geom_body = model.geom_bodyid
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in geom_body]
+    arm_geoms = tuple(np.array([g for g in range(model.ngeom) if names[g].startswith(prefix + "/")])
+                      for prefix in ("left", "right"))
+    cable_qpos = np.concatenate([np.arange(model.jnt_qposadr[j], model.jnt_qposadr[j] + 4) for j in cable_joints])
+    cable_dof = np.concatenate([np.arange(model.jnt_dofadr[j], model.jnt_dofadr[j] + 3) for j in cable_joints])
+    index = CellIndex(
+        arm_qpos=model.jnt_qposadr[arm_joints].copy(),
+        arm_dof=model.jnt_dofadr[arm_joints].copy(),
+        joint_range=model.jnt_range[arm_joints].copy(),
+        cable_bodies=bodies,
+        cable_qpos=cable_qpos,
+        cable_dof=cable_dof,
+        tip_site=sid("cable/tip"),
+        grip_sites=(sid("left/grip_site"), sid("right/grip_site")),
+        flange_sites=(sid("left/flange_site"), sid("right/flange_site")),
+        table_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "table"),
+        arm_geoms=(arm_geoms[0], arm_geoms[1]),
+        cable_geoms=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"cable/G{i}")
+                              for i in range(cable.segments)]),
+        root_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "left/mount"),
+    )
+    return model, index

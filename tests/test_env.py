@@ -1,0 +1,209 @@
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from dloshape import CABLES, ConfigError, DualArmCableEnv, EnvConfig, SimulationDivergedError
+from dloshape.sim.scripted import GripperPathFollower, wave_path
+
+
+def _segment_lengths(env: DualArmCableEnv) -> float:
+    return float(np.linalg.norm(np.diff(env.cable_vertices(), axis=0), axis=1).sum())
+
+
+def _run_path(env: DualArmCableEnv, path, steps: int):  # type: ignore[no-untyped-def]
+    follower = GripperPathFollower(env, path)
+    for _ in range(steps):
+        yield env.step(follower.command())
+
+
+@pytest.mark.parametrize("name", sorted(CABLES))
+def test_every_preset_builds_and_steps(name: str) -> None:
+    env = DualArmCableEnv(name, seed=1)
+    obs = env.reset()
+    n = CABLES[name].n_nodes
+    assert obs.positions.shape == (n, 3) and obs.velocities.shape == (n, 3)
+    assert obs.joint_positions.shape == (12,)
+    assert obs.status.ok
+    for obs in _run_path(env, wave_path(0.05, 0.5), 10):
+        assert np.isfinite(obs.positions).all()
+    assert obs.time == pytest.approx(0.5)
+
+
+def test_fast_motion_keeps_length_and_holds_both_ends(env: DualArmCableEnv) -> None:
+    # Grippers circle at 0.8 turns/s with 10 cm radius: about 0.5 m/s.
+    length = env.cable.length
+    worst_gap = 0.0
+    for obs in _run_path(env, wave_path(0.10, 0.8), 60):
+        assert obs.status.ok, obs.status.failures
+        assert abs(_segment_lengths(env) - length) < 0.01 * length
+        worst_gap = max(worst_gap, obs.end_gap)
+        left = env.grip_positions()[0]
+        assert np.linalg.norm(env.cable_vertices()[0] - left) < 0.005
+    assert worst_gap < 0.005
+
+
+def test_cable_sags_and_comes_to_rest(env: DualArmCableEnv) -> None:
+    obs = env.step(np.zeros(12))
+    for _ in range(40):
+        obs = env.step(np.zeros(12))
+    grips = env.grip_positions()
+    assert obs.positions[:, 2].min() < grips[:, 2].min() - 0.05  # hangs below both grippers
+    assert np.abs(obs.velocities).max() < 1e-3
+
+
+def test_heavier_cable_sags_more() -> None:
+    cfg = EnvConfig(start_chord=0.9)
+    light = DualArmCableEnv(CABLES["original"], config=cfg).reset()
+    heavy = DualArmCableEnv(dataclasses.replace(CABLES["original"], mass=0.06), config=cfg).reset()
+    # Same gripper poses; the heavier cable's nodes hang lower on average.
+    assert heavy.positions[:, 2].mean() < light.positions[:, 2].mean() - 2e-4
+
+
+def test_same_seed_same_commands_bit_identical() -> None:
+    runs = []
+    for _ in range(2):
+        env = DualArmCableEnv("original", seed=7)
+        env.reset(perturb=1.0)
+        rng = np.random.default_rng(3)
+        out = [env.step(rng.uniform(-0.3, 0.3, 12)).positions for _ in range(15)]
+        runs.append(np.stack(out))
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_perturbed_starts_differ_by_seed() -> None:
+    env = DualArmCableEnv("original")
+    a = env.reset(seed=1, perturb=1.0).positions
+    b = env.reset(seed=2, perturb=1.0).positions
+    assert np.abs(a - b).max() > 0.01
+
+
+def test_nodes_are_segment_centres(env: DualArmCableEnv) -> None:
+    obs = env.step(np.zeros(12))
+    centres = env.data.geom_xpos[env.index.cable_geoms]
+    np.testing.assert_allclose(obs.positions, centres, atol=1e-9)
+
+
+def test_node_velocities_match_mujoco(env: DualArmCableEnv) -> None:
+    obs = list(_run_path(env, wave_path(0.1, 0.5), 5))[-1]
+    res = np.zeros(6)
+    for j, geom in enumerate(env.index.cable_geoms):
+        mujoco.mj_objectVelocity(env.model, env.data, mujoco.mjtObj.mjOBJ_GEOM, geom, res, 0)
+        np.testing.assert_allclose(obs.velocities[j], res[3:], atol=1e-9)
+    assert np.abs(obs.velocities).max() > 0.01
+
+
+def test_observed_nodes_for_marker_cables() -> None:
+    env = DualArmCableEnv("real_less_nodes")
+    obs = env.reset()
+    verts = env.cable_vertices()
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(verts, axis=0), axis=1))])
+    target = 0.5 * env.cable.length / env.cable.n_nodes  # node 0 at arc length L / (2n)
+    k = np.searchsorted(arc, target) - 1
+    frac = (target - arc[k]) / (arc[k + 1] - arc[k])
+    np.testing.assert_allclose(obs.positions[0], verts[k] + frac * (verts[k + 1] - verts[k]), atol=1e-9)
+    assert obs.positions.shape == (5, 3)
+
+
+@pytest.mark.parametrize(("command", "match"), [(np.zeros(11), "shape"), (np.full(12, np.nan), "NaN"),
+                                                 (np.zeros((2, 6)), "shape")])
+def test_bad_commands_raise(env: DualArmCableEnv, command: np.ndarray, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        env.step(command)
+
+
+def test_step_before_reset_raises() -> None:
+    with pytest.raises(ConfigError, match="reset"):
+        DualArmCableEnv("original").step(np.zeros(12))
+
+
+def test_unknown_preset_raises() -> None:
+    with pytest.raises(ConfigError, match="unknown cable preset"):
+        DualArmCableEnv("spaghetti")
+
+
+def test_speed_bound_is_clipped_and_reported(env: DualArmCableEnv) -> None:
+    u = np.zeros(12)
+    u[0] = 10.0
+    obs = env.step(u)
+    assert obs.status.speed_clipped and not obs.status.limit_clipped
+    assert obs.command[0] == pytest.approx(np.pi)
+    assert env.step(np.zeros(12)).status.speed_clipped is False
+
+
+def test_joint_limit_is_clipped_and_reported() -> None:
+    env = DualArmCableEnv("original", config=EnvConfig(max_joint_speed=np.pi))
+    env.reset()
+    # Drive the right arm's last joint (wrist3, +-2 pi) to its upper limit; nothing else moves.
+    u = np.zeros(12)
+    u[11] = np.pi
+    hit = None
+    for _ in range(60):
+        obs = env.step(u)
+        assert env.data.act[11] <= env.index.joint_range[11, 1] - env.config.joint_limit_margin + 1e-9
+        if obs.status.joint_limit:
+            hit = obs
+            break
+    assert hit is not None and hit.status.limit_clipped
+    assert hit.status.failure == "joint_limit"
+
+
+def test_overextension_is_detected(env: DualArmCableEnv) -> None:
+    twists = np.zeros((2, 6))
+    twists[0, 0], twists[1, 0] = -0.3, 0.3  # grippers apart along x
+    failures: set[str] = set()
+    for _ in range(40):
+        failures.update(env.step(env.twist_to_command(twists)).status.failures)
+        if failures:
+            break
+    assert "overextended" in failures
+
+
+def test_table_contact_is_detected(env: DualArmCableEnv) -> None:
+    twists = np.zeros((2, 6))
+    twists[:, 2] = -0.3  # both grippers straight down
+    status = None
+    for _ in range(60):
+        status = env.step(env.twist_to_command(twists)).status
+        if status.table_contact:
+            break
+    assert status is not None and status.table_contact and status.failure == "table_contact"
+
+
+def test_arm_contact_is_detected(env: DualArmCableEnv) -> None:
+    twists = np.zeros((2, 6))
+    twists[0, 0], twists[1, 0] = 0.25, -0.25  # grippers towards each other
+    status = None
+    for _ in range(60):
+        status = env.step(env.twist_to_command(twists)).status
+        if status.arm_contact:
+            break
+    assert status is not None and status.arm_contact
+
+
+def test_divergence_raises_and_is_kept_as_status(env: DualArmCableEnv) -> None:
+    env.data.qvel[env.index.cable_dof] = 1e8
+    with pytest.raises(SimulationDivergedError, match="diverged"):
+        env.step(np.zeros(12))
+    assert env.last_observation is not None and env.last_observation.status.diverged
+
+
+def test_twist_command_moves_grippers_the_right_way(env: DualArmCableEnv) -> None:
+    before = env.grip_positions()
+    twists = np.zeros((2, 6))
+    twists[:, 2] = 0.1
+    for _ in range(4):
+        env.step(env.twist_to_command(twists))
+    moved = env.grip_positions() - before
+    np.testing.assert_allclose(moved[:, 2], 0.02, atol=0.004)
+    assert np.abs(moved[:, :2]).max() < 0.004
+
+
+def test_env_config_validation() -> None:
+    with pytest.raises(ConfigError, match="max_joint_speed"):
+        EnvConfig(max_joint_speed=4.0)
+    with pytest.raises(ConfigError, match="multiple"):
+        EnvConfig(control_period=0.0512)
