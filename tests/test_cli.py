@@ -41,3 +41,9 @@ def test_demo_writes_picture_and_video(tmp_path: Path, capsys: pytest.CaptureFix
     assert (tmp_path / "scripted_motion.png").stat().st_size > 1000
     assert (tmp_path / "scripted_motion.mp4").stat().st_size > 1000
     assert "failures: []" in capsys.readouterr().out
+
+
+def test_bench_collect_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "collect", "--json", "--episodes", "2", "--workers", "1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["episodes"] == 2 and result["projected_seconds_1000"] > 0 and result["peak_rss_parent_mb"] > 0

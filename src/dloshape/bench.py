@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["bench_sim"]
+__all__ = ["bench_collect", "bench_sim"]
 
 
 def _pin_one_core() -> int | None:
@@ -62,4 +62,33 @@ def bench_sim(cable: str = "original", steps: int = 600, seed: int = 0, hold: in
         "resets": resets,
         "cable": cable,
         "core": core,
+    }
+
+
+def bench_collect(episodes: int = 100, workers: int = 2, cable: str = "original", seed: int = 0) -> dict[str, Any]:
+    """Time ``collect`` (9 s episodes at 20 fps) into a temporary file; project to the paper's 1000."""
+    import resource
+    import tempfile
+    from pathlib import Path
+
+    from dloshape.data.collect import CollectConfig, collect
+    from dloshape.sim import CABLES
+
+    config = CollectConfig(cable=CABLES[cable], episodes=episodes, seed=seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "bench.h5"
+        start = time.perf_counter()
+        collect(config, out, workers=workers, progress=False)
+        seconds = time.perf_counter() - start
+        size = out.stat().st_size
+    kib = 1024.0
+    return {
+        "episodes": episodes,
+        "workers": workers,
+        "seconds": seconds,
+        "episodes_per_second": episodes / seconds,
+        "projected_seconds_1000": 1000 * seconds / episodes,
+        "file_mb": size / kib**2,
+        "peak_rss_parent_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / kib,
+        "peak_rss_largest_worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / kib,
     }

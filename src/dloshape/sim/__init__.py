@@ -10,8 +10,8 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"
 
 from dloshape.sim.cable import CABLES, CableSpec, cable_table
-from dloshape.sim.env import N_JOINTS, DualArmCableEnv, EnvConfig, Observation, Status
+from dloshape.sim.env import DEFAULT_COMMAND_BOUND, N_JOINTS, DualArmCableEnv, EnvConfig, Observation, Status
 from dloshape.sim.scene import SceneConfig
 
-__all__ = ["CABLES", "N_JOINTS", "CableSpec", "DualArmCableEnv", "EnvConfig", "Observation", "SceneConfig", "Status",
-           "cable_table"]
+__all__ = ["CABLES", "DEFAULT_COMMAND_BOUND", "N_JOINTS", "CableSpec", "DualArmCableEnv", "EnvConfig", "Observation",
+           "SceneConfig", "Status", "cable_table"]

@@ -20,6 +20,9 @@ from dloshape.sim.scene import CellIndex, SceneConfig, build_scene
 __all__ = ["N_JOINTS", "DualArmCableEnv", "EnvConfig", "Observation", "Status"]
 
 N_JOINTS = 12
+# The velocity bound epsilon (rad/s, per joint) that the controller commands within and that the
+# data collector's random motions stay within, so recorded commands cover what MPC will send.
+DEFAULT_COMMAND_BOUND = 0.3
 # IK seeds (elbow-up branches) for the default mount; found by random-restart IK on the cell.
 _IK_SEEDS = (np.array([-2.0, -1.6, 1.6, 1.1, 1.4, -2.0]), np.array([0.35, 0.0, 1.55, 2.7, -1.4, 1.26]))
 
