@@ -1,0 +1,366 @@
+"""``dloshape collect``: random dual-arm trajectories recorded at a fixed frame rate.
+
+Each episode is a pure function of (cable, settings, seed, episode index), so the dataset is the
+same whatever the number of workers or the backend. Finished episodes are journalled one file each
+(written atomically) in ``<out>.parts/``; an interrupted run keeps them and the same command
+resumes. When every episode is done they are streamed into the HDF5 file, which is renamed into
+place only when complete.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import shutil
+import signal
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dloshape.data.motion import MotionConfig, WaypointMotion
+from dloshape.data.store import EPISODE_FIELDS, read_info, write_dataset
+from dloshape.errors import ConfigError, DataError, SimulationDivergedError
+from dloshape.sim.cable import CableSpec
+from dloshape.sim.env import DualArmCableEnv, EnvConfig
+
+__all__ = ["CollectConfig", "CollectResult", "collect", "run_episode"]
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What to collect.
+
+    Attributes:
+        cable: The cable.
+        episodes: Number of episodes in the dataset.
+        duration: Seconds per episode.
+        fps: Frames per second (the control rate of the recorded commands).
+        seed: Root seed; episode i uses ``SeedSequence([seed, i, attempt])``.
+        perturb: Spread of the random start configurations (0: always the nominal start).
+        max_attempts: Tries per episode; an attempt that ends in a failure status is dropped,
+            counted by reason, and retried with the next attempt's seed.
+        motion: The random waypoint motion.
+    """
+
+    cable: CableSpec
+    episodes: int = 1000
+    duration: float = 9.0
+    fps: float = 20.0
+    seed: int = 0
+    perturb: float = 1.0
+    max_attempts: int = 5
+    motion: MotionConfig = field(default_factory=MotionConfig)
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
+        if not self.duration > 0 or not self.fps > 0:
+            raise ConfigError(f"duration and fps must be positive, got {self.duration} and {self.fps}")
+        frames = self.duration * self.fps
+        if abs(frames - round(frames)) > 1e-9:
+            raise ConfigError(f"duration * fps must be a whole number of frames, got {frames}")
+        if self.max_attempts < 1:
+            raise ConfigError(f"max_attempts must be >= 1, got {self.max_attempts}")
+        self.env_config()  # checks that 1/fps is a multiple of the physics step
+
+    @property
+    def frames(self) -> int:
+        return round(self.duration * self.fps)
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(control_period=1.0 / self.fps)
+
+    def settings(self) -> dict[str, Any]:
+        """Everything that determines the data (stored in the file and checked on resume)."""
+        return {"cable": self.cable.to_dict(), "episodes": self.episodes, "duration": self.duration,
+                "fps": self.fps, "seed": self.seed, "perturb": self.perturb, "max_attempts": self.max_attempts,
+                "motion": dataclasses.asdict(self.motion)}
+
+
+@dataclass
+class CollectResult:
+    """What a collection run did."""
+
+    path: Path
+    episodes: int
+    collected_now: int
+    resumed: int
+    dropped: dict[str, int]
+    seconds: float
+    complete: bool = True
+
+
+# --------------------------------------------------------------------------------------------
+# One episode (runs in a worker)
+
+_ENV_CACHE: dict[str, DualArmCableEnv] = {}
+
+
+def _env_for(config: CollectConfig) -> DualArmCableEnv:
+    key = json.dumps([config.cable.to_dict(), config.fps], sort_keys=True)
+    env = _ENV_CACHE.get(key)
+    if env is None:
+        _ENV_CACHE.clear()
+        env = _ENV_CACHE[key] = DualArmCableEnv(config.cable, config=config.env_config())
+    return env
+
+
+def run_episode(config: CollectConfig, index: int) -> dict[str, Any]:
+    """Record episode ``index``: a dict of arrays (see ``store``), or ``{"dropped": [...]}``."""
+    env = _env_for(config)
+    reasons: list[str] = []
+    for attempt in range(config.max_attempts):
+        seq = np.random.SeedSequence([config.seed, index, attempt])
+        rng = np.random.default_rng(seq)
+        try:
+            episode = _record(env, rng, config)
+        except SimulationDivergedError:
+            reasons.append("diverged")
+            continue
+        if isinstance(episode, str):
+            reasons.append(episode)
+            continue
+        episode.update(index=index, attempt=attempt, seed_entropy=int(seq.generate_state(1)[0]), dropped=reasons)
+        return episode
+    return {"index": index, "dropped": reasons, "failed": True}
+
+
+def _record(env: DualArmCableEnv, rng: np.random.Generator, config: CollectConfig) -> dict[str, Any] | str:
+    obs = env.reset(seed=int(rng.integers(2**31)), perturb=config.perturb)
+    motion = WaypointMotion(env, rng, config.motion)
+    frames = config.frames
+    n = env.n_nodes
+    out = {"positions": np.empty((frames, n, 3)), "velocities": np.empty((frames, n, 3)),
+           "joint_positions": np.empty((frames, 12)), "joint_velocities": np.empty((frames, 12)),
+           "commands": np.empty((frames, 12)), "time": np.empty(frames)}
+    for t in range(frames):
+        u = motion.command()
+        out["positions"][t] = obs.positions
+        out["velocities"][t] = obs.velocities
+        out["joint_positions"][t] = obs.joint_positions
+        out["joint_velocities"][t] = obs.joint_velocities
+        out["time"][t] = obs.time
+        out["commands"][t] = u
+        obs = env.step(u)
+        if obs.status.failure is not None:
+            return obs.status.failure
+        if obs.status.speed_clipped or obs.status.limit_clipped:
+            return "command_clipped"  # the recorded U must be what was applied
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The journal of finished episodes
+
+class _Journal:
+    def __init__(self, out: Path, settings: dict[str, Any]):
+        self.dir = out.with_name(out.name + ".parts")
+        self.settings = settings
+        manifest = self.dir / "manifest.json"
+        if self.dir.exists() and manifest.exists():
+            saved = json.loads(manifest.read_text())
+            if saved != settings:
+                diff = sorted(k for k in set(saved) | set(settings) if saved.get(k) != settings.get(k))
+                raise DataError(f"{self.dir}: an unfinished collection with other settings ({', '.join(diff)}) is "
+                                "there; run the same command as before to resume it, or delete the folder")
+        else:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            _atomic_write(manifest, json.dumps(settings, indent=1).encode())
+
+    def _episode(self, index: int) -> Path:
+        return self.dir / f"ep{index:06d}.npz"
+
+    def _dropped(self, index: int) -> Path:
+        return self.dir / f"ep{index:06d}.dropped.json"
+
+    def done(self, index: int) -> bool:
+        return self._episode(index).exists() or self._dropped(index).exists()
+
+    def save(self, result: dict[str, Any]) -> None:
+        index = int(result["index"])
+        if result.get("failed"):
+            _atomic_write(self._dropped(index), json.dumps(result["dropped"]).encode())
+            return
+        arrays = {name: np.asarray(result[name], dtype=np.float64 if name == "time" else np.float32)
+                  for name in EPISODE_FIELDS}
+        arrays["meta"] = np.array([result["index"], result["attempt"], result["seed_entropy"]], dtype=np.int64)
+        arrays["dropped"] = np.array(json.dumps(result["dropped"]))
+        tmp = self._episode(index).with_suffix(".tmp.npz")
+        np.savez(tmp, **arrays)  # type: ignore[arg-type]
+        os.replace(tmp, self._episode(index))
+
+    def dropped_counts(self, episodes: int) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for index in range(episodes):
+            if self._dropped(index).exists():
+                reasons = json.loads(self._dropped(index).read_text())
+                counts["episode_failed_all_attempts"] = counts.get("episode_failed_all_attempts", 0) + 1
+            else:
+                with np.load(self._episode(index)) as z:
+                    reasons = json.loads(str(z["dropped"]))
+            for reason in reasons:
+                counts[reason] = counts.get(reason, 0) + 1
+        return counts
+
+    def episodes(self, episodes: int) -> Iterator[dict[str, Any]]:
+        for index in range(episodes):
+            path = self._episode(index)
+            if not path.exists():
+                continue
+            try:
+                with np.load(path) as z:
+                    item: dict[str, Any] = {name: z[name] for name in EPISODE_FIELDS}
+                    item["index"], item["attempt"], item["seed_entropy"] = (int(v) for v in z["meta"])
+            except (OSError, ValueError, KeyError) as exc:
+                raise DataError(f"{path}: unreadable journal entry ({exc}); delete it and run again") from None
+            yield item
+
+    def n_saved(self, episodes: int) -> int:
+        return sum(self._episode(i).exists() for i in range(episodes))
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------------------------
+# Backends
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides how to stop
+
+
+def _run_processes(config: CollectConfig, todo: list[int], workers: int,
+                   on_result: Callable[[dict[str, Any]], None]) -> None:
+    if workers <= 1:
+        for index in todo:
+            on_result(run_episode(config, index))
+        return
+    pending: set[Future[dict[str, Any]]] = set()
+    queue = iter(todo)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                             initializer=_ignore_sigint) as pool:
+        try:
+            while True:
+                while len(pending) < 4 * workers:  # bounded in-flight results: bounded memory
+                    next_index = next(queue, None)
+                    if next_index is None:
+                        break
+                    pending.add(pool.submit(run_episode, config, next_index))
+                if not pending:
+                    break
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    on_result(future.result())
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _run_ray(config: CollectConfig, todo: list[int], workers: int, address: str | None,
+             on_result: Callable[[dict[str, Any]], None]) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("the ray backend needs Ray: pip install 'dloshape[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_episode)
+        config_ref = ray.put(config)
+        queue = iter(todo)
+        pending: list[Any] = []
+        while True:
+            while len(pending) < 4 * max(workers, 1):
+                next_index = next(queue, None)
+                if next_index is None:
+                    break
+                pending.append(remote.remote(config_ref, next_index))
+            if not pending:
+                break
+            finished, pending = ray.wait(pending, num_returns=1)
+            for ref in finished:
+                on_result(ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# --------------------------------------------------------------------------------------------
+
+def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: str = "processes",
+            address: str | None = None, progress: bool = True, overwrite: bool = False) -> CollectResult:
+    """Collect ``config.episodes`` episodes into ``out`` (HDF5), resuming an interrupted run.
+
+    Args:
+        config: What to collect.
+        out: Output file (``.h5``).
+        workers: Parallel worker processes (or Ray CPUs for a local Ray instance).
+        backend: ``"processes"`` (local) or ``"ray"``.
+        address: Ray cluster address (``None``: start a local instance).
+        progress: Show a progress bar.
+        overwrite: Replace an existing complete dataset.
+    """
+    from tqdm import tqdm
+
+    from dloshape import __version__
+
+    if backend not in ("processes", "ray"):
+        raise ConfigError(f"backend must be 'processes' or 'ray', got {backend!r}")
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
+    out = Path(out)
+    settings = config.settings()
+    start = time.perf_counter()
+    if out.exists():
+        if not overwrite:
+            info = read_info(out)  # a foreign or broken file is reported, never replaced silently
+            if info.generator == settings:
+                return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
+            raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    journal = _Journal(out, settings)
+    todo = [i for i in range(config.episodes) if not journal.done(i)]
+    resumed = config.episodes - len(todo)
+    bar = tqdm(total=config.episodes, initial=resumed, unit="ep", desc=f"collect {config.cable.name}",
+               disable=not progress, smoothing=0.1)
+
+    def on_result(result: dict[str, Any]) -> None:  # journal first: a result is never lost
+        journal.save(result)
+        bar.update(1)
+
+    try:
+        if backend == "ray":
+            _run_ray(config, todo, workers, address, on_result)
+        else:
+            _run_processes(config, todo, workers, on_result)
+    except BrokenProcessPool:
+        kept = journal.n_saved(config.episodes)
+        raise DataError(f"a worker process died; {kept} finished episodes are kept in {journal.dir}; "
+                        "run the same command again to resume") from None
+    finally:
+        bar.close()
+    dropped = journal.dropped_counts(config.episodes)
+    n_saved = journal.n_saved(config.episodes)
+    frames = config.frames
+    attrs = {"cable": config.cable.to_dict(), "fps": config.fps, "seed": config.seed, "generator": settings,
+             "package_version": __version__, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+             "nodes": config.cable.n_nodes, "frames_per_episode": frames, "dropped": dropped,
+             "episodes_requested": config.episodes}
+    write_dataset(out, attrs, journal.episodes(config.episodes), n_saved)
+    shutil.rmtree(journal.dir)
+    return CollectResult(out, n_saved, len(todo), resumed, dropped, time.perf_counter() - start)

@@ -1,0 +1,220 @@
+"""The dataset file format (HDF5): writing, reading, validation and summaries.
+
+Layout (format version 1)::
+
+    /                        attrs: kind="dloshape-dataset", format_version, cable (JSON), fps, seed,
+                                    generator (JSON), package_version, created, nodes, frames_per_episode,
+                                    episodes, dropped (JSON: reason -> count)
+    /episodes/<000123>/      attrs: index, seed_entropy, attempt
+        positions         (T, N, 3) float32  node positions, world frame, m
+        velocities        (T, N, 3) float32  node velocities, m/s
+        joint_positions   (T, 12)   float32  measured joint angles, rad
+        joint_velocities  (T, 12)   float32  measured joint velocities, rad/s
+        commands          (T, 12)   float32  commanded joint velocities U_t, applied during [t, t+1)
+        time              (T,)      float64  s since the episode's first frame
+    /stats/<name>/mean, std  normalisation statistics over all episodes (float64), for
+        positions (N, 3), velocities (N, 3), commands (12,), joint_positions (12,), position_deltas (N, 3)
+
+Frame t holds the state X_t observed at time t / fps and the command U_t sent right after it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dloshape.errors import DataError
+
+__all__ = ["FORMAT_VERSION", "KIND", "EPISODE_FIELDS", "DatasetInfo", "RunningStats", "open_dataset", "read_info",
+           "write_dataset"]
+
+FORMAT_VERSION = 1
+KIND = "dloshape-dataset"
+EPISODE_FIELDS = ("positions", "velocities", "joint_positions", "joint_velocities", "commands", "time")
+STAT_FIELDS = ("positions", "velocities", "commands", "joint_positions", "position_deltas")
+
+
+class RunningStats:
+    """Streaming mean and standard deviation per feature (sums in float64)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._sum: np.ndarray | None = None
+        self._sumsq: np.ndarray | None = None
+
+    def update(self, batch: np.ndarray) -> None:
+        """Add samples: ``batch`` is (S, *feature_shape)."""
+        x = np.asarray(batch, dtype=np.float64)
+        if self._sum is None:
+            self._sum = np.zeros(x.shape[1:])
+            self._sumsq = np.zeros(x.shape[1:])
+        assert self._sumsq is not None
+        self._sum += x.sum(axis=0)
+        self._sumsq += (x * x).sum(axis=0)
+        self.count += x.shape[0]
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, std); std is floored at 1e-6 so it can divide."""
+        if self._sum is None or self._sumsq is None or self.count == 0:
+            raise DataError("no samples for normalisation statistics")
+        mean = self._sum / self.count
+        var = np.maximum(self._sumsq / self.count - mean * mean, 0.0)
+        return mean, np.maximum(np.sqrt(var), 1e-6)
+
+
+def episode_stats(stats: dict[str, RunningStats], episode: dict[str, np.ndarray]) -> None:
+    """Fold one episode into the running statistics."""
+    for name in ("positions", "velocities", "commands", "joint_positions"):
+        stats.setdefault(name, RunningStats()).update(episode[name])
+    stats.setdefault("position_deltas", RunningStats()).update(np.diff(episode["positions"], axis=0))
+
+
+def write_dataset(path: Path, attrs: dict[str, Any], episodes: Any, n_episodes: int) -> None:
+    """Write a complete dataset file from an iterable of episode dicts (streamed, one at a time).
+
+    The file is written under a temporary name and renamed into place only when complete.
+    """
+    import h5py
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    stats: dict[str, RunningStats] = {}
+    written = 0
+    with h5py.File(tmp, "w") as f:
+        for key, value in attrs.items():
+            f.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
+        f.attrs["kind"] = KIND
+        f.attrs["format_version"] = FORMAT_VERSION
+        group = f.create_group("episodes")
+        for episode in episodes:
+            g = group.create_group(f"{written:06d}")
+            for name in EPISODE_FIELDS:
+                dtype = np.float64 if name == "time" else np.float32
+                g.create_dataset(name, data=np.asarray(episode[name], dtype=dtype), compression="gzip",
+                                 compression_opts=1, shuffle=True)
+            for key in ("index", "seed_entropy", "attempt"):
+                g.attrs[key] = int(episode[key])
+            episode_stats(stats, episode)
+            written += 1
+        if written != n_episodes:
+            raise DataError(f"{path}: expected {n_episodes} episodes, got {written}")
+        f.attrs["episodes"] = written
+        sg = f.create_group("stats")
+        for name in STAT_FIELDS:
+            mean, std = stats[name].result()
+            sg.create_dataset(f"{name}/mean", data=mean)
+            sg.create_dataset(f"{name}/std", data=std)
+    tmp.replace(path)
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """Summary of a dataset file (what ``dloshape info`` prints)."""
+
+    path: str
+    format_version: int
+    episodes: int
+    frames: int
+    frames_per_episode: int
+    fps: float
+    nodes: int
+    cable: dict[str, Any]
+    seed: int
+    duration_s: float
+    dropped: dict[str, int]
+    package_version: str
+    created: str
+    generator: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def _fail(path: Path, problem: str) -> DataError:
+    return DataError(f"{path}: {problem}")
+
+
+def open_dataset(path: str | Path) -> Any:
+    """Open a dataset file read-only after checking it is a complete dloshape dataset.
+
+    Returns:
+        An open ``h5py.File`` (use it as a context manager).
+
+    Raises:
+        DataError: Missing, truncated, corrupt, foreign or unsupported file, naming the file and problem.
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise _fail(path, "no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise _fail(path, f"not a readable HDF5 file (truncated or corrupt): {str(exc).splitlines()[0]}") from None
+    try:
+        kind = f.attrs.get("kind")
+        if kind != KIND:
+            raise _fail(path, "not a dloshape dataset (its 'kind' attribute is missing or different)")
+        version = int(f.attrs.get("format_version", -1))
+        if version != FORMAT_VERSION:
+            raise _fail(path, f"unsupported format version {version} (this dloshape reads {FORMAT_VERSION})")
+        if "episodes" not in f or "stats" not in f:
+            raise _fail(path, "incomplete dataset (no 'episodes' or 'stats' group)")
+        n_nodes = int(f.attrs["nodes"])
+        frames = int(f.attrs["frames_per_episode"])
+        names = sorted(f["episodes"].keys())
+        if len(names) != int(f.attrs["episodes"]):
+            raise _fail(path, f"has {len(names)} episodes but says {int(f.attrs['episodes'])}")
+        for name in names:
+            g = f["episodes"][name]
+            for field_name in EPISODE_FIELDS:
+                if field_name not in g:
+                    raise _fail(path, f"episode {name} lacks '{field_name}'")
+            if g["positions"].shape != (frames, n_nodes, 3) or g["commands"].shape != (frames, 12):
+                raise _fail(path, f"episode {name} has positions {g['positions'].shape} and commands "
+                                  f"{g['commands'].shape}, expected ({frames}, {n_nodes}, 3) and ({frames}, 12)")
+    except DataError:
+        f.close()
+        raise
+    except (KeyError, ValueError, OSError) as exc:
+        f.close()
+        raise _fail(path, f"corrupt dataset ({exc})") from None
+    return f
+
+
+def read_info(path: str | Path) -> DatasetInfo:
+    """Validate ``path`` and summarise it."""
+    path = Path(path)
+    with open_dataset(path) as f:
+        a = f.attrs
+        episodes = int(a["episodes"])
+        frames = int(a["frames_per_episode"])
+        return DatasetInfo(path=str(path), format_version=int(a["format_version"]), episodes=episodes,
+                           frames=episodes * frames, frames_per_episode=frames, fps=float(a["fps"]),
+                           nodes=int(a["nodes"]), cable=json.loads(a["cable"]), seed=int(a["seed"]),
+                           duration_s=frames / float(a["fps"]), dropped=json.loads(a["dropped"]),
+                           package_version=str(a["package_version"]), created=str(a["created"]),
+                           generator=json.loads(a["generator"]))
+
+
+def load_episodes(path: str | Path, fields: tuple[str, ...] = EPISODE_FIELDS) -> list[dict[str, np.ndarray]]:
+    """All episodes of a validated file, as a list of dicts of arrays (in file order)."""
+    with open_dataset(path) as f:
+        group = f["episodes"]
+        try:
+            return [{name: group[key][name][()] for name in fields} for key in sorted(group.keys())]
+        except (OSError, KeyError) as exc:
+            raise _fail(Path(path), f"corrupt episode data ({str(exc).splitlines()[0]})") from None
+
+
+def load_stats(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Normalisation statistics stored in the file: name -> (mean, std)."""
+    with open_dataset(path) as f:
+        return {name: (f["stats"][name]["mean"][()], f["stats"][name]["std"][()]) for name in f["stats"]}

@@ -1,0 +1,147 @@
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from dloshape import CABLES, DataError
+from dloshape.cli import main
+from dloshape.data.collect import CollectConfig, collect
+from dloshape.data.store import EPISODE_FIELDS, load_episodes, load_stats, read_info
+from dloshape.sim import DEFAULT_COMMAND_BOUND
+
+TINY = {"episodes": 4, "duration": 1.0, "fps": 20.0, "seed": 3}
+
+
+def _tiny(**kw) -> CollectConfig:  # type: ignore[no-untyped-def]
+    return CollectConfig(cable=CABLES["original"], **{**TINY, **kw})
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("ref") / "ref.h5"
+    collect(_tiny(), path, workers=1, progress=False)
+    return path
+
+
+def _same_data(a: Path, b: Path) -> None:
+    ea, eb = load_episodes(a), load_episodes(b)
+    assert len(ea) == len(eb)
+    for x, y in zip(ea, eb, strict=True):
+        for name in EPISODE_FIELDS:
+            assert np.array_equal(x[name], y[name]), name
+
+
+def test_shapes_and_attributes(reference: Path) -> None:
+    info = read_info(reference)
+    assert info.episodes == 4 and info.frames_per_episode == 20 and info.frames == 80
+    assert info.fps == 20.0 and info.nodes == 24 and info.seed == 3
+    assert info.cable == CABLES["original"].to_dict()
+    assert info.generator["motion"]["command_bound"] == DEFAULT_COMMAND_BOUND
+    with h5py.File(reference) as f:
+        assert f.attrs["format_version"] == 1 and f.attrs["package_version"]
+        ep = f["episodes"]["000000"]
+        assert ep["positions"].shape == (20, 24, 3) and ep["velocities"].shape == (20, 24, 3)
+        assert ep["joint_positions"].shape == (20, 12) and ep["commands"].shape == (20, 12)
+        assert ep["time"].shape == (20,)
+        np.testing.assert_allclose(np.diff(ep["time"][()]), 0.05, atol=1e-9)
+    for episode in load_episodes(reference):
+        assert np.abs(episode["commands"]).max() <= DEFAULT_COMMAND_BOUND + 1e-6
+        assert np.abs(episode["commands"]).max() > 0.05  # the arms really move
+        # The measured joint motion follows the recorded commands (one frame later).
+        moved = np.diff(episode["joint_positions"], axis=0)
+        expected = episode["commands"][:-1] * 0.05
+        assert np.abs(moved - expected).max() < 0.01
+    stats = load_stats(reference)
+    mean, std = stats["positions"]
+    assert mean.shape == (24, 3) and (std > 0).all()
+    all_pos = np.concatenate([e["positions"] for e in load_episodes(reference)])
+    np.testing.assert_allclose(mean, all_pos.mean(axis=0), atol=1e-6)
+
+
+def test_same_seed_same_data_whatever_the_workers(reference: Path, tmp_path: Path) -> None:
+    collect(_tiny(), tmp_path / "two.h5", workers=2, progress=False)
+    _same_data(reference, tmp_path / "two.h5")
+
+
+def test_other_seed_other_data(reference: Path, tmp_path: Path) -> None:
+    collect(_tiny(seed=4, episodes=1), tmp_path / "other.h5", workers=1, progress=False)
+    a, b = load_episodes(reference)[0], load_episodes(tmp_path / "other.h5")[0]
+    assert not np.array_equal(a["positions"], b["positions"])
+
+
+def _cli(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "dloshape.cli", "collect", "--episodes", "4", "--duration", "1", "--seed", "3",
+            "--workers", "1", "--quiet", "--out", str(out), *extra]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_interrupted_collection_resumes(reference: Path, tmp_path: Path, sig: signal.Signals) -> None:
+    out = tmp_path / "resumed.h5"
+    parts = tmp_path / "resumed.h5.parts"
+    proc = subprocess.Popen(_cli(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(parts.glob("ep*.npz"))) < 2:
+        time.sleep(0.02)
+    os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    kept = len(list(parts.glob("ep*.npz")))
+    if out.exists():
+        pytest.skip("the run finished before it could be interrupted")
+    assert 2 <= kept < 4
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130 and "interrupted" in err
+    done = subprocess.run(_cli(out), capture_output=True, text=True, timeout=300, check=True)
+    assert f"{4 - kept} now, {kept} resumed" in done.stdout
+    assert not parts.exists()
+    _same_data(reference, out)
+
+
+def test_resume_with_other_settings_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "x.h5"
+    parts = tmp_path / "x.h5.parts"
+    parts.mkdir()
+    (parts / "manifest.json").write_text('{"episodes": 99}')
+    with pytest.raises(DataError, match="other settings"):
+        collect(_tiny(), out, workers=1, progress=False)
+
+
+def test_complete_file_is_not_redone(reference: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["collect", "--episodes", "4", "--duration", "1", "--seed", "3", "--workers", "1", "--quiet",
+                 "--out", str(reference)])
+    assert code == 0 and "nothing to do" in capsys.readouterr().out
+
+
+def test_existing_file_with_other_settings_is_kept(reference: Path) -> None:
+    before = reference.read_bytes()
+    with pytest.raises(DataError, match="other settings"):
+        collect(_tiny(seed=9), reference, workers=1, progress=False)
+    assert reference.read_bytes() == before
+
+
+def test_custom_cable(tmp_path: Path) -> None:
+    out = tmp_path / "custom.h5"
+    assert main(["collect", "--episodes", "1", "--duration", "0.5", "--length", "0.4", "--segments", "10",
+                 "--workers", "1", "--quiet", "--out", str(out)]) == 0
+    info = read_info(out)
+    assert info.nodes == 10 and info.cable["length"] == 0.4 and info.cable["source"] == "custom"
+
+
+def test_bad_settings_are_one_line_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["collect", "--fps", "30", "--out", str(tmp_path / "a.h5")]) == 2
+    assert "multiple" in capsys.readouterr().err
+    assert main(["collect", "--segments", "0", "--out", str(tmp_path / "a.h5")]) == 2
+    assert "segments" in capsys.readouterr().err
+
+
+def test_ray_backend_gives_the_same_data(reference: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="the ray extra is not installed")
+    collect(_tiny(), tmp_path / "ray.h5", workers=2, backend="ray", progress=False)
+    _same_data(reference, tmp_path / "ray.h5")
