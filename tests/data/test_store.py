@@ -51,7 +51,7 @@ def test_windows_never_cross_episodes(tmp_path: Path, history: int, horizon: int
 def test_type1_state_has_velocities(tmp_path: Path) -> None:
     ds = WindowDataset(_synthetic(tmp_path / "s.h5"), history=2, state="pos-vel", split="all")
     assert ds[0]["states"].shape == (2, N, 6) and float(ds[0]["states"][0, 0, 3]) == 1.0
-    assert ds.normalization.state_mean.shape == (N, 6)
+    assert ds.states.shape == (5, T, N, 6)
 
 
 def test_split_is_seeded_disjoint_and_seven_to_three() -> None:
@@ -97,7 +97,7 @@ def test_foreign_and_broken_files(tmp_path: Path) -> None:
         read_info(foreign)
     text = tmp_path / "text.h5"
     text.write_text("hello")
-    with pytest.raises(DataError, match="text.h5"):
+    with pytest.raises(DataError, match=r"text\.h5"):
         read_info(text)
     broken = _synthetic(tmp_path / "broken.h5")
     with h5py.File(broken, "a") as f:

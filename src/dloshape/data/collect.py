@@ -326,12 +326,11 @@ def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: s
     out = Path(out)
     settings = config.settings()
     start = time.perf_counter()
-    if out.exists():
-        if not overwrite:
-            info = read_info(out)  # a foreign or broken file is reported, never replaced silently
-            if info.generator == settings:
-                return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
-            raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
+    if out.exists() and not overwrite:
+        info = read_info(out)  # a foreign or broken file is reported, never replaced silently
+        if info.generator == settings:
+            return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
+        raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
     journal = _Journal(out, settings)
     todo = [i for i in range(config.episodes) if not journal.done(i)]

@@ -29,8 +29,16 @@ import numpy as np
 
 from dloshape.errors import DataError
 
-__all__ = ["FORMAT_VERSION", "KIND", "EPISODE_FIELDS", "DatasetInfo", "RunningStats", "open_dataset", "read_info",
-           "write_dataset"]
+__all__ = [
+    "EPISODE_FIELDS",
+    "FORMAT_VERSION",
+    "KIND",
+    "DatasetInfo",
+    "RunningStats",
+    "open_dataset",
+    "read_info",
+    "write_dataset",
+]
 
 FORMAT_VERSION = 1
 KIND = "dloshape-dataset"

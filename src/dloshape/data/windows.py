@@ -16,17 +16,16 @@ sets 7:3 with a fixed seed, never windows.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from dloshape.data.store import load_episodes, load_stats, read_info
+from dloshape.data.store import load_episodes, read_info
 from dloshape.errors import ConfigError
 
-__all__ = ["STATE_DIMS", "Normalization", "WindowDataset", "split_episodes"]
+__all__ = ["STATE_DIMS", "WindowDataset", "episode_states", "split_episodes"]
 
 STATE_DIMS = {"pos": 3, "pos-vel": 6}
 
@@ -46,33 +45,6 @@ def split_episodes(n_episodes: int, val_fraction: float = 0.3, seed: int = 0) ->
     order = np.random.default_rng(seed).permutation(n_episodes)
     n_val = min(max(1, round(val_fraction * n_episodes)), n_episodes - 1)
     return np.sort(order[n_val:]), np.sort(order[:n_val])
-
-
-@dataclass(frozen=True)
-class Normalization:
-    """Per-feature mean and std of states (N, D) and commands (A,); what checkpoints carry."""
-
-    state_mean: np.ndarray
-    state_std: np.ndarray
-    command_mean: np.ndarray
-    command_std: np.ndarray
-
-    @classmethod
-    def from_file(cls, path: str | Path, state: str) -> Normalization:
-        stats = load_stats(path)
-        pm, ps = stats["positions"]
-        if state_dim(state) == 6:
-            vm, vs = stats["velocities"]
-            pm, ps = np.concatenate([pm, vm], axis=-1), np.concatenate([ps, vs], axis=-1)
-        cm, cs = stats["commands"]
-        return cls(pm, ps, cm, cs)
-
-    def to_dict(self) -> dict[str, list[float]]:
-        return {k: np.asarray(v).tolist() for k, v in self.__dict__.items()}
-
-    @classmethod
-    def from_dict(cls, data: dict[str, list[float]]) -> Normalization:
-        return cls(**{k: np.asarray(v, dtype=np.float64) for k, v in data.items()})
 
 
 def episode_states(episode: dict[str, np.ndarray], state: str) -> np.ndarray:
@@ -115,11 +87,12 @@ class WindowDataset(Dataset):
         fields = ("positions", "commands") if self.dim == 3 else ("positions", "velocities", "commands")
         episodes = load_episodes(path, fields)
         self.episodes = chosen
-        self.states = torch.from_numpy(np.stack([episode_states(episodes[e], state) for e in chosen]).astype(np.float32))
+        states = np.stack([episode_states(episodes[e], state) for e in chosen])
+        self.states = torch.from_numpy(states.astype(np.float32))  # (E, T, N, D)
         self.commands = torch.from_numpy(np.stack([episodes[e]["commands"] for e in chosen]).astype(np.float32))
+        self.fps = info.fps
         starts = np.arange(history, frames - horizon + 1)
         self.index = np.array([(e, k) for e in range(len(chosen)) for k in starts], dtype=np.int64)
-        self.normalization = Normalization.from_file(path, state)
 
     def __len__(self) -> int:
         return len(self.index)
