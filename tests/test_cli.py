@@ -47,3 +47,10 @@ def test_bench_collect_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "collect", "--json", "--episodes", "2", "--workers", "1"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["episodes"] == 2 and result["projected_seconds_1000"] > 0 and result["peak_rss_parent_mb"] > 0
+
+
+def test_bench_model_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "model", "--json", "--repeats", "20"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["latency_ms"]) == {"eager", "fast"} and result["speedup"] > 0
+    assert result["max_abs_diff"] < 1e-5

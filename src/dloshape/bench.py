@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["bench_collect", "bench_sim"]
+__all__ = ["bench_collect", "bench_model", "bench_sim"]
 
 
 def _pin_one_core() -> int | None:
@@ -92,3 +92,41 @@ def bench_collect(episodes: int = 100, workers: int = 2, cable: str = "original"
         "peak_rss_parent_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / kib,
         "peak_rss_largest_worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / kib,
     }
+
+
+def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: int = 500,
+                threads: int = 1) -> dict[str, Any]:
+    """Time the time-series model at batch 1 and 32: eager PyTorch against the fast path, same weights."""
+    import torch
+
+    from dloshape.evaluate import latency_ms
+    from dloshape.models import ModelSpec, build_model
+    from dloshape.models.base import N_COMMANDS
+    from dloshape.models.fast import FastTimeSeries
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = build_model(ModelSpec("timeseries", state, history, nodes)).eval()
+    fast = FastTimeSeries(model)
+    result: dict[str, Any] = {"model": "timeseries", "state": state, "history": history, "nodes": nodes,
+                              "threads": threads}
+    worst = 0.0
+    for batch in (1, 32):
+        states = torch.randn(batch, history, nodes, model.spec.dim) * 0.1
+        commands = torch.randn(batch, history, N_COMMANDS) * 0.1
+        with torch.inference_mode():
+            worst = max(worst, float((fast(states, commands) - model(states, commands)).abs().max()))
+
+        def eager(s: torch.Tensor, u: torch.Tensor, b: int = batch) -> torch.Tensor:
+            return model(s.expand(b, *s.shape[1:]), u.expand(b, *u.shape[1:]))
+
+        def quick(s: torch.Tensor, u: torch.Tensor, b: int = batch) -> torch.Tensor:
+            return fast(s.expand(b, *s.shape[1:]).contiguous(), u.expand(b, *u.shape[1:]).contiguous())
+
+        eager_ms = latency_ms(model, repeats=repeats, fn=eager)
+        fast_ms = latency_ms(model, repeats=repeats, fn=quick)
+        key = "" if batch == 1 else f"_batch{batch}"
+        result[f"latency_ms{key}"] = {"eager": eager_ms, "fast": fast_ms}
+        result[f"speedup{key}"] = eager_ms / fast_ms
+    result["max_abs_diff"] = worst
+    return result

@@ -84,6 +84,76 @@ def _cmd_info(args: argparse.Namespace) -> None:
     print(f"  made by   dloshape {info.package_version} on {info.created}")
 
 
+def _cmd_train(args: argparse.Namespace) -> None:
+    import dataclasses
+
+    from dloshape.models import ModelSpec
+    from dloshape.train import PRESETS, train
+
+    config = PRESETS[args.preset]
+    overrides = {k: getattr(args, k) for k in ("epochs", "batch_size", "lr", "seed", "device", "checkpoint_every")
+                 if getattr(args, k) is not None}
+    config = dataclasses.replace(config, **overrides)
+    spec = ModelSpec(model=args.model, state=args.state, history=args.history, hidden=args.hidden, layers=args.layers)
+    result = train(args.data, spec, config, args.out, progress=not args.quiet)
+    if result.epochs_run == 0:
+        print(f"{result.checkpoint}: already trained for {config.epochs} epochs; nothing to do")
+    else:
+        print(f"{result.checkpoint}: {result.epochs_run} epochs in {result.seconds:.1f} s"
+              + (f" (resumed at epoch {result.resumed_from})" if result.resumed_from else "")
+              + f"; last: {json.dumps(result.final)}")
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> None:
+    from dloshape.evaluate import evaluate
+
+    result = evaluate(args.data, args.checkpoint, args.horizons, device=args.device)
+    if args.json:
+        print(json.dumps(result.to_dict()))
+        return
+    for h, v in result.rmse_cm.items():
+        print(f"h = {h:>2}: position RMSE {v:.3f} cm")
+    print(f"latency {result.latency_ms:.3f} ms ({result.device}, batch 1); params {result.params / 1e6:.3f} M; "
+          f"FLOPs/sample {result.flops_per_sample / 1e6:.2f} M; {result.windows} windows")
+
+
+def _cmd_model_info(args: argparse.Namespace) -> None:
+    from dloshape.models import ModelSpec, build_model
+    from dloshape.models.flops import count_flops
+
+    model = build_model(ModelSpec(model=args.model, state=args.state, history=args.history, nodes=args.nodes,
+                                  hidden=args.hidden, layers=args.layers))
+    info = {"model": args.model, "state": args.state, "history": args.history, "nodes": args.nodes,
+            "params": sum(p.numel() for p in model.parameters()), "flops_per_sample": count_flops(model)}
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"{args.model} ({args.state}, m = {args.history}, n = {args.nodes}): "
+              f"{info['params'] / 1e6:.3f} M params, {info['flops_per_sample'] / 1e6:.2f} M FLOPs/sample")
+
+
+def _add_model_args(p: argparse.ArgumentParser, history_default: int = 5) -> None:
+    from dloshape.models.registry import MODELS
+
+    p.add_argument("--model", default="timeseries", choices=list(MODELS), help="architecture (default: %(default)s)")
+    p.add_argument("--state", default="pos", choices=["pos", "pos-vel"],
+                   help="pos: Type 2 (positions), pos-vel: Type 1 (positions and velocities); default %(default)s")
+    p.add_argument("--history", type=int, default=history_default, help="m, past steps in the input (default: "
+                   "%(default)s; chain-like models take 1)")
+    p.add_argument("--hidden", type=int, help="hidden size (default: the model's own)")
+    p.add_argument("--layers", type=int, help="layers (default: the model's own)")
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> None:
+    from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
+
+    run = {"table1": reproduce_table1, "table2": reproduce_table2}[args.table]
+    out = args.out or f"runs/{args.table}-{args.preset}"
+    md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
+    print(md.read_text())
+    print(f"written: {md}")
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from dloshape.demo import run_demo
 
@@ -98,6 +168,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
     if args.target == "sim":
         result = bench.bench_sim(cable=args.cable, steps=args.steps, seed=args.seed)
+    elif args.target == "model":
+        result = bench.bench_model(repeats=args.repeats)
     elif args.target == "collect":
         result = bench.bench_collect(episodes=args.episodes, workers=args.workers, cable=args.cable, seed=args.seed)
     else:  # argparse restricts the choices
@@ -147,8 +219,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_info)
 
+    p = sub.add_parser("train", help="train a dynamics model on a dataset (resumable)")
+    p.add_argument("--data", required=True, help="dataset file from `dloshape collect`")
+    _add_model_args(p)
+    p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="training schedule (default: "
+                   "%(default)s; paper: Adam 1e-4, batch 512, 1000 epochs)")
+    p.add_argument("--epochs", type=int, help="override the preset's epochs")
+    p.add_argument("--batch-size", type=int, help="override the preset's batch size")
+    p.add_argument("--lr", type=float, help="override the preset's learning rate")
+    p.add_argument("--seed", type=int, help="override the preset's seed")
+    p.add_argument("--checkpoint-every", type=int, help="epochs between checkpoints")
+    p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="override the device (default: auto)")
+    p.add_argument("--out", required=True, help="checkpoint file (.pt); metrics go to <out>.metrics.jsonl")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("evaluate", help="rollout RMSE, latency, params and FLOPs of a checkpoint")
+    p.add_argument("--data", required=True, help="dataset file (its validation episodes are used)")
+    p.add_argument("--checkpoint", required=True, help="checkpoint from `dloshape train`")
+    p.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 5, 10], help="rollout horizons")
+    p.add_argument("--device", default="cpu", help="device for latency and rollouts (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("model-info", help="parameters and FLOPs of a model, without data")
+    _add_model_args(p)
+    p.add_argument("--nodes", type=int, default=24, help="cable nodes n (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_model_info)
+
+    p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
+    p.add_argument("table", choices=["table1", "table2"], help="which table")
+    p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="size (default: %(default)s)")
+    p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
+    p.add_argument("--workers", type=int, default=2, help="data collection workers (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_reproduce)
+
     p = sub.add_parser("bench", help="speed benchmarks, JSON output with --json")
-    p.add_argument("target", choices=["sim", "collect"], help="what to benchmark")
+    p.add_argument("target", choices=["sim", "collect", "model"], help="what to benchmark")
+    p.add_argument("--repeats", type=int, default=500, help="timed calls per case (model; default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--cable", default="original", help="cable preset (sim; default: %(default)s)")
     p.add_argument("--steps", type=int, default=600, help="control steps to time (sim; default: %(default)s)")

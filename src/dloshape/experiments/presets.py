@@ -1,0 +1,88 @@
+"""The paper's Tables I and II as data: which models to train on what, and the paper's numbers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "TABLE1_PRESETS", "TABLE2_PRESETS", "Row", "Table1Preset",
+           "Table2Preset"]
+
+
+@dataclass(frozen=True)
+class Row:
+    """One model of Table I."""
+
+    model: str
+    state: str
+    history: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.model}_{self.state}_m{self.history}"
+
+
+# Paper Table I: (model, state, m) -> (RMSE cm at h = 1, 2, 5, 10; inference ms; params M; FLOPs M).
+PAPER_TABLE1: dict[tuple[str, str, int], tuple[float, ...]] = {
+    ("timeseries", "pos-vel", 1): (0.71, 2.03, 5.79, 11.3, 0.22, 0.96, 1.91),
+    ("timeseries", "pos-vel", 2): (0.52, 0.86, 2.14, 4.95, 0.26, 1.00, 3.81),
+    ("timeseries", "pos-vel", 3): (0.36, 0.58, 1.62, 3.85, 0.29, 1.04, 5.72),
+    ("timeseries", "pos-vel", 4): (0.36, 0.55, 1.50, 3.63, 0.32, 1.08, 7.62),
+    ("timeseries", "pos-vel", 5): (0.37, 0.52, 1.32, 3.19, 0.36, 1.13, 9.53),
+    ("timeseries", "pos-vel", 6): (0.32, 0.45, 1.20, 3.18, 0.38, 1.17, 11.4),
+    ("timeseries", "pos-vel", 7): (0.34, 0.49, 1.27, 3.15, 0.40, 1.21, 13.3),
+    ("timeseries", "pos", 1): (0.77, 1.46, 3.15, 5.28, 0.21, 0.85, 1.7),
+    ("timeseries", "pos", 2): (0.51, 1.04, 2.73, 6.47, 0.25, 0.87, 3.4),
+    ("timeseries", "pos", 3): (0.39, 0.77, 2.23, 5.69, 0.29, 0.89, 5.1),
+    ("timeseries", "pos", 4): (0.31, 0.65, 1.97, 4.69, 0.32, 0.91, 6.8),
+    ("timeseries", "pos", 5): (0.27, 0.55, 1.72, 4.54, 0.34, 0.93, 8.5),
+    ("timeseries", "pos", 6): (0.25, 0.50, 1.56, 4.08, 0.37, 0.96, 10.1),
+    ("timeseries", "pos", 7): (0.23, 0.48, 1.61, 4.49, 0.40, 0.98, 11.8),
+    ("chain-bilstm", "pos-vel", 1): (0.72, 1.90, 4.68, 7.92, 0.88, 1.78, 37.8),
+    ("chain-bilstm", "pos", 1): (0.80, 1.46, 3.41, 5.94, 0.85, 1.26, 36.6),
+    ("in-bilstm", "pos-vel", 1): (0.81, 2.06, 6.00, 15.4, 0.65, 1.16, 58.8),
+    ("in-bilstm", "pos", 1): (1.63, 3.17, 7.94, 15.7, 0.64, 1.16, 58.6),
+    ("transformer", "pos-vel", 1): (0.71, 1.20, 5.92, 12.4, 0.92, 2.39, 38.9),
+    ("transformer", "pos", 1): (0.78, 1.61, 3.81, 6.89, 0.91, 2.38, 38.9),
+}
+# Paper Table II: n -> RMSE cm (time-series model, Type 2, m = 5).
+PAPER_TABLE2 = {4: 0.789, 6: 0.708, 8: 0.593, 12: 0.597, 24: 0.570}
+
+_ALL_ROWS = tuple(Row(*key) for key in PAPER_TABLE1)
+
+
+@dataclass(frozen=True)
+class Table1Preset:
+    """How to reproduce Table I: data size, which rows, and training epochs per model family."""
+
+    episodes: int
+    rows: tuple[Row, ...]
+    epochs_timeseries: int
+    epochs_chain: int
+    training: str  # the train preset ("quick" or "paper") the epochs override
+    horizons: tuple[int, ...] = (1, 2, 5, 10)
+
+
+@dataclass(frozen=True)
+class Table2Preset:
+    episodes: int
+    nodes: tuple[int, ...]
+    epochs: int
+    training: str
+    history: int = 5
+    state: str = "pos"
+
+
+_QUICK_ROWS = tuple(r for r in _ALL_ROWS if r.model != "timeseries" or r.history in (1, 3, 5, 7))
+
+TABLE1_PRESETS = {
+    # Fits a 2-core CPU in about half an hour: 100 episodes, 8 rows of the time-series model,
+    # the 6 baseline rows, few epochs at a higher learning rate.
+    "quick": Table1Preset(episodes=100, rows=_QUICK_ROWS, epochs_timeseries=8, epochs_chain=3, training="quick"),
+    # The paper's protocol: 1000 episodes, every row, 1000 epochs (GPU-days on a CPU).
+    "paper": Table1Preset(episodes=1000, rows=_ALL_ROWS, epochs_timeseries=1000, epochs_chain=1000,
+                          training="paper"),
+}
+TABLE2_PRESETS = {
+    "quick": Table2Preset(episodes=60, nodes=(4, 6, 8, 12, 24), epochs=8, training="quick"),
+    "paper": Table2Preset(episodes=1000, nodes=(4, 6, 8, 12, 24), epochs=1000, training="paper"),
+}

@@ -1,0 +1,154 @@
+"""``dloshape reproduce table1|table2``: collect (or reuse) data, train, evaluate, and write a
+Markdown table beside the paper's numbers plus a plot. Every step is resumable: data collection
+and training resume from their files, and evaluated rows are kept in ``results.jsonl``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from dloshape.data.collect import CollectConfig, collect
+from dloshape.errors import ConfigError
+from dloshape.evaluate import evaluate
+from dloshape.experiments.presets import PAPER_TABLE1, PAPER_TABLE2, TABLE1_PRESETS, TABLE2_PRESETS, Row
+from dloshape.models.base import ModelSpec
+from dloshape.sim.cable import CABLES
+from dloshape.train import PRESETS, train
+
+__all__ = ["reproduce_table1", "reproduce_table2", "table1_markdown", "table2_markdown"]
+
+
+def _results(path: Path) -> dict[str, dict[str, Any]]:
+    if not path.exists():
+        return {}
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return {row["name"]: row for row in rows}
+
+
+def _append(path: Path, row: dict[str, Any]) -> None:
+    with path.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def _log(message: str, quiet: bool) -> None:
+    if not quiet:
+        print(message, flush=True)
+
+
+def reproduce_table1(preset: str, out: str | Path, workers: int = 2, quiet: bool = False) -> Path:
+    """Run Table I; returns the Markdown file written."""
+    if preset not in TABLE1_PRESETS:
+        raise ConfigError(f"preset must be one of {', '.join(TABLE1_PRESETS)}, got {preset!r}")
+    p = TABLE1_PRESETS[preset]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "data" / "original.h5"
+    _log(f"table1 [{preset}]: data {data} ({p.episodes} episodes)", quiet)
+    collect(CollectConfig(cable=CABLES["original"], episodes=p.episodes), data, workers=workers, progress=not quiet)
+    results_path = out / "results.jsonl"
+    done = _results(results_path)
+    for row in p.rows:
+        if row.name in done:
+            continue
+        epochs = p.epochs_timeseries if row.model == "timeseries" else p.epochs_chain
+        config = dataclasses.replace(PRESETS[p.training], epochs=epochs)
+        ckpt = out / "runs" / f"{row.name}.pt"
+        _log(f"table1: training {row.name} for {epochs} epochs", quiet)
+        train(data, ModelSpec(row.model, row.state, row.history), config, ckpt, progress=not quiet)
+        result = evaluate(data, ckpt, list(p.horizons))
+        entry = {"name": row.name, "model": row.model, "state": row.state, "history": row.history, "epochs": epochs,
+                 **result.to_dict()}
+        _append(results_path, entry)
+        done[row.name] = entry
+    md = out / "table1.md"
+    md.write_text(table1_markdown(done, p.rows, preset, p.episodes))
+    _plot_table1(done, p.rows, out / "table1_rmse.png")
+    return md
+
+
+def table1_markdown(results: dict[str, dict[str, Any]], rows: tuple[Row, ...], preset: str, episodes: int) -> str:
+    """Our Table I beside the paper's, one line per row."""
+    head = ("| model | state | m | RMSE h=1 [cm] | h=2 | h=5 | h=10 | latency [ms] | params [M] | FLOPs [M] |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for row in rows:
+        r = results.get(row.name)
+        paper = PAPER_TABLE1[(row.model, row.state, row.history)]
+        state = "Type 1" if row.state == "pos-vel" else "Type 2"
+        if r is None:
+            ours = ["—"] * 7
+        else:
+            rm = r["rmse_cm"]
+            ours = [f"{rm['1']:.2f}", f"{rm['2']:.2f}", f"{rm['5']:.2f}", f"{rm['10']:.2f}", f"{r['latency_ms']:.2f}",
+                    f"{r['params'] / 1e6:.2f}", f"{r['flops_per_sample'] / 1e6:.1f}"]
+        cells = [f"{o} ({p:g})" for o, p in zip(ours, paper, strict=True)]
+        lines.append(f"| {row.model} | {state} | {row.history} | " + " | ".join(cells) + " |")
+    return (f"# Table I, reproduced ({preset} preset, {episodes} episodes)\n\n"
+            "Each cell: ours (paper). RMSE: recursive rollout on the validation episodes (see docs); latency: "
+            "batch 1 on this machine's CPU (the paper's: RTX 3070 GPU).\n\n" + head + "\n".join(lines) + "\n")
+
+
+def _plot_table1(results: dict[str, dict[str, Any]], rows: tuple[Row, ...], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, state in zip(axes, ("pos-vel", "pos"), strict=True):
+        for row in rows:
+            r = results.get(row.name)
+            if r is None or row.state != state:
+                continue
+            hs = sorted(int(h) for h in r["rmse_cm"])
+            style = "-" if row.model == "timeseries" else "--"
+            ax.plot(hs, [r["rmse_cm"][str(h)] for h in hs], style, marker="o", label=f"{row.model} m={row.history}")
+        ax.set_title("Type 1 (position + velocity)" if state == "pos-vel" else "Type 2 (position)")
+        ax.set_xlabel("rollout horizon h")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("position RMSE [cm]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def reproduce_table2(preset: str, out: str | Path, workers: int = 2, quiet: bool = False) -> Path:
+    """Run Table II (prediction error against the number of segments n)."""
+    if preset not in TABLE2_PRESETS:
+        raise ConfigError(f"preset must be one of {', '.join(TABLE2_PRESETS)}, got {preset!r}")
+    p = TABLE2_PRESETS[preset]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / "results.jsonl"
+    done = _results(results_path)
+    for n in p.nodes:
+        name = f"n{n}"
+        if name in done:
+            continue
+        cable = dataclasses.replace(CABLES["original"], name=f"original-n{n}", segments=n, source="custom")
+        data = out / "data" / f"original_n{n}.h5"
+        _log(f"table2: n = {n}: data {data} ({p.episodes} episodes)", quiet)
+        collect(CollectConfig(cable=cable, episodes=p.episodes), data, workers=workers, progress=not quiet)
+        ckpt = out / "runs" / f"timeseries_{p.state}_m{p.history}_n{n}.pt"
+        train(data, ModelSpec("timeseries", p.state, p.history), dataclasses.replace(PRESETS[p.training],
+              epochs=p.epochs), ckpt, progress=not quiet)
+        result = evaluate(data, ckpt, [1])
+        entry = {"name": name, "nodes": n, **result.to_dict()}
+        _append(results_path, entry)
+        done[name] = entry
+    md = out / "table2.md"
+    md.write_text(table2_markdown(done, p.nodes, preset, p.episodes))
+    return md
+
+
+def table2_markdown(results: dict[str, dict[str, Any]], nodes: tuple[int, ...], preset: str, episodes: int) -> str:
+    ours = [f"{results[f'n{n}']['rmse_cm']['1']:.3f}" if f"n{n}" in results else "—" for n in nodes]
+    return (f"# Table II, reproduced ({preset} preset, {episodes} episodes per n)\n\n"
+            "Position RMSE at h = 1 of the time-series model (Type 2, m = 5): ours (paper).\n\n"
+            "| n | " + " | ".join(str(n) for n in nodes) + " |\n|---|" + "---|" * len(nodes) + "\n"
+            "| RMSE [cm] | " + " | ".join(f"{o} ({PAPER_TABLE2.get(n, float('nan')):g})"
+                                          for o, n in zip(ours, nodes, strict=True)) + " |\n")

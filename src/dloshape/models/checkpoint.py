@@ -1,0 +1,77 @@
+"""Checkpoints: a model loads from its file with nothing else.
+
+A checkpoint is a ``torch.save`` dict with ``kind = "dloshape-checkpoint"``, ``format_version``,
+the ``spec`` (model, state type, history, node count, sizes), ``weights`` (including the
+normalisation buffers), ``fps``, ``cable``, ``train_config``, ``epoch``, ``epochs``, and for
+resuming the optimizer state.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dloshape.errors import DataError
+from dloshape.models.base import DynamicsModel, ModelSpec
+from dloshape.models.registry import build_model
+
+__all__ = ["CHECKPOINT_KIND", "load_checkpoint", "load_model", "save_checkpoint"]
+
+CHECKPOINT_KIND = "dloshape-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+def save_checkpoint(path: str | Path, model: DynamicsModel, **meta: Any) -> None:
+    """Write atomically: a crash never leaves a half-written checkpoint in place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"kind": CHECKPOINT_KIND, "format_version": CHECKPOINT_VERSION, "spec": model.spec.to_dict(),
+               "weights": {k: v.detach().cpu() for k, v in model.state_dict().items()}, **meta}
+    tmp = path.with_name(path.name + ".partial")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checkpoint dict, after checking it is one of ours."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such checkpoint")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a broken file
+        raise DataError(f"{path}: not a readable checkpoint ({str(exc).splitlines()[0][:200]})") from None
+    if not isinstance(payload, dict) or payload.get("kind") != CHECKPOINT_KIND:
+        raise DataError(f"{path}: not a dloshape checkpoint")
+    if payload.get("format_version") != CHECKPOINT_VERSION:
+        raise DataError(f"{path}: unsupported checkpoint version {payload.get('format_version')}")
+    return payload
+
+
+def load_model(path: str | Path, nodes: int | None = None, state: str | None = None,
+               device: str | torch.device = "cpu") -> DynamicsModel:
+    """A model in eval mode from a checkpoint, optionally checked against the data it will see.
+
+    Args:
+        path: Checkpoint file.
+        nodes: If given, the node count the caller's data has.
+        state: If given, the state type (``pos`` / ``pos-vel``) the caller's data has.
+        device: Where to put the model.
+    """
+    payload = load_checkpoint(path)
+    spec = ModelSpec(**payload["spec"])
+    if nodes is not None and nodes != spec.nodes:
+        raise DataError(f"{path}: the checkpoint is for {spec.nodes} nodes, the data has {nodes} "
+                        "(use interpolation to control a cable of another node count)")
+    if state is not None and state != spec.state:
+        raise DataError(f"{path}: the checkpoint is for state type {spec.state!r}, the data is {state!r}")
+    model = build_model(spec)
+    try:
+        model.load_state_dict(payload["weights"])
+    except RuntimeError as exc:
+        raise DataError(f"{path}: weights do not fit the {spec.model} model ({str(exc).splitlines()[0]})") from None
+    model.meta = {k: v for k, v in payload.items() if k not in ("weights", "optimizer")}  # type: ignore[assignment]
+    return model.to(device).eval()

@@ -1,0 +1,206 @@
+"""One training loop for every model (``dloshape train``).
+
+Loss: RMSE between the predicted and the true normalised change of state, one step ahead (the
+paper's RMSE loss; normalisation keeps positions and velocities on one scale). Adam, fixed learning
+rate, no dropout, no early stopping, no augmentation; 7:3 split by episode with a fixed seed.
+Every epoch appends a row to ``<out>.metrics.jsonl``; a checkpoint with the optimizer state is
+written atomically every ``checkpoint_every`` epochs and at the end, and training resumes from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dloshape.data.windows import WindowDataset
+from dloshape.errors import ConfigError, DataError
+from dloshape.models.base import DynamicsModel, ModelSpec, Normalization
+from dloshape.models.checkpoint import load_checkpoint, save_checkpoint
+from dloshape.models.registry import build_model
+
+__all__ = ["PRESETS", "TrainConfig", "TrainResult", "position_rmse", "train"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings.
+
+    Attributes:
+        epochs: Passes over the training windows.
+        batch_size: Windows per step.
+        lr: Adam learning rate (fixed).
+        seed: Seed of the initial weights and the shuffling.
+        val_fraction: Share of episodes held out for validation.
+        split_seed: Seed of the episode split.
+        checkpoint_every: Epochs between checkpoints.
+        device: ``"cpu"``, ``"cuda"`` or ``"auto"`` (CUDA when available).
+        threads: CPU threads for PyTorch (0: PyTorch's default).
+    """
+
+    epochs: int = 1000
+    batch_size: int = 512
+    lr: float = 1e-4
+    seed: int = 0
+    val_fraction: float = 0.3
+    split_seed: int = 0
+    checkpoint_every: int = 10
+    device: str = "auto"
+    threads: int = 0
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.checkpoint_every < 1:
+            raise ConfigError("epochs, batch_size and checkpoint_every must be >= 1")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ConfigError(f"lr must be a positive number, got {self.lr}")
+        if self.device not in ("cpu", "cuda", "auto"):
+            raise ConfigError(f"device must be cpu, cuda or auto, got {self.device!r}")
+
+    def resolved_device(self) -> torch.device:
+        if self.device == "auto":
+            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise ConfigError("device 'cuda' requested but CUDA is not available")
+        return torch.device(self.device)
+
+
+# The paper's schedule, and one that fits a 2-core laptop-class CPU (see README for timings).
+PRESETS = {
+    "paper": TrainConfig(epochs=1000, batch_size=512, lr=1e-4),
+    "quick": TrainConfig(epochs=30, batch_size=256, lr=1e-3, checkpoint_every=5),
+}
+
+
+@dataclass
+class TrainResult:
+    checkpoint: Path
+    epochs_run: int
+    resumed_from: int
+    seconds: float
+    final: dict[str, float]
+
+
+def position_rmse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """sqrt(mean over samples and nodes of the squared Euclidean node error), positions only (m)."""
+    err = (pred[..., :3] - target[..., :3]).pow(2).sum(-1)
+    return err.mean().sqrt()
+
+
+def _evaluate_one_step(model: DynamicsModel, data: WindowDataset, device: torch.device,
+                       batch_size: int = 4096) -> tuple[float, float]:
+    model.eval()
+    total, count, sq = 0.0, 0, 0.0
+    with torch.no_grad():
+        for batch in data.batches(batch_size, shuffle=False):
+            s, u, y = (batch[k].to(device) for k in ("states", "commands", "targets"))
+            target = y[:, 0]
+            pred_n = model.normalized_delta(s, u)
+            loss = (pred_n - model.target_delta(s, target)).pow(2).mean()
+            pred = s[:, -1] + pred_n * model.delta_std + model.delta_mean
+            total += float(loss) * len(s)
+            sq += float((pred[..., :3] - target[..., :3]).pow(2).sum(-1).mean()) * len(s)
+            count += len(s)
+    model.train()
+    return math.sqrt(total / count), 100 * math.sqrt(sq / count)
+
+
+def train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: str | Path, progress: bool = True,
+          val_data: str | Path | None = None) -> TrainResult:
+    """Train ``spec`` on the dataset ``data`` and write the checkpoint ``out`` (resuming if possible).
+
+    Args:
+        data: Dataset file.
+        spec: Model, state type and history (``nodes`` is taken from the data).
+        config: Training settings.
+        out: Checkpoint path; ``<out>.metrics.jsonl`` gets one row per epoch.
+        progress: Show a progress bar.
+        val_data: Validation file (default: the held-out 30 % of ``data``).
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    device = config.resolved_device()
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    train_set = WindowDataset(data, spec.history, spec.state, 1, "train", config.val_fraction, config.split_seed)
+    val_set = WindowDataset(val_data or data, spec.history, spec.state, 1, "val" if val_data is None else "all",
+                            config.val_fraction, config.split_seed)
+    spec = dataclasses.replace(spec, nodes=train_set.nodes)
+    torch.manual_seed(config.seed)
+    model = build_model(spec)
+    model.set_normalization(Normalization.fit(train_set.states.numpy(), train_set.commands.numpy()))
+    model.to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    meta = {"fps": train_set.fps, "cable": train_set.info.cable, "train_config": dataclasses.asdict(config),
+            "data": {"path": str(data), "episodes": train_set.info.episodes, "seed": train_set.info.seed}}
+    start_epoch = 0
+    if out.exists():
+        payload = load_checkpoint(out)
+        # Same model, data and schedule; only the number of epochs (and where/how often it saves) may grow.
+        loose = ("epochs", "checkpoint_every", "device", "threads")
+        saved_cfg = {k: v for k, v in dict(payload.get("train_config", {})).items() if k not in loose}
+        this_cfg = {k: v for k, v in dataclasses.asdict(config).items() if k not in loose}
+        same = payload["spec"] == spec.to_dict() and saved_cfg == this_cfg and payload.get("data") == meta["data"]
+        if not same:
+            raise DataError(f"{out}: exists from another training run (model, data or settings differ); "
+                            "choose another --out")
+        model.load_state_dict(payload["weights"])
+        if "optimizer" in payload:
+            optimizer.load_state_dict(payload["optimizer"])
+        start_epoch = int(payload["epoch"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    metrics_path = out.with_name(out.name + ".metrics.jsonl")
+    if start_epoch == 0 and metrics_path.exists():
+        metrics_path.unlink()
+    model.train()
+    started = time.perf_counter()
+    last: dict[str, float] = {}
+    bar = tqdm(range(start_epoch, config.epochs), initial=start_epoch, total=config.epochs, unit="epoch",
+               desc=f"train {spec.model} {spec.state} m={spec.history}", disable=not progress)
+    for epoch in bar:
+        t0 = time.perf_counter()
+        loader = train_set.batches(config.batch_size, shuffle=True, seed=config.seed * 100003 + epoch)
+        running, count = 0.0, 0
+        for batch in loader:
+            s, u, y = (batch[k].to(device) for k in ("states", "commands", "targets"))
+            pred = model.normalized_delta(s, u)
+            loss = (pred - model.target_delta(s, y[:, 0])).pow(2).mean().sqrt()  # RMSE loss
+            if not torch.isfinite(loss):
+                raise DataError(f"training diverged at epoch {epoch + 1} (loss is {float(loss)}); lower --lr")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            running += loss.item() * len(s)
+            count += len(s)
+        val_loss, val_cm = _evaluate_one_step(model, val_set, device)
+        last = {"epoch": epoch + 1, "train_loss": running / count, "val_loss": val_loss, "val_rmse_cm_h1": val_cm,
+                "seconds": time.perf_counter() - t0}
+        with metrics_path.open("a") as f:
+            f.write(json.dumps(last) + "\n")
+        bar.set_postfix(train=f"{last['train_loss']:.4f}", val_cm=f"{val_cm:.3f}")
+        if (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
+            save_checkpoint(out, model, optimizer=optimizer.state_dict(), epoch=epoch + 1, epochs=config.epochs,
+                            **meta)
+    bar.close()
+    if start_epoch >= config.epochs:
+        last = _last_metrics(metrics_path)
+    return TrainResult(out, config.epochs - start_epoch, start_epoch, time.perf_counter() - started, last)
+
+
+def _last_metrics(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        return {}
+    lines = path.read_text().strip().splitlines()
+    return json.loads(lines[-1]) if lines else {}
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)

@@ -1,0 +1,65 @@
+from __future__ import annotations
+
+import pytest
+import torch
+
+from dloshape import ConfigError
+from dloshape.models import ModelSpec, Normalization, build_model
+from dloshape.models.fast import FastTimeSeries
+
+
+def _model(state: str, history: int, nodes: int = 24, **kw) -> torch.nn.Module:  # type: ignore[no-untyped-def]
+    torch.manual_seed(1)
+    model = build_model(ModelSpec("timeseries", state, history, nodes, **kw)).eval()
+    g = torch.Generator().manual_seed(2)
+    d = model.spec.dim
+    norm = Normalization(state_mean=torch.rand(nodes, d, generator=g).numpy(),
+                         state_std=(0.5 + torch.rand(nodes, d, generator=g)).numpy(),
+                         delta_mean=0.01 * torch.rand(nodes, d, generator=g).numpy(),
+                         delta_std=(0.01 + 0.01 * torch.rand(nodes, d, generator=g)).numpy(),
+                         command_mean=torch.rand(12, generator=g).numpy(),
+                         command_std=(0.5 + torch.rand(12, generator=g)).numpy())
+    model.set_normalization(norm)
+    return model
+
+
+@pytest.mark.parametrize(("state", "history", "batch"), [("pos", 5, 1), ("pos", 1, 2), ("pos-vel", 3, 4),
+                                                         ("pos", 5, 3)])
+def test_fast_path_matches_eager(state: str, history: int, batch: int) -> None:
+    model = _model(state, history)
+    fast = FastTimeSeries(model)
+    states = torch.randn(batch, history, 24, model.spec.dim)
+    commands = torch.randn(batch, history, 12)
+    with torch.no_grad():
+        expected = model(states, commands)
+    got = fast(states, commands)
+    assert got.shape == expected.shape
+    assert (got - expected).abs().max() < 1e-5
+
+
+def test_fast_path_real_architecture_and_refresh() -> None:
+    model = _model("pos", 5, nodes=7, hidden=128, layers=3)
+    fast = FastTimeSeries(model)
+    states, commands = torch.randn(1, 5, 7, 3), torch.randn(1, 5, 12)
+    with torch.no_grad():
+        model.head.bias.add_(0.5)
+        expected = model(states, commands)
+    assert (fast(states, commands) - expected).abs().max() > 1e-4  # still the old weights
+    fast.refresh()
+    assert (fast(states, commands) - expected).abs().max() < 1e-5
+
+
+def test_fast_path_large_batches_use_eager_kernels() -> None:
+    model = _model("pos", 2)
+    fast = FastTimeSeries(model)
+    states, commands = torch.randn(16, 2, 24, 3), torch.randn(16, 2, 12)
+    with torch.no_grad():
+        assert (fast(states, commands) - model(states, commands)).abs().max() < 1e-6
+
+
+def test_fast_path_checks_inputs_and_model() -> None:
+    fast = FastTimeSeries(_model("pos", 2))
+    with pytest.raises(ConfigError, match="shape"):
+        fast(torch.randn(1, 3, 24, 3), torch.randn(1, 3, 12))
+    with pytest.raises(ConfigError, match="timeseries"):
+        FastTimeSeries(build_model(ModelSpec("chain-bilstm", "pos", 1, 24)))

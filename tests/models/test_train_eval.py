@@ -1,0 +1,125 @@
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dloshape import DataError
+from dloshape.cli import main
+from dloshape.data.windows import WindowDataset
+from dloshape.evaluate import evaluate, rollout_rmse_cm
+from dloshape.models import ModelSpec, build_model, load_model
+from dloshape.train import PRESETS, train
+
+CFG = dataclasses.replace(PRESETS["quick"], epochs=2, batch_size=64, checkpoint_every=1, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("ckpt") / "ts.pt"
+    train(tiny_data, ModelSpec("timeseries", "pos", 2, hidden=32, layers=1), CFG, out, progress=False)
+    return out
+
+
+def test_training_writes_checkpoint_and_metrics(trained: Path) -> None:
+    rows = [json.loads(x) for x in trained.with_name(trained.name + ".metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2]
+    assert all(np.isfinite(r["train_loss"]) and r["val_rmse_cm_h1"] > 0 for r in rows)
+    model = load_model(trained)
+    meta = model.meta  # type: ignore[attr-defined]
+    assert meta["epoch"] == 2 and meta["fps"] == 20.0 and meta["spec"]["nodes"] == 24
+    assert meta["cable"]["name"] == "original" and meta["train_config"]["lr"] == CFG.lr
+    assert float(model.state_std.min()) > 0  # normalisation travels with the weights
+
+
+def test_training_learns(tiny_data: Path, tmp_path: Path) -> None:
+    spec = ModelSpec("timeseries", "pos", 2, hidden=32, layers=1)
+    train(tiny_data, spec, dataclasses.replace(CFG, epochs=6), tmp_path / "a.pt", progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "a.pt.metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["train_loss"] < 0.8 * rows[0]["train_loss"]
+
+
+def test_resume_gives_the_same_weights(tiny_data: Path, trained: Path, tmp_path: Path) -> None:
+    spec = ModelSpec("timeseries", "pos", 2, hidden=32, layers=1)
+    out = tmp_path / "r.pt"
+    train(tiny_data, spec, dataclasses.replace(CFG, epochs=1), out, progress=False)
+    result = train(tiny_data, spec, CFG, out, progress=False)  # resumes at epoch 1
+    assert result.resumed_from == 1 and result.epochs_run == 1
+    a, b = load_model(out).state_dict(), load_model(trained).state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key])
+
+
+def test_checkpoint_from_another_run_is_refused(tiny_data: Path, trained: Path) -> None:
+    with pytest.raises(DataError, match="another training run"):
+        train(tiny_data, ModelSpec("timeseries", "pos-vel", 2, hidden=32, layers=1), CFG, trained, progress=False)
+
+
+def test_wrong_data_for_a_checkpoint(trained: Path, tmp_path: Path) -> None:
+    with pytest.raises(DataError, match="for 24 nodes, the data has 12"):
+        load_model(trained, nodes=12)
+    with pytest.raises(DataError, match="state type"):
+        load_model(trained, state="pos-vel")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(trained.read_bytes()[:1000])
+    with pytest.raises(DataError, match="not a readable checkpoint"):
+        load_model(bad)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": {}}, other)
+    with pytest.raises(DataError, match="not a dloshape checkpoint"):
+        load_model(other)
+
+
+def test_evaluate_keys_and_horizons(tiny_data: Path, trained: Path) -> None:
+    result = evaluate(tiny_data, trained, [1, 2, 5]).to_dict()
+    assert set(result["rmse_cm"]) == {"1", "2", "5"}
+    assert result["rmse_cm"]["5"] > result["rmse_cm"]["1"] > 0
+    assert result["latency_ms"] > 0 and result["params"] > 0 and result["flops_per_sample"] > 0
+
+
+def test_rollout_rmse_definition(tiny_data: Path) -> None:
+    # A model that always predicts "no change": its h-step error is the recorded displacement.
+    model = build_model(ModelSpec("timeseries", "pos", 1, 24, hidden=4, layers=1))
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+    data = WindowDataset(tiny_data, 1, "pos", 3, "val")
+    got = rollout_rmse_cm(model, data, [1, 3])
+    for h in (1, 3):
+        sq = []
+        for i in range(len(data)):
+            item = data[i]
+            disp = item["targets"][h - 1] - item["states"][-1]
+            sq.append(disp.pow(2).sum(-1).mean().item())
+        assert got[h] == pytest.approx(100 * np.sqrt(np.mean(sq)), rel=1e-4)
+
+
+def test_cli_evaluate_and_model_info(tiny_data: Path, trained: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["evaluate", "--data", str(tiny_data), "--checkpoint", str(trained), "--horizons", "1", "2",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert {"rmse_cm", "latency_ms", "params", "flops_per_sample"} <= set(result)
+    assert main(["model-info", "--model", "timeseries", "--state", "pos", "--history", "1", "--nodes", "24",
+                 "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["params"] == 847272 and info["flops_per_sample"] == 1684800
+
+
+def test_cli_train_errors(tiny_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", "--data", str(tiny_data), "--model", "chain-bilstm", "--history", "5",
+                 "--out", str(tmp_path / "x.pt")]) == 2
+    assert "single-step" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path / "nope.h5"), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["chain-bilstm", "in-bilstm", "transformer"])
+def test_every_model_trains_through_the_same_loop(tiny_data: Path, tmp_path: Path, name: str) -> None:
+    out = tmp_path / f"{name}.pt"
+    spec = ModelSpec(name, "pos", 1, hidden=16, layers=1)
+    train(tiny_data, spec, dataclasses.replace(CFG, epochs=1), out, progress=False)
+    assert evaluate(tiny_data, out, [1, 2]).rmse_cm[2] > 0
