@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["bench_collect", "bench_model", "bench_sim"]
+__all__ = ["bench_collect", "bench_model", "bench_mpc", "bench_sim"]
 
 
 def _pin_one_core() -> int | None:
@@ -130,3 +130,64 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
         result[f"speedup{key}"] = eager_ms / fast_ms
     result["max_abs_diff"] = worst
     return result
+
+
+def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -> dict[str, Any]:
+    """One MPC step (default settings: P = 32, G = 10, H = 5) against a plain eager DE-MPC.
+
+    The baseline is the textbook implementation — the same DE, but the objective evaluates each
+    candidate on its own with the eager model at batch 1, as ``scipy.optimize.differential_evolution``
+    does with a non-vectorised objective. Both run in this process on the same observation, with the
+    same seed, so they take the same decisions (``max_command_diff``).
+    """
+    import torch
+
+    from dloshape.control.mpc import MPC, MPCConfig, rollout
+    from dloshape.experiments.targets import make_target, start_trial
+    from dloshape.models import ModelSpec, build_model, load_model
+    from dloshape.models.base import N_COMMANDS
+    from dloshape.models.fast import make_fast
+    from dloshape.sim import CABLES, DualArmCableEnv
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = load_model(checkpoint) if checkpoint else build_model(ModelSpec("timeseries", "pos", 5, 24)).eval()
+    m = model.spec.history
+    env = DualArmCableEnv(CABLES["original"])
+    obs = start_trial(env, 0)
+    target = make_target(CABLES["original"], 0).positions
+    states = np.repeat(obs.positions[None], m, axis=0)
+    past = np.zeros((m - 1, N_COMMANDS))
+    config = MPCConfig()
+    span = env.cable.length * (env.n_nodes - 1) / env.n_nodes
+
+    fast_mpc = MPC(make_fast(model), m, target, config.stretch_ratio * span, config)
+
+    def one_by_one(s: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return torch.cat([model(s[i:i + 1], u[i:i + 1]) for i in range(s.shape[0])])
+
+    class PlainMPC(MPC):
+        def evaluate(self, st: torch.Tensor, pc: torch.Tensor, candidates: np.ndarray) -> np.ndarray:
+            seq = self._sequences(candidates)
+            costs = []
+            with torch.no_grad():
+                for k in range(candidates.shape[0]):
+                    cmds = torch.cat([pc, seq[k:k + 1]], dim=1)
+                    pred = rollout(model, st, cmds, self.config.horizon)
+                    costs.append(super()._cost(pred))
+            return np.concatenate(costs)
+
+    plain = PlainMPC(one_by_one, m, target, config.stretch_ratio * span, config)
+    fast_ms, plain_ms, diff = [], [], 0.0
+    for _ in range(steps):
+        u_fast = fast_mpc.step(states, past)
+        fast_ms.append(fast_mpc.last_solve_ms)
+        u_plain = plain.step(states, past)
+        plain_ms.append(plain.last_solve_ms)
+        diff = max(diff, float(np.abs(u_fast - u_plain).max()))
+    fast_med, plain_med = float(np.median(fast_ms)), float(np.median(plain_ms))
+    return {"mpc_step_ms": fast_med, "baseline_mpc_step_ms": plain_med, "speedup": plain_med / fast_med,
+            "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
+            "max_command_diff": diff, "steps": steps, "threads": torch.get_num_threads(),
+            "baseline": "same DE, each candidate rolled out alone by the eager model at batch 1"}

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from dloshape.errors import DloShapeError
 
@@ -154,6 +154,111 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     print(f"written: {md}")
 
 
+def _load_target(spec: str, cable: CableSpec, seed: int) -> Any:
+    import numpy as np
+
+    from dloshape.errors import ConfigError, DataError
+    from dloshape.experiments.targets import make_target
+
+    if spec.endswith(".npy"):
+        try:
+            target = np.load(spec)
+        except (OSError, ValueError) as exc:
+            raise DataError(f"{spec}: cannot read the target ({exc})") from None
+        if target.shape != (cable.n_nodes, 3):
+            raise ConfigError(f"{spec}: target has shape {target.shape}, the {cable.name!r} cable needs "
+                              f"({cable.n_nodes}, 3)")
+        return target
+    try:
+        index = int(spec)
+    except ValueError:
+        raise ConfigError(f"--target must be a target index or an .npy file, got {spec!r}") from None
+    if not 0 <= index < 10:
+        raise ConfigError(f"--target index must be in 0..9 (the cable's target set), got {index}")
+    return make_target(cable, index, seed=0).positions
+
+
+def _cmd_control(args: argparse.Namespace) -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from dloshape.control.loop import TrialConfig, run_trial
+    from dloshape.control.mpc import MPCConfig
+    from dloshape.experiments.plots import plot_trial
+    from dloshape.experiments.targets import start_trial
+    from dloshape.models import load_model
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.sim import DualArmCableEnv
+
+    cable = _cable_from_args(args)
+    model = load_model(args.checkpoint or default_checkpoint())
+    target = _load_target(args.target, cable, args.seed)
+    mpc = dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon)
+    config = TrialConfig(method=args.method, time_limit=args.time_limit, tolerance=args.tolerance,
+                         interpolation=args.interpolation, mpc=mpc)
+    env = DualArmCableEnv(cable)
+    start = start_trial(env, args.seed)
+    frames: list[np.ndarray] = []
+    renderer = None
+    if args.video:
+        from dloshape.sim.render import CellRenderer
+
+        renderer = CellRenderer(env.model, 480, 360)
+        frames.append(renderer.render(env.data))
+
+    def on_step(k: int, obs: object, error: float) -> None:
+        if renderer is not None:
+            frames.append(renderer.render(env.data))
+        if not args.json and k % 20 == 0:
+            print(f"  t = {k * env.config.control_period:5.1f} s  error {100 * error:6.2f} cm", flush=True)
+
+    result = run_trial(env, model, target, config, start=start, on_step=on_step)
+    if renderer is not None:
+        renderer.close()
+        from dloshape.sim.render import write_video
+
+        write_video(frames, args.video, fps=1 / env.config.control_period)
+    if args.plot:
+        plot_trial(result.shapes, target, result.errors, env.config.control_period, args.plot,
+                   title=f"{cable.name}, {args.method}", tolerance=args.tolerance)
+    out = result.to_dict()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        verdict = "success" if result.success else f"failed ({result.failure})"
+        print(f"{verdict}: error {100 * result.final_error_m:.2f} cm after {result.time_s:.2f} s "
+              f"({result.steps} steps, MPC step {result.mpc_step_ms_mean:.0f} ms)")
+
+
+def _cmd_stability(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from dloshape.control.interpolate import resample_nodes
+    from dloshape.control.stability import target_stability
+    from dloshape.experiments.targets import make_target
+    from dloshape.models import load_model
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.sim import DEFAULT_COMMAND_BOUND
+
+    cable = _cable_from_args(args)
+    model = load_model(args.checkpoint or default_checkpoint())
+    spec = model.spec
+    rows = []
+    for k in range(args.targets):
+        target = make_target(cable, k).positions
+        if cable.n_nodes != spec.nodes:
+            target = resample_nodes(target, spec.nodes)
+        state = target if spec.dim == 3 else np.concatenate([target, np.zeros_like(target)], axis=-1)
+        result = target_stability(model, state, args.bound or DEFAULT_COMMAND_BOUND, seed=args.seed)
+        rows.append({"target": k, "spectral_radius": result.spectral_radius, "stable": result.stable})
+        if not args.json:
+            verdict = "locally asymptotically stable" if result.stable else "not shown stable"
+            print(f"target {k}: min |lambda|_max = {result.spectral_radius:.4f}  ({verdict})", flush=True)
+    if args.json:
+        print(json.dumps({"cable": cable.name, "targets": rows}))
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from dloshape.demo import run_demo
 
@@ -167,7 +272,9 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     from dloshape import bench
 
     if args.target == "sim":
-        result = bench.bench_sim(cable=args.cable, steps=args.steps, seed=args.seed)
+        result = bench.bench_sim(cable=args.cable, steps=args.steps or 600, seed=args.seed)
+    elif args.target == "mpc":
+        result = bench.bench_mpc(steps=args.steps or 5, checkpoint=args.checkpoint)
     elif args.target == "model":
         result = bench.bench_model(repeats=args.repeats)
     elif args.target == "collect":
@@ -248,6 +355,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_model_info)
 
+    p = sub.add_parser("control", help="drive the simulated cable to a target shape (Algorithm 1)")
+    p.add_argument("--checkpoint", help="model checkpoint (default: the bundled pretrained model)")
+    _add_cable_args(p)
+    p.add_argument("--target", default="0", help="index 0..9 into the cable's target set, or an (n, 3) .npy file")
+    p.add_argument("--method", default="mpc", choices=["mpc", "mpc+ol", "mpc+i", "mpc+ol+i"],
+                   help="MPC, + online learning, + interpolation (default: %(default)s)")
+    p.add_argument("--interpolation", default="index", choices=["index", "arclength"], help="node-count mapping")
+    p.add_argument("--time-limit", type=float, default=70.0, help="seconds (default: %(default)s)")
+    p.add_argument("--tolerance", type=float, default=0.04, help="success threshold e, m (default: %(default)s)")
+    p.add_argument("--horizon", type=int, default=5, help="MPC horizon h (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="start configuration and DE seed (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--video", help="write a video of the trial (.mp4 or .gif)")
+    p.add_argument("--plot", help="write a Fig. 5-style PNG of the trial")
+    p.set_defaults(func=_cmd_control)
+
+    p = sub.add_parser("stability", help="Jacobian spectral radius at each target shape (the paper's Appendix)")
+    p.add_argument("--checkpoint", help="model checkpoint (default: the bundled pretrained model)")
+    _add_cable_args(p)
+    p.add_argument("--targets", type=int, default=10, help="how many of the cable's targets (default: %(default)s)")
+    p.add_argument("--bound", type=float, help="epsilon, the command bound of the minimisation (default: the MPC's)")
+    p.add_argument("--seed", type=int, default=0, help="DE seed (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_stability)
+
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
     p.add_argument("table", choices=["table1", "table2"], help="which table")
     p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="size (default: %(default)s)")
@@ -257,11 +389,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="speed benchmarks, JSON output with --json")
-    p.add_argument("target", choices=["sim", "collect", "model"], help="what to benchmark")
+    p.add_argument("target", choices=["sim", "collect", "model", "mpc"], help="what to benchmark")
     p.add_argument("--repeats", type=int, default=500, help="timed calls per case (model; default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--cable", default="original", help="cable preset (sim; default: %(default)s)")
-    p.add_argument("--steps", type=int, default=600, help="control steps to time (sim; default: %(default)s)")
+    p.add_argument("--steps", type=int, help="control steps to time (sim: 600, mpc: 5)")
+    p.add_argument("--checkpoint", help="model for the mpc benchmark (default: untrained weights; timing only)")
     p.add_argument("--episodes", type=int, default=100, help="episodes to collect (collect; default: %(default)s)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (collect; default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")

@@ -1,0 +1,149 @@
+"""Algorithm 1 against a cell: MPC (+ online learning, + interpolation) until the shape is reached.
+
+A trial succeeds when RMSE(X_d, X_k) < tolerance (on the cable's own nodes); it fails on timeout,
+an arm-table collision, arm-arm contact, cable overextension, a joint limit or divergence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dloshape.control.interpolate import interpolation_matrix, resample_nodes
+from dloshape.control.mpc import MPC, MPCConfig
+from dloshape.control.online import OnlineConfig, OnlineLearner
+from dloshape.errors import ConfigError, SimulationDivergedError
+from dloshape.models.base import DynamicsModel
+from dloshape.models.fast import make_fast
+from dloshape.sim.env import N_JOINTS, DualArmCableEnv, Observation
+
+__all__ = ["METHODS", "TrialConfig", "TrialResult", "run_trial"]
+
+METHODS = ("mpc", "mpc+ol", "mpc+i", "mpc+ol+i")
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """Attributes:
+        method: ``mpc``, ``mpc+ol``, ``mpc+i`` or ``mpc+ol+i``.
+        time_limit: Seconds before the trial counts as failed (the paper's T = 70 s in simulation).
+        tolerance: e, metres: success when RMSE(X_d, X_k) < e (the paper's 4 cm).
+        interpolation: ``index`` (Eq. 8) or ``arclength``.
+        mpc: MPC settings.
+        online: Online-learning settings.
+    """
+
+    method: str = "mpc"
+    time_limit: float = 70.0
+    tolerance: float = 0.04
+    interpolation: str = "index"
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    online: OnlineConfig = field(default_factory=OnlineConfig)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if not self.time_limit > 0 or not self.tolerance > 0:
+            raise ConfigError("time_limit and tolerance must be positive")
+
+
+@dataclass
+class TrialResult:
+    success: bool
+    failure: str | None
+    final_error_m: float
+    time_s: float
+    steps: int
+    mpc_step_ms_mean: float
+    errors: list[float]
+    shapes: list[np.ndarray]
+    online_restorations: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"success": self.success, "failure": self.failure, "final_error_m": self.final_error_m,
+                "time_s": self.time_s, "steps": self.steps, "mpc_step_ms_mean": self.mpc_step_ms_mean,
+                "online_restorations": self.online_restorations}
+
+
+def _error(positions: np.ndarray, target: np.ndarray) -> float:
+    return float(np.sqrt(((positions - target) ** 2).sum(-1).mean()))
+
+
+def run_trial(env: DualArmCableEnv, model: DynamicsModel, target: np.ndarray, config: TrialConfig,
+              start: Observation | None = None,
+              on_step: Callable[[int, Observation, float], None] | None = None) -> TrialResult:
+    """Drive ``env`` from its current state (or ``start``) to ``target`` (n_env, 3)."""
+    spec = model.spec
+    n_env = env.n_nodes
+    target = np.asarray(target, dtype=float)
+    if target.shape != (n_env, 3):
+        raise ConfigError(f"target must have shape ({n_env}, 3) for the {env.cable.name!r} cable, got {target.shape}")
+    if not np.isfinite(target).all():
+        raise ConfigError("target contains NaN or inf")
+    interpolate = config.method.endswith("+i")
+    if n_env != spec.nodes and not interpolate:
+        raise ConfigError(f"the cable has {n_env} nodes and the model {spec.nodes}: use --method mpc+i or mpc+ol+i")
+    if spec.state == "pos-vel":
+        state_of = lambda o: np.concatenate([o.positions, o.velocities], axis=-1)  # noqa: E731
+    else:
+        state_of = lambda o: o.positions  # noqa: E731
+
+    def to_model(x: np.ndarray) -> np.ndarray:
+        return resample_nodes(x, spec.nodes, config.interpolation) if n_env != spec.nodes else x
+
+    learner = OnlineLearner(model, config.online) if "+ol" in config.method else None
+    predictor = make_fast(model)
+    to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
+    n = env.cable.n_nodes
+    span = env.cable.length * (n - 1) / n
+    mpc = MPC(predictor, spec.history, target, config.mpc.stretch_ratio * span, config.mpc, to_cost)
+    obs = start or env.last_observation or env.reset()
+    m = spec.history
+    states = [to_model(state_of(obs))] * m  # at rest before the start: repeat the first observation
+    commands = [np.zeros(N_JOINTS)] * m
+    errors = [_error(obs.positions, target)]
+    shapes = [obs.positions.copy()]
+    solve_ms: list[float] = []
+    failure: str | None = None
+    steps = 0
+    max_steps = round(config.time_limit / env.config.control_period)
+    success = errors[-1] < config.tolerance
+    while not success and steps < max_steps:
+        u = mpc.step(np.stack(states[-m:]), np.stack(commands[-(m - 1):]) if m > 1 else np.zeros((0, N_JOINTS)))
+        solve_ms.append(mpc.last_solve_ms)
+        history_states = np.stack(states[-m:])
+        commands.append(u)
+        try:
+            obs = env.step(u)
+        except SimulationDivergedError:
+            failure = "diverged"
+            break
+        steps += 1
+        new_state = to_model(state_of(obs))
+        if learner is not None:
+            learner.update(history_states, np.stack(commands[-m:]), new_state)
+            refresh = getattr(predictor, "refresh", None)
+            if callable(refresh):
+                refresh()  # the fast path keeps its own copy of the head
+        states.append(new_state)
+        errors.append(_error(obs.positions, target))
+        shapes.append(obs.positions.copy())
+        if on_step is not None:
+            on_step(steps, obs, errors[-1])
+        if obs.status.failure is not None:
+            failure = obs.status.failure
+            break
+        success = errors[-1] < config.tolerance
+        # keep the lists short: only the last m entries are ever read
+        del states[:-m], commands[:-m]
+    if not success and failure is None:
+        failure = "timeout"
+    return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],
+                       time_s=steps * env.config.control_period, steps=steps,
+                       mpc_step_ms_mean=float(np.mean(solve_ms)) if solve_ms else 0.0, errors=errors, shapes=shapes,
+                       online_restorations=learner.restorations if learner else 0)
+
+

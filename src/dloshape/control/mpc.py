@@ -1,0 +1,164 @@
+"""Receding-horizon MPC over a batched model callable, solved by differential evolution (Eq. 6-7).
+
+The model enters as ``predict(states (B, M, N, D), commands (B, M, A)) -> (B, N, D)``; the MPC
+never imports a model class. At control step t, with the measured X_{t-M+1..t} and the applied
+U_{t-M+1..t-1}, a candidate U_t..U_{t+H-1} is scored by rolling the model out H steps
+(predictions fed back) and summing RMSE(X_d, X_hat_{t+i}) plus the stretch penalty. A whole DE
+generation is one batched rollout of the population.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from dloshape.control.cost import mpc_cost
+from dloshape.control.differential_evolution import DEConfig, differential_evolution
+from dloshape.errors import ConfigError
+from dloshape.sim.env import DEFAULT_COMMAND_BOUND, N_JOINTS
+
+__all__ = ["MPC", "MPCConfig", "Predictor", "rollout"]
+
+Predictor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """MPC settings (defaults as documented in the README).
+
+    Attributes:
+        horizon: H, predicted steps.
+        command_bound: epsilon, |U| <= epsilon per joint, rad/s.
+        stretch_ratio: d_L as a fraction of the largest node span of the cable.
+        stretch_penalty: lambda, added to the cost when ||x_1 - x_n|| >= d_L.
+        hold: Optimise one command held over the horizon (12 variables) instead of a sequence of
+            H commands (12 H variables).
+        warm_start: Seed DE with the previous step's solution.
+        de: Differential evolution settings.
+        seed: Seed of DE's random generator.
+    """
+
+    horizon: int = 5
+    command_bound: float = DEFAULT_COMMAND_BOUND
+    stretch_ratio: float = 0.97
+    stretch_penalty: float = 1.0
+    hold: bool = True
+    warm_start: bool = True
+    de: DEConfig = field(default_factory=DEConfig)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ConfigError(f"horizon must be >= 1, got {self.horizon}")
+        if not 0 < self.command_bound <= np.pi:
+            raise ConfigError(f"command_bound must be in (0, pi], got {self.command_bound}")
+        if self.stretch_penalty < 0 or not 0 < self.stretch_ratio <= 1:
+            raise ConfigError("stretch_penalty must be >= 0 and stretch_ratio in (0, 1]")
+
+
+def rollout(predict: Predictor, states: torch.Tensor, commands: torch.Tensor, horizon: int) -> torch.Tensor:
+    """``states (B, M, N, D)``, ``commands (B, M - 1 + H, A)`` -> predictions ``(B, H, N, D)``."""
+    m = states.shape[1]
+    window = states
+    out = []
+    for i in range(horizon):
+        nxt = predict(window, commands[:, i:i + m])
+        out.append(nxt)
+        window = torch.cat([window[:, 1:], nxt[:, None]], dim=1)
+    return torch.stack(out, dim=1)
+
+
+class MPC:
+    """DE-based MPC for one target shape.
+
+    Args:
+        predict: The batched model callable (in the model's node count).
+        history: M, the model's history length.
+        target: (N_cost, 3) desired node positions X_d.
+        stretch_threshold: d_L in metres.
+        config: MPC settings.
+        to_cost_nodes: Optional (N_cost, N_model) matrix mapping predicted nodes to the target's
+            node count (interpolation); ``None`` when they are the same.
+    """
+
+    def __init__(self, predict: Predictor, history: int, target: np.ndarray, stretch_threshold: float,
+                 config: MPCConfig | None = None, to_cost_nodes: np.ndarray | None = None):
+        self.predict = predict
+        self.history = history
+        self.config = config or MPCConfig()
+        self.target = torch.as_tensor(np.asarray(target, dtype=np.float32))
+        if self.target.dim() != 2 or self.target.shape[1] != 3:
+            raise ConfigError(f"target must be an (n, 3) array of node positions, got {tuple(self.target.shape)}")
+        if not torch.isfinite(self.target).all():
+            raise ConfigError("target contains NaN or inf")
+        self.stretch_threshold = stretch_threshold
+        self.to_cost = None if to_cost_nodes is None else torch.as_tensor(to_cost_nodes, dtype=torch.float32)
+        self.rng = np.random.default_rng(self.config.seed)
+        self._previous: np.ndarray | None = None
+        self.last_solve_ms = 0.0
+        self.last_cost = float("nan")
+
+    @property
+    def dim(self) -> int:
+        return N_JOINTS * (1 if self.config.hold else self.config.horizon)
+
+    def _sequences(self, x: np.ndarray) -> torch.Tensor:
+        p = x.shape[0]
+        seq = x.reshape(p, 1 if self.config.hold else self.config.horizon, N_JOINTS)
+        if self.config.hold:
+            seq = np.repeat(seq, self.config.horizon, axis=1)
+        return torch.as_tensor(seq, dtype=torch.float32)
+
+    def evaluate(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray) -> np.ndarray:
+        """Costs (P,) of candidate decision vectors ``(P, dim)``."""
+        p = candidates.shape[0]
+        h = self.config.horizon
+        seq = self._sequences(candidates)  # (P, H, A)
+        cmds = torch.cat([past_commands.expand(p, -1, -1), seq], dim=1)  # (P, M - 1 + H, A)
+        with torch.no_grad():
+            preds = rollout(self.predict, states.expand(p, -1, -1, -1), cmds, h)
+            return self._cost(preds)
+
+    def _cost(self, preds: torch.Tensor) -> np.ndarray:
+        """Costs (P,) of predicted trajectories (P, H, N_model, D)."""
+        if self.to_cost is not None:
+            preds = torch.einsum("cn,phnd->phcd", self.to_cost, preds[..., :3])
+        cost = mpc_cost(preds, self.target, self.stretch_threshold, self.config.stretch_penalty)
+        return cost.numpy().astype(float)
+
+    def step(self, states: np.ndarray, past_commands: np.ndarray) -> np.ndarray:
+        """The command U_t (12,) to apply now.
+
+        Args:
+            states: (M, N, D) the last M measured states (in the model's node count), oldest first.
+            past_commands: (M - 1, 12) the commands applied after the first M - 1 of them.
+        """
+        m = self.history
+        s = torch.as_tensor(np.asarray(states, dtype=np.float32))[None]
+        u = torch.as_tensor(np.asarray(past_commands, dtype=np.float32).reshape(m - 1, N_JOINTS))[None]
+        if s.shape[1] != m:
+            raise ConfigError(f"MPC needs the last {m} states, got {s.shape[1]}")
+        if not torch.isfinite(s).all():
+            raise ConfigError("observation contains NaN or inf")
+        bound = self.config.command_bound
+        lower, upper = np.full(self.dim, -bound), np.full(self.dim, bound)
+        initial = None
+        if self.config.warm_start and self._previous is not None:
+            prev = self._previous
+            if not self.config.hold:  # shift the sequence by one step, repeat the last command
+                seq = prev.reshape(self.config.horizon, N_JOINTS)
+                prev = np.concatenate([seq[1:], seq[-1:]]).ravel()
+            initial = np.stack([prev, np.zeros(self.dim)])
+        else:
+            initial = np.zeros((1, self.dim))
+        start = time.perf_counter()
+        result = differential_evolution(lambda x: self.evaluate(s, u, x), lower, upper, self.config.de, self.rng,
+                                        initial)
+        self.last_solve_ms = 1000 * (time.perf_counter() - start)
+        self.last_cost = result.cost
+        self._previous = result.x
+        return result.x[:N_JOINTS].copy()

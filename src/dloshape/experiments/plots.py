@@ -1,0 +1,54 @@
+"""Figures: Fig. 5-style cable shapes (initial to final in grey, target in blue) and error over time."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_trial"]
+
+
+def plot_trial(shapes: Sequence[np.ndarray], target: np.ndarray, errors: Sequence[float], period: float,
+               path: str | Path, title: str = "", tolerance: float | None = None) -> Path:
+    """Write a PNG: left, 3D cable shapes over the trial (grey, darker = later) and the target
+    (blue); right, RMSE to the target against time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(11, 4.5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    picks = np.unique(np.linspace(0, len(shapes) - 1, min(len(shapes), 15)).astype(int))
+    for rank, k in enumerate(picks):
+        shade = 0.8 - 0.6 * rank / max(len(picks) - 1, 1)
+        s = shapes[k]
+        ax.plot(s[:, 0], s[:, 1], s[:, 2], color=str(shade), lw=1.0 if k != picks[-1] else 2.0)
+    ax.plot(target[:, 0], target[:, 1], target[:, 2], color="tab:blue", lw=2.5, label="target")
+    ax.scatter(*shapes[0][[0, -1]].T, color="0.5", s=10)
+    pts = np.concatenate([np.concatenate([shapes[k] for k in picks]), target])
+    ax.set_box_aspect(np.maximum(np.ptp(pts, axis=0), 0.05))  # true proportions
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("cable shape, initial (light) to final (dark)")
+    ax2 = fig.add_subplot(1, 2, 2)
+    t = np.arange(len(errors)) * period
+    ax2.plot(t, 100 * np.asarray(errors), color="k")
+    if tolerance is not None:
+        ax2.axhline(100 * tolerance, color="tab:red", ls="--", lw=1, label=f"e = {100 * tolerance:g} cm")
+        ax2.legend()
+    ax2.set_xlabel("time [s]")
+    ax2.set_ylabel("RMSE to target [cm]")
+    ax2.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

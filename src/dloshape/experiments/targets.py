@@ -1,0 +1,55 @@
+"""Reproducible feasible target shapes and start configurations per cable.
+
+A target is made by moving the cable with the arms (the data collector's random waypoint motion)
+to a random reachable configuration in the simulator and letting it settle with the arms still:
+it is physically attainable by construction. Target k of a cable is a pure function of
+(cable, seed, k); so is start configuration k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dloshape.data.motion import WaypointMotion
+from dloshape.errors import ConfigError
+from dloshape.sim.cable import CableSpec
+from dloshape.sim.env import N_JOINTS, DualArmCableEnv, Observation
+
+__all__ = ["Target", "make_target", "start_trial"]
+
+
+@dataclass(frozen=True)
+class Target:
+    positions: np.ndarray  # (n, 3)
+    joint_positions: np.ndarray  # (12,)
+    index: int
+
+
+def make_target(cable: CableSpec, index: int, seed: int = 0, max_attempts: int = 20) -> Target:
+    """Target ``index`` of ``cable``: 2-5 s of random waypoint motion from a random start, then 2 s still."""
+    env = DualArmCableEnv(cable)
+    for attempt in range(max_attempts):
+        rng = np.random.default_rng([seed, index, attempt, 7])
+        env.reset(seed=int(rng.integers(2**31)), perturb=1.0)
+        motion = WaypointMotion(env, rng)
+        ok = True
+        for _ in range(int(rng.integers(40, 101))):
+            if not env.step(motion.command()).status.ok:
+                ok = False
+                break
+        if not ok:
+            continue
+        obs = None
+        for _ in range(40):
+            obs = env.step(np.zeros(N_JOINTS))
+        if obs is not None and obs.status.ok and np.abs(obs.velocities).max() < 1e-2:
+            return Target(obs.positions.copy(), obs.joint_positions.copy(), index)
+    raise ConfigError(f"could not make a feasible target {index} for cable {cable.name!r}")
+
+
+def start_trial(env: DualArmCableEnv, trial: int, seed: int = 0) -> Observation:
+    """Reset ``env`` to start configuration ``trial`` (a perturbed start, reproducible by seed)."""
+    rng = np.random.default_rng([seed, trial, 11])
+    return env.reset(seed=int(rng.integers(2**31)), perturb=0.5)

@@ -1,0 +1,192 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dloshape import ConfigError
+from dloshape.control import (
+    MPC,
+    DEConfig,
+    MPCConfig,
+    OnlineLearner,
+    differential_evolution,
+    interpolation_matrix,
+    resample_nodes,
+)
+from dloshape.control.cost import mpc_cost, shape_rmse
+from dloshape.control.online import OnlineConfig
+from dloshape.control.stability import spectral_radius
+from dloshape.models import ModelSpec, build_model
+
+
+def test_shape_rmse_is_root_mean_of_squared_node_distances() -> None:
+    target = torch.zeros(4, 3)
+    pos = torch.tensor([[3.0, 4.0, 0.0], [0, 0, 0], [0, 0, 0], [0, 0, 0]])  # one node 5 m off
+    assert float(shape_rmse(pos, target)) == pytest.approx(np.sqrt(25 / 4))
+
+
+def test_stretch_penalty_is_added_once() -> None:
+    target = torch.zeros(2, 3)
+    preds = torch.zeros(2, 3, 2, 3)
+    preds[1, :, 1, 0] = 1.0  # candidate 1: nodes 1 m apart at every step
+    cost = mpc_cost(preds, target, stretch_threshold=0.9, stretch_penalty=10.0)
+    assert float(cost[0]) == 0.0
+    assert float(cost[1]) == pytest.approx(3 * np.sqrt(0.5) + 10.0)
+
+
+def test_de_finds_the_minimum_inside_the_box() -> None:
+    opt = np.array([0.2, -0.1, 0.05])
+    calls = []
+
+    def objective(x: np.ndarray) -> np.ndarray:
+        calls.append(len(x))
+        return ((x - opt) ** 2).sum(1)
+
+    cfg = DEConfig(population=20, generations=60)
+    res = differential_evolution(objective, -0.3 * np.ones(3), 0.3 * np.ones(3), cfg, np.random.default_rng(0))
+    np.testing.assert_allclose(res.x, opt, atol=1e-3)
+    assert res.evaluations == 20 * 61 and all(c == 20 for c in calls)  # one batched call per generation
+    assert res.history == sorted(res.history, reverse=True)  # elitist: never gets worse
+    edge = differential_evolution(lambda x: -x.sum(1), -np.ones(2), np.ones(2), cfg, np.random.default_rng(1))
+    assert np.all(edge.x <= 1.0) and edge.x.sum() > 1.9
+
+
+def test_de_warm_start_and_determinism() -> None:
+    cfg = DEConfig(population=8, generations=0)
+    res = differential_evolution(lambda x: (x ** 2).sum(1), -np.ones(2), np.ones(2), cfg, np.random.default_rng(0),
+                                 initial=np.zeros((1, 2)))
+    assert res.cost == 0.0  # the warm start is evaluated and kept
+    runs = [differential_evolution(lambda x: np.abs(x).sum(1), -np.ones(4), np.ones(4), DEConfig(),
+                                   np.random.default_rng(5)) for _ in range(2)]
+    a, b = runs
+    assert np.array_equal(a.x, b.x)
+
+
+def _straight(n: int) -> np.ndarray:
+    s = (np.arange(n) + 0.5) / n
+    return np.stack([s, 2 * s, np.zeros(n)], axis=1)
+
+
+@pytest.mark.parametrize("method", ["index", "arclength"])
+def test_interpolation_of_a_straight_cable(method: str) -> None:
+    out = resample_nodes(_straight(12), 24, method)
+    assert out.shape == (24, 3)
+    if method == "arclength":
+        np.testing.assert_allclose(out, _straight(24), atol=1e-12)  # exact for dloshape's node convention
+    else:
+        np.testing.assert_allclose(out[[0, -1]], _straight(12)[[0, -1]], atol=1e-12)  # Eq. 8 keeps the end nodes
+    np.testing.assert_allclose(interpolation_matrix(12, 24, method) @ _straight(12), out, atol=1e-12)
+    np.testing.assert_allclose(resample_nodes(_straight(28), 28, method), _straight(28))
+
+
+def test_index_interpolation_is_eq8() -> None:
+    x = np.arange(5, dtype=float)[:, None].repeat(3, 1)  # node values 0..4
+    out = resample_nodes(x, 9, "index")
+    np.testing.assert_allclose(out[:, 0], np.linspace(0, 4, 9))
+
+
+def test_arclength_follows_uneven_spacing() -> None:
+    x = np.array([[0.0, 0, 0], [0.1, 0, 0], [1.0, 0, 0]])  # the middle node is close to the first
+    idx, arc = resample_nodes(x, 5, "index"), resample_nodes(x, 5, "arclength")
+    assert idx[2, 0] == pytest.approx(0.1)  # index-based: the middle target node is the middle source node
+    assert arc[2, 0] == pytest.approx(0.5, abs=0.05)  # arc length: halfway along the cable
+    with pytest.raises(ConfigError, match="method"):
+        resample_nodes(x, 5, "spline")
+
+
+class _LinearCell:
+    """A toy model: every node moves by B @ U per step (B maps the 12 commands to x, y, z)."""
+
+    def __init__(self) -> None:
+        self.b = torch.zeros(3, 12)
+        self.b[0, 0], self.b[1, 1], self.b[2, 2] = 0.05, 0.05, 0.05
+
+    def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        return states[:, -1] + (commands[:, -1] @ self.b.T)[:, None, :]
+
+
+def test_mpc_moves_towards_the_target_within_the_bound() -> None:
+    cell = _LinearCell()
+    target = _straight(6) + np.array([0.01, -0.01, 0.0])
+    mpc = MPC(cell, 2, target, stretch_threshold=10.0, config=MPCConfig(command_bound=0.3))
+    states = np.repeat(_straight(6)[None], 2, axis=0)
+    u = mpc.step(states, np.zeros((1, 12)))
+    assert np.abs(u).max() <= 0.3 + 1e-12
+    assert u[0] > 0.05 and u[1] < -0.05  # pushes x up, y down
+    before = np.sqrt(((states[-1] - target) ** 2).sum(-1).mean())
+    after = np.sqrt(((cell(torch.tensor(states[None], dtype=torch.float32),
+                           torch.tensor(np.stack([np.zeros(12), u])[None], dtype=torch.float32))[0].numpy()
+                      - target) ** 2).sum(-1).mean())
+    assert after < before
+    seq = MPC(cell, 2, target, 10.0, MPCConfig(hold=False, horizon=3))
+    assert seq.dim == 36 and seq.step(states, np.zeros((1, 12))).shape == (12,)
+
+
+def test_mpc_input_errors() -> None:
+    mpc = MPC(_LinearCell(), 2, _straight(6), 10.0)
+    with pytest.raises(ConfigError, match="NaN"):
+        mpc.step(np.full((2, 6, 3), np.nan), np.zeros((1, 12)))
+    with pytest.raises(ConfigError, match="target"):
+        MPC(_LinearCell(), 2, np.zeros((6, 2)), 10.0)
+
+
+def _small_model() -> torch.nn.Module:
+    torch.manual_seed(0)
+    return build_model(ModelSpec("timeseries", "pos", 2, 6, hidden=8, layers=1)).eval()
+
+
+def test_online_learning_moves_only_the_head_and_resets() -> None:
+    model = _small_model()
+    frozen = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("head.")}
+    learner = OnlineLearner(model, OnlineConfig(lr=1e-2))
+    head0 = model.head.weight.detach().clone()
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        r = learner.update(rng.normal(size=(2, 6, 3)), rng.normal(size=(2, 12)), rng.normal(size=(6, 3)))
+        assert not r.restored and np.isfinite(r.loss)
+    assert (model.head.weight - head0).abs().max() > 0
+    for k, v in model.state_dict().items():
+        if not k.startswith("head."):
+            assert torch.equal(v, frozen[k]), k
+    learner.reset()
+    assert torch.equal(model.head.weight, head0)
+
+
+def test_online_learning_guards_against_divergence() -> None:
+    model = _small_model()
+    learner = OnlineLearner(model, OnlineConfig(lr=1e-3))
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        learner.update(rng.normal(size=(2, 6, 3)), rng.normal(size=(2, 12)), rng.normal(size=(6, 3)))
+    good = model.head.weight.detach().clone()
+    r = learner.update(rng.normal(size=(2, 6, 3)), rng.normal(size=(2, 12)), np.full((6, 3), 1e6))
+    assert r.restored and r.reason == "exploding residual" and learner.restorations == 1
+    assert torch.equal(model.head.weight, good)
+    r = learner.update(rng.normal(size=(2, 6, 3)), rng.normal(size=(2, 12)), np.full((6, 3), np.nan))
+    assert r.restored and r.reason == "non-finite residual"
+
+
+def test_spectral_radius_of_a_model_that_holds_its_state_is_one() -> None:
+    model = _small_model()
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+    radius = spectral_radius(model, _straight(6), np.zeros((3, 12)))
+    np.testing.assert_allclose(radius, 1.0, atol=1e-6)  # f(X) = X_{k-1}: J = I
+
+
+def test_spectral_radius_matches_finite_differences() -> None:
+    model = _small_model()
+    x = _straight(6).astype(np.float32)
+    u = np.full(12, 0.1, np.float32)
+    eps = 1e-3
+    base = model(torch.tensor(x).expand(1, 2, 6, 3), torch.tensor(u).expand(1, 2, 12))[0].detach().numpy().ravel()
+    jac = np.zeros((18, 18))
+    for i in range(18):
+        xp = x.ravel().copy()
+        xp[i] += eps
+        st = torch.tensor(xp.reshape(6, 3)).expand(1, 2, 6, 3)
+        jac[:, i] = (model(st, torch.tensor(u).expand(1, 2, 12))[0].detach().numpy().ravel() - base) / eps
+    expected = np.abs(np.linalg.eigvals(jac)).max()
+    assert spectral_radius(model, x, u[None])[0] == pytest.approx(expected, rel=2e-2)
