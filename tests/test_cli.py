@@ -30,14 +30,14 @@ def test_bench_sim_json(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_bad_input_is_one_line_error(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--cable", "spaghetti", "--no-video", "--out", "/tmp/x"]) == 2
+    assert main(["demo", "--scripted", "--cable", "spaghetti", "--no-video", "--out", "/tmp/x"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("dloshape: error:") and "spaghetti" in err and "\n" not in err
 
 
 @pytest.mark.render
 def test_demo_writes_picture_and_video(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--out", str(tmp_path), "--duration", "1"]) == 0
+    assert main(["demo", "--scripted", "--out", str(tmp_path), "--duration", "1"]) == 0
     assert (tmp_path / "scripted_motion.png").stat().st_size > 1000
     assert (tmp_path / "scripted_motion.mp4").stat().st_size > 1000
     assert "failures: []" in capsys.readouterr().out
@@ -54,3 +54,22 @@ def test_bench_model_json(capsys: pytest.CaptureFixture[str]) -> None:
     result = json.loads(capsys.readouterr().out)
     assert set(result["latency_ms"]) == {"eager", "fast"} and result["speedup"] > 0
     assert result["max_abs_diff"] < 1e-5
+
+
+def test_bundled_model_loads_and_matches_its_card() -> None:
+    import numpy as np
+
+    from dloshape.models import load_model
+    from dloshape.pretrained import default_checkpoint, demo_target
+
+    model = load_model(default_checkpoint(), nodes=24, state="pos")
+    assert model.spec.history == 5 and sum(p.numel() for p in model.parameters()) == 933672
+    assert model.meta["fps"] == 20.0 and "optimizer" not in model.meta  # type: ignore[attr-defined]
+    assert np.load(demo_target()).shape == (24, 3)
+
+
+@pytest.mark.slow
+def test_demo_reaches_the_bundled_target(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--out", str(tmp_path), "--no-video"]) == 0
+    out = capsys.readouterr().out
+    assert "SUCCESS" in out and (tmp_path / "control.png").stat().st_size > 1000

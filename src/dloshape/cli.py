@@ -147,9 +147,15 @@ def _add_model_args(p: argparse.ArgumentParser, history_default: int = 5) -> Non
 def _cmd_reproduce(args: argparse.Namespace) -> None:
     from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
 
-    run = {"table1": reproduce_table1, "table2": reproduce_table2}[args.table]
     out = args.out or f"runs/{args.table}-{args.preset}"
-    md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
+    if args.table == "table3":
+        from dloshape.experiments.campaign import run_table3
+
+        md = run_table3(args.preset, out, checkpoint=args.checkpoint, workers=args.workers, backend=args.backend,
+                        quiet=args.quiet)
+    else:
+        run = {"table1": reproduce_table1, "table2": reproduce_table2}[args.table]
+        md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
     print(md.read_text())
     print(f"written: {md}")
 
@@ -260,10 +266,17 @@ def _cmd_stability(args: argparse.Namespace) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:
-    from dloshape.demo import run_demo
+    from dloshape.demo import run_control_demo, run_demo
 
-    print(f"dloshape demo: scripted dual-arm motion with the {args.cable!r} cable, {args.duration:.0f} s")
-    result = run_demo(out=args.out, duration=args.duration, cable=args.cable, video=not args.no_video)
+    if args.scripted:
+        print(f"dloshape demo: scripted dual-arm motion with the {args.cable!r} cable, {args.duration:.0f} s")
+        result = run_demo(out=args.out, duration=args.duration, cable=args.cable, video=not args.no_video)
+    else:
+        result = run_control_demo(out=args.out, method=args.method, time_limit=args.time_limit,
+                                  video=not args.no_video, checkpoint=args.checkpoint)
+        verdict = "SUCCESS" if result["success"] else f"FAILED ({result['failure']})"
+        print(f"{verdict}: final error {100 * result['final_error_m']:.2f} cm after {result['time_s']:.2f} s "
+              f"simulated ({result['wall_s']:.0f} s wall, MPC step {result['mpc_step_ms_mean']:.0f} ms)")
     for key, value in result.items():
         print(f"  {key}: {value}")
 
@@ -302,8 +315,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="run the main job on built-in defaults and write results to ./dloshape-demo/")
     p.add_argument("--out", default="dloshape-demo", help="output folder (default: %(default)s)")
-    p.add_argument("--duration", type=float, default=6.0, help="simulated seconds (default: %(default)s)")
-    p.add_argument("--cable", default="original", help="cable preset (default: %(default)s)")
+    p.add_argument("--method", default="mpc+ol", choices=["mpc", "mpc+ol"], help="controller (default: %(default)s)")
+    p.add_argument("--time-limit", type=float, default=30.0, help="seconds of simulated time (default: %(default)s)")
+    p.add_argument("--checkpoint", help="model (default: the bundled pretrained model)")
+    p.add_argument("--scripted", action="store_true", help="run the scripted arm motion instead (no model)")
+    p.add_argument("--duration", type=float, default=6.0, help="scripted: simulated seconds (default: %(default)s)")
+    p.add_argument("--cable", default="original", help="scripted: cable preset (default: %(default)s)")
     p.add_argument("--no-video", action="store_true", help="write only the picture")
     p.set_defaults(func=_cmd_demo)
 
@@ -381,10 +398,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_stability)
 
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
-    p.add_argument("table", choices=["table1", "table2"], help="which table")
+    p.add_argument("table", choices=["table1", "table2", "table3"], help="which table")
     p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="size (default: %(default)s)")
     p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
-    p.add_argument("--workers", type=int, default=2, help="data collection workers (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=2, help="parallel workers (default: %(default)s)")
+    p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="table3: where trials run")
+    p.add_argument("--checkpoint", help="table3: the model (default: the bundled pretrained model)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_reproduce)
 

@@ -1,7 +1,9 @@
 """``dloshape demo``: the project's main job on built-in defaults.
 
-Until the controller exists, the demo runs a scripted motion of both arms holding the original
-cable and writes a video and a picture of it into ``./dloshape-demo/``.
+The bundled pretrained model controls the original cable from start configuration 0 to the
+bundled target shape with MPC + online learning, printing progress; a Fig. 5-style picture and a
+video of the trial go to ``./dloshape-demo/``. ``--scripted`` instead runs a scripted motion of
+both arms (no model), which needs nothing but the simulator.
 """
 
 from __future__ import annotations
@@ -11,7 +13,54 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["run_demo"]
+__all__ = ["run_control_demo", "run_demo"]
+
+
+def run_control_demo(out: str | Path = "dloshape-demo", method: str = "mpc+ol", time_limit: float = 30.0,
+                     video: bool = True, checkpoint: str | Path | None = None,
+                     log: Any = print) -> dict[str, Any]:
+    """Closed-loop shape control with the bundled model; returns a summary."""
+    import time
+
+    from dloshape.control.loop import TrialConfig, run_trial
+    from dloshape.experiments.plots import plot_trial
+    from dloshape.experiments.targets import start_trial
+    from dloshape.models import load_model
+    from dloshape.pretrained import default_checkpoint, demo_target
+    from dloshape.sim import DualArmCableEnv
+    from dloshape.sim.render import CellRenderer, write_video
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = load_model(checkpoint or default_checkpoint())
+    target = np.load(demo_target())
+    env = DualArmCableEnv("original")
+    start = start_trial(env, 0)
+    frames: list[np.ndarray] = []
+    renderer = CellRenderer(env.model, 480, 360) if video else None
+    if renderer is not None:
+        frames.append(renderer.render(env.data))
+    log(f"dloshape demo: {method} drives the original cable to the bundled target "
+        f"(start error {100 * float(np.sqrt(((start.positions - target) ** 2).sum(-1).mean())):.1f} cm, "
+        f"tolerance 4 cm, limit {time_limit:g} s)")
+    wall = time.perf_counter()
+
+    def on_step(k: int, _obs: object, error: float) -> None:
+        if renderer is not None:
+            frames.append(renderer.render(env.data))
+        if k % 10 == 0:
+            log(f"  t = {k * env.config.control_period:5.2f} s   error {100 * error:5.2f} cm")
+
+    result = run_trial(env, model, target, TrialConfig(method=method, time_limit=time_limit), start=start,
+                       on_step=on_step)
+    summary: dict[str, Any] = result.to_dict()
+    summary["wall_s"] = time.perf_counter() - wall
+    summary["picture"] = str(plot_trial(result.shapes, target, result.errors, env.config.control_period,
+                                        out / "control.png", title=f"original cable, {method}", tolerance=0.04))
+    if renderer is not None:
+        renderer.close()
+        summary["video"] = str(write_video(frames, out / "control.mp4", fps=1 / env.config.control_period))
+    return summary
 
 
 def run_demo(out: str | Path = "dloshape-demo", duration: float = 6.0, cable: str = "original",

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "TABLE1_PRESETS", "TABLE2_PRESETS", "Row", "Table1Preset",
-           "Table2Preset"]
+__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "PAPER_TABLE3", "TABLE1_PRESETS", "TABLE2_PRESETS", "TABLE3_PRESETS",
+           "Row", "Table1Preset", "Table2Preset", "Table3Preset"]
 
 
 @dataclass(frozen=True)
@@ -85,4 +85,44 @@ TABLE1_PRESETS = {
 TABLE2_PRESETS = {
     "quick": Table2Preset(episodes=60, nodes=(4, 6, 8, 12, 24), epochs=8, training="quick"),
     "paper": Table2Preset(episodes=1000, nodes=(4, 6, 8, 12, 24), epochs=1000, training="paper"),
+}
+
+
+# Paper Table III: (cable preset, method) -> (achieved targets of 10, successes of 30, error m, time s).
+PAPER_TABLE3: dict[tuple[str, str], tuple[int, int, float, float]] = {
+    ("original", "mpc"): (9, 25, 0.03812, 11.47),
+    ("original", "mpc+ol"): (8, 21, 0.03843, 13.14),
+    ("original", "mpc+ol+i"): (8, 21, 0.03831, 12.11),
+    ("heavier", "mpc"): (9, 24, 0.03804, 14.84),
+    ("heavier", "mpc+ol"): (9, 27, 0.03798, 12.14),
+    ("heavier", "mpc+ol+i"): (9, 26, 0.03892, 13.08),
+    ("longer", "mpc"): (8, 18, 0.03852, 26.38),
+    ("longer", "mpc+ol"): (9, 21, 0.03843, 23.79),
+    ("longer", "mpc+ol+i"): (9, 21, 0.03839, 28.47),
+    ("more_nodes", "mpc+i"): (7, 19, 0.03842, 17.90),
+    ("more_nodes", "mpc+ol+i"): (8, 21, 0.03847, 16.72),
+    ("shorter", "mpc"): (5, 7, 0.03776, 9.64),
+    ("shorter", "mpc+ol"): (7, 15, 0.03870, 19.51),
+    ("shorter", "mpc+ol+i"): (7, 14, 0.03851, 15.23),
+    ("less_nodes", "mpc+i"): (6, 8, 0.03771, 44.89),
+    ("less_nodes", "mpc+ol+i"): (8, 19, 0.03825, 31.02),
+}
+
+
+@dataclass(frozen=True)
+class Table3Preset:
+    """How to reproduce Table III: which rows, how many targets and trials, and the trial settings."""
+
+    rows: tuple[tuple[str, str], ...]
+    targets: int
+    trials: int
+    time_limit: float
+    tolerance: float = 0.04
+
+
+TABLE3_PRESETS = {
+    # About 20 minutes on 2 cores: every row, 2 targets x 1 trial, 20 s per trial.
+    "quick": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0),
+    # The paper: 10 targets x 3 trials, T = 70 s, e = 4 cm.
+    "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
 }

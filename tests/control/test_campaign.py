@@ -1,0 +1,27 @@
+from __future__ import annotations
+
+from dloshape.experiments.campaign import table3_markdown, trial_key
+from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset
+
+
+def test_table3_markdown_counts_targets_trials_and_successes() -> None:
+    preset = Table3Preset(rows=(("original", "mpc"), ("shorter", "mpc+ol")), targets=2, trials=2, time_limit=5)
+    rows = [
+        {"cable": "original", "method": "mpc", "target": 0, "trial": 0, "success": True, "failure": None,
+         "final_error_m": 0.038, "time_s": 10.0},
+        {"cable": "original", "method": "mpc", "target": 0, "trial": 1, "success": True, "failure": None,
+         "final_error_m": 0.036, "time_s": 12.0},
+        {"cable": "original", "method": "mpc", "target": 1, "trial": 0, "success": False, "failure": "timeout",
+         "final_error_m": 0.09, "time_s": 5.0},
+    ]
+    md = table3_markdown(rows, preset, "test")
+    assert "| original | mpc | 1/2 (9/10) | 2/3 (25/30) | 0.0370 (0.0381) | 11.00 (11.47) |" in md
+    assert "| shorter | mpc+ol | 0/2 (7/10) | 0/0 (15/30) | — (0.0387) | — (19.51) |" in md
+    assert '"timeout": 1' in md
+
+
+def test_presets_cover_every_row_of_table3() -> None:
+    assert len(PAPER_TABLE3) == 16
+    assert set(TABLE3_PRESETS["paper"].rows) == set(PAPER_TABLE3)
+    assert TABLE3_PRESETS["paper"].targets == 10 and TABLE3_PRESETS["paper"].trials == 3
+    assert trial_key("original", "mpc", 1, 2) == "original|mpc|t1|s2"
