@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
+from dloshape import CABLES
+from dloshape.data.collect import CollectConfig, collect
 from dloshape.sim import DualArmCableEnv
 
 
@@ -12,3 +16,12 @@ def env() -> DualArmCableEnv:
     cell = DualArmCableEnv("original", seed=0)
     cell.reset()
     return cell
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """8 episodes of 2 s of the original cable (a few seconds to collect)."""
+    path = tmp_path_factory.mktemp("data") / "tiny.h5"
+    collect(CollectConfig(cable=CABLES["original"], episodes=8, duration=2.0, seed=1), path, workers=1,
+            progress=False)
+    return path

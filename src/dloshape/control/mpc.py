@@ -19,6 +19,7 @@ import torch
 from dloshape.control.cost import mpc_cost
 from dloshape.control.differential_evolution import DEConfig, differential_evolution
 from dloshape.errors import ConfigError
+from dloshape.models.base import rollout
 from dloshape.sim.env import DEFAULT_COMMAND_BOUND, N_JOINTS
 
 __all__ = ["MPC", "MPCConfig", "Predictor", "rollout"]
@@ -58,18 +59,6 @@ class MPCConfig:
             raise ConfigError(f"command_bound must be in (0, pi], got {self.command_bound}")
         if self.stretch_penalty < 0 or not 0 < self.stretch_ratio <= 1:
             raise ConfigError("stretch_penalty must be >= 0 and stretch_ratio in (0, 1]")
-
-
-def rollout(predict: Predictor, states: torch.Tensor, commands: torch.Tensor, horizon: int) -> torch.Tensor:
-    """``states (B, M, N, D)``, ``commands (B, M - 1 + H, A)`` -> predictions ``(B, H, N, D)``."""
-    m = states.shape[1]
-    window = states
-    out = []
-    for i in range(horizon):
-        nxt = predict(window, commands[:, i:i + m])
-        out.append(nxt)
-        window = torch.cat([window[:, 1:], nxt[:, None]], dim=1)
-    return torch.stack(out, dim=1)
 
 
 class MPC:

@@ -12,6 +12,7 @@ model type.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -21,7 +22,7 @@ from torch import nn
 
 from dloshape.errors import ConfigError
 
-__all__ = ["N_COMMANDS", "DynamicsModel", "ModelSpec", "Normalization"]
+__all__ = ["N_COMMANDS", "DynamicsModel", "ModelSpec", "Normalization", "rollout"]
 
 N_COMMANDS = 12
 STATE_DIMS = {"pos": 3, "pos-vel": 6}
@@ -172,10 +173,18 @@ class DynamicsModel(nn.Module):
         m = self.spec.history
         if commands.shape[1] < m + horizon - 1:
             raise ConfigError(f"a rollout of {horizon} steps needs {m + horizon - 1} commands, got {commands.shape[1]}")
-        window = states
-        out = []
-        for i in range(horizon):
-            nxt = self(window, commands[:, i:i + m])
-            out.append(nxt)
-            window = torch.cat([window[:, 1:], nxt[:, None]], dim=1)
-        return torch.stack(out, dim=1)
+        return rollout(self, states, commands, horizon)
+
+
+def rollout(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], states: torch.Tensor,
+            commands: torch.Tensor, horizon: int) -> torch.Tensor:
+    """Roll any batched predictor out: ``states (B, M, N, D)``, ``commands (B, M - 1 + H, A)`` ->
+    ``(B, H, N, D)``; step i sees the last M states (predictions fed back) and commands i .. i + M - 1."""
+    m = states.shape[1]
+    window = states
+    out = []
+    for i in range(horizon):
+        nxt = predict(window, commands[:, i:i + m])
+        out.append(nxt)
+        window = torch.cat([window[:, 1:], nxt[:, None]], dim=1)
+    return torch.stack(out, dim=1)
