@@ -207,3 +207,21 @@ def test_env_config_validation() -> None:
         EnvConfig(max_joint_speed=4.0)
     with pytest.raises(ConfigError, match="multiple"):
         EnvConfig(control_period=0.0512)
+
+
+@pytest.mark.parametrize("name", sorted(CABLES))
+def test_full_speed_commands_never_diverge_before_a_failure(name: str) -> None:
+    # Bang-bang commands at the 180 deg/s limit on every joint, re-drawn every 3 steps: the cell
+    # ends such an episode quickly with a failure status (contact, overextension, limits), but
+    # the physics must stay finite up to that point.
+    env = DualArmCableEnv(name)
+    for episode in range(3):
+        env.reset(seed=episode, perturb=1.0)
+        rng = np.random.default_rng(episode)
+        for k in range(100):
+            if k % 3 == 0:
+                u = rng.choice([-1.0, 1.0], 12) * np.pi
+            obs = env.step(u)  # raises SimulationDivergedError on divergence
+            assert np.isfinite(obs.positions).all()
+            if not obs.status.ok:
+                break

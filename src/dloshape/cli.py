@@ -148,11 +148,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
 
     out = args.out or f"runs/{args.table}-{args.preset}"
-    if args.table == "table3":
-        from dloshape.experiments.campaign import run_table3
+    if args.table in ("table3", "interpolation"):
+        from dloshape.experiments.campaign import run_interpolation_comparison, run_table3
 
-        md = run_table3(args.preset, out, checkpoint=args.checkpoint, workers=args.workers, backend=args.backend,
-                        quiet=args.quiet)
+        campaign = run_table3 if args.table == "table3" else run_interpolation_comparison
+        md = campaign(args.preset, out, checkpoint=args.checkpoint, workers=args.workers, backend=args.backend,
+                      quiet=args.quiet)
     else:
         run = {"table1": reproduce_table1, "table2": reproduce_table2}[args.table]
         md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
@@ -398,7 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_stability)
 
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
-    p.add_argument("table", choices=["table1", "table2", "table3"], help="which table")
+    p.add_argument("table", choices=["table1", "table2", "table3", "interpolation"],
+                   help="which table (interpolation: index vs arc-length on the n = 28 and n = 12 cables)")
     p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="size (default: %(default)s)")
     p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
     p.add_argument("--workers", type=int, default=2, help="parallel workers (default: %(default)s)")

@@ -25,3 +25,26 @@ def test_presets_cover_every_row_of_table3() -> None:
     assert set(TABLE3_PRESETS["paper"].rows) == set(PAPER_TABLE3)
     assert TABLE3_PRESETS["paper"].targets == 10 and TABLE3_PRESETS["paper"].trials == 3
     assert trial_key("original", "mpc", 1, 2) == "original|mpc|t1|s2"
+
+
+def test_table3_and_interpolation_campaigns_end_to_end(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import pytest as _pytest
+
+    from dloshape.experiments import campaign
+    from dloshape.pretrained import default_checkpoint
+
+    tiny = Table3Preset(rows=(("original", "mpc"), ("less_nodes", "mpc+i")), targets=1, trials=1, time_limit=0.1)
+    monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
+    md = campaign.run_table3("quick", tmp_path / "t3", checkpoint=default_checkpoint(), workers=1, quiet=True)
+    text = md.read_text()
+    assert "| original | mpc |" in text and "| less_nodes | mpc+i |" in text
+    lines = (tmp_path / "t3" / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    campaign.run_table3("quick", tmp_path / "t3", checkpoint=default_checkpoint(), workers=1, quiet=True)
+    assert (tmp_path / "t3" / "results.jsonl").read_text().splitlines() == lines  # resumed: nothing rerun
+    md = campaign.run_interpolation_comparison("quick", tmp_path / "ip", checkpoint=default_checkpoint(), workers=1,
+                                               quiet=True)
+    text = md.read_text()
+    assert "| more_nodes | 28 | index |" in text and "| less_nodes | arclength |" in text
+    with _pytest.raises(Exception, match="preset"):
+        campaign.run_table3("huge", tmp_path)

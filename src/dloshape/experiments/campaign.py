@@ -18,7 +18,7 @@ import numpy as np
 from dloshape.errors import ConfigError
 from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset
 
-__all__ = ["run_table3", "table3_markdown", "trial_key"]
+__all__ = ["run_interpolation_comparison", "run_table3", "table3_markdown", "trial_key"]
 
 
 def trial_key(cable: str, method: str, target: int, trial: int) -> str:
@@ -39,16 +39,16 @@ def _run_one(task: dict[str, Any]) -> dict[str, Any]:
     target = make_target(cable, task["target"]).positions
     env = DualArmCableEnv(cable)
     start = start_trial(env, task["trial"])
-    config = TrialConfig(method=task["method"], time_limit=task["time_limit"], tolerance=task["tolerance"])
+    config = TrialConfig(method=task["method"], time_limit=task["time_limit"], tolerance=task["tolerance"],
+                         interpolation=task.get("interpolation", "index"))
     result = run_trial(env, model, target, config, start=start)
-    return {**{k: task[k] for k in ("key", "cable", "method", "target", "trial")}, **result.to_dict()}
+    keys = ("key", "cable", "method", "target", "trial", "interpolation")
+    return {**{k: task[k] for k in keys if k in task}, **result.to_dict()}
 
 
 def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
                backend: str = "processes", quiet: bool = False) -> Path:
     """Run (or resume) the campaign and write ``table3.md``; returns its path."""
-    from tqdm import tqdm
-
     from dloshape.pretrained import default_checkpoint
 
     if preset not in TABLE3_PRESETS:
@@ -58,14 +58,29 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
     results_path = out / "results.jsonl"
-    done = {}
-    if results_path.exists():
-        done = {r["key"]: r for r in (json.loads(x) for x in results_path.read_text().splitlines() if x.strip())}
+    done = _load_results(results_path)
     tasks = [{"key": trial_key(c, m, t, j), "cable": c, "method": m, "target": t, "trial": j, "checkpoint": ckpt,
               "time_limit": p.time_limit, "tolerance": p.tolerance}
              for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
+    _run_tasks(tasks, done, results_path, workers, backend, quiet, "table3")
+    md = out / "table3.md"
+    md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset))
+    return md
+
+
+def _load_results(path: Path) -> dict[str, dict[str, Any]]:
+    if not path.exists():
+        return {}
+    return {r["key"]: r for r in (json.loads(x) for x in path.read_text().splitlines() if x.strip())}
+
+
+def _run_tasks(tasks: list[dict[str, Any]], done: dict[str, dict[str, Any]], results_path: Path, workers: int,
+               backend: str, quiet: bool, label: str) -> None:
+    """Run the tasks not in ``done``, appending each result to ``results_path`` as it finishes."""
+    from tqdm import tqdm
+
     todo = [t for t in tasks if t["key"] not in done]
-    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="trial", desc="table3", disable=quiet)
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="trial", desc=label, disable=quiet)
 
     def keep(row: dict[str, Any]) -> None:
         with results_path.open("a") as f:
@@ -96,9 +111,6 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
                         keep(f.result())
     finally:
         bar.close()
-    md = out / "table3.md"
-    md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset))
-    return md
 
 
 def table3_markdown(rows: list[dict[str, Any]], preset: Table3Preset, name: str) -> str:
@@ -121,3 +133,53 @@ def table3_markdown(rows: list[dict[str, Any]], preset: Table3Preset, name: str)
             f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm)\n\nEach cell: ours (paper). Error and "
             "time are means over successful trials.\n\n" + "\n".join(lines)
             + f"\n\nFailures: {json.dumps(failures) if failures else 'none'}\n")
+
+
+def run_interpolation_comparison(preset: str, out: str | Path, checkpoint: str | Path | None = None,
+                                 workers: int = 2, backend: str = "processes", quiet: bool = False) -> Path:
+    """Index-based (Eq. 8) against arc-length interpolation on the n = 28 and n = 12 cables.
+
+    Two measures: the round-trip representation error of each target shape (n -> the model's 24
+    nodes -> n, no model involved), and closed-loop MPC+OL+I trials with either method.
+    """
+    from dloshape.control.interpolate import interpolation_matrix, resample_nodes
+    from dloshape.experiments.targets import make_target
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.sim import CABLES
+
+    if preset not in TABLE3_PRESETS:
+        raise ConfigError(f"preset must be one of {', '.join(TABLE3_PRESETS)}, got {preset!r}")
+    p = TABLE3_PRESETS[preset]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = str(checkpoint or default_checkpoint())
+    cables, methods = ("more_nodes", "less_nodes"), ("index", "arclength")
+    lines = ["| cable | n | interpolation | round-trip error [mm], mean / max over targets |", "|---|---|---|---|"]
+    for c in cables:
+        n = CABLES[c].n_nodes
+        shapes = [make_target(CABLES[c], k).positions for k in range(p.targets)]
+        for method in methods:
+            back = interpolation_matrix(24, n, method)
+            errs = [1000 * float(np.sqrt(((back @ resample_nodes(s, 24, method) - s) ** 2).sum(-1).mean()))
+                    for s in shapes]
+            lines.append(f"| {c} | {n} | {method} | {np.mean(errs):.2f} / {np.max(errs):.2f} |")
+    results_path = out / "results.jsonl"
+    done = _load_results(results_path)
+    tasks = [{"key": f"{trial_key(c, 'mpc+ol+i', t, j)}|{method}", "cable": c, "method": "mpc+ol+i", "target": t,
+              "trial": j, "interpolation": method, "checkpoint": ckpt, "time_limit": p.time_limit,
+              "tolerance": p.tolerance}
+             for c in cables for method in methods for t in range(p.targets) for j in range(p.trials)]
+    _run_tasks(tasks, done, results_path, workers, backend, quiet, "interpolation")
+    lines += ["", "| cable | interpolation | success rate | error [m] | time [s] |", "|---|---|---|---|---|"]
+    for c in cables:
+        for method in methods:
+            mine = [done[t["key"]] for t in tasks if t["key"] in done and t["cable"] == c
+                    and t["interpolation"] == method]
+            ok = [r for r in mine if r["success"]]
+            err = f"{np.mean([r['final_error_m'] for r in ok]):.4f}" if ok else "—"
+            tim = f"{np.mean([r['time_s'] for r in ok]):.2f}" if ok else "—"
+            lines.append(f"| {c} | {method} | {len(ok)}/{len(mine)} | {err} | {tim} |")
+    md = out / "interpolation.md"
+    md.write_text(f"# Interpolation: index-based (Eq. 8) vs arc-length ({preset} preset)\n\n" + "\n".join(lines)
+                  + "\n")
+    return md
