@@ -88,11 +88,12 @@ def test_interrupted_collection_resumes(reference: Path, tmp_path: Path, sig: si
     parts = tmp_path / "resumed.h5.parts"
     proc = subprocess.Popen(_cli(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and len(list(parts.glob("ep*.npz"))) < 2:
+    finished = "ep" + "[0-9]" * 6 + ".npz"  # not the .tmp.npz of an episode being written
+    while time.time() < deadline and len(list(parts.glob(finished))) < 2:
         time.sleep(0.02)
     os.kill(proc.pid, sig)
     _, err = proc.communicate(timeout=60)
-    kept = len(list(parts.glob("ep*.npz")))
+    kept = len(list(parts.glob(finished)))
     if out.exists():
         pytest.skip("the run finished before it could be interrupted")
     assert 2 <= kept < 4
