@@ -190,13 +190,14 @@ def _cmd_control(args: argparse.Namespace) -> None:
 
     import numpy as np
 
+    from dloshape.cell import Cell
     from dloshape.control.loop import TrialConfig, run_trial
     from dloshape.control.mpc import MPCConfig
     from dloshape.experiments.plots import plot_trial
     from dloshape.experiments.targets import start_trial
     from dloshape.models import load_model
     from dloshape.pretrained import default_checkpoint
-    from dloshape.sim import DualArmCableEnv
+    from dloshape.sim import DualArmCableEnv, EnvConfig, SceneConfig
 
     cable = _cable_from_args(args)
     model = load_model(args.checkpoint or default_checkpoint())
@@ -204,8 +205,21 @@ def _cmd_control(args: argparse.Namespace) -> None:
     mpc = dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon)
     config = TrialConfig(method=args.method, time_limit=args.time_limit, tolerance=args.tolerance,
                          interpolation=args.interpolation, mpc=mpc)
-    env = DualArmCableEnv(cable)
+    fps = float(getattr(model, "meta", {}).get("fps", 20.0))
+    # The cell runs at the rate the model was trained at (the paper's real system: 5 Hz).
+    scene = SceneConfig(markers=cable.n_nodes if args.perception == "stereo" else 0)
+    env = DualArmCableEnv(cable, config=EnvConfig(control_period=1.0 / fps, scene=scene))
     start = start_trial(env, args.seed)
+    cell: Cell = env
+    if args.perception == "stereo":
+        from dloshape.perception.cell import PerceivedCell
+
+        perceived = PerceivedCell(env)
+        start = perceived.perceive(start)
+        if start.status.perception_lost:
+            raise DloShapeError(f"the cameras do not see all {cable.n_nodes} markers at the start "
+                                f"({perceived.last_result.status if perceived.last_result else 'no result'})")
+        cell = perceived
     frames: list[np.ndarray] = []
     renderer = None
     if args.video:
@@ -218,9 +232,9 @@ def _cmd_control(args: argparse.Namespace) -> None:
         if renderer is not None:
             frames.append(renderer.render(env.data))
         if not args.json and k % 20 == 0:
-            print(f"  t = {k * env.config.control_period:5.1f} s  error {100 * error:6.2f} cm", flush=True)
+            print(f"  t = {k * env.control_period:5.1f} s  error {100 * error:6.2f} cm", flush=True)
 
-    result = run_trial(env, model, target, config, start=start, on_step=on_step)
+    result = run_trial(cell, model, target, config, start=start, on_step=on_step)
     if renderer is not None:
         renderer.close()
         from dloshape.sim.render import write_video
@@ -387,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--video", help="write a video of the trial (.mp4 or .gif)")
     p.add_argument("--plot", help="write a Fig. 5-style PNG of the trial")
+    p.add_argument("--perception", choices=["none", "stereo"], default="none",
+                   help="stereo: observe the cable through the two virtual cameras and its markers instead of "
+                        "the simulator's ground truth")
     p.set_defaults(func=_cmd_control)
 
     p = sub.add_parser("stability", help="Jacobian spectral radius at each target shape (the paper's Appendix)")

@@ -12,13 +12,14 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.cell import Cell
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
 from dloshape.control.mpc import MPC, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
 from dloshape.models.fast import make_fast
-from dloshape.sim.env import N_JOINTS, DualArmCableEnv, Observation
+from dloshape.sim.env import N_JOINTS, Observation
 
 __all__ = ["METHODS", "TrialConfig", "TrialResult", "run_trial"]
 
@@ -72,10 +73,11 @@ def _error(positions: np.ndarray, target: np.ndarray) -> float:
     return float(np.sqrt(((positions - target) ** 2).sum(-1).mean()))
 
 
-def run_trial(env: DualArmCableEnv, model: DynamicsModel, target: np.ndarray, config: TrialConfig,
+def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: TrialConfig,
               start: Observation | None = None,
               on_step: Callable[[int, Observation, float], None] | None = None) -> TrialResult:
-    """Drive ``env`` from its current state (or ``start``) to ``target`` (n_env, 3)."""
+    """Drive the cell ``env`` (simulated or real) from ``start`` (or its last observation) to
+    ``target`` (n_env, 3). The arms are stopped when the trial ends, however it ends."""
     spec = model.spec
     n_env = env.n_nodes
     target = np.asarray(target, dtype=float)
@@ -100,49 +102,53 @@ def run_trial(env: DualArmCableEnv, model: DynamicsModel, target: np.ndarray, co
     n = env.cable.n_nodes
     span = env.cable.length * (n - 1) / n
     mpc = MPC(predictor, spec.history, target, config.mpc.stretch_ratio * span, config.mpc, to_cost)
-    obs = start or env.last_observation or env.reset()
+    obs = start or env.last_observation
+    if obs is None:
+        raise ConfigError("the cell has no observation yet: reset it or pass start")
     m = spec.history
     states = [to_model(state_of(obs))] * m  # at rest before the start: repeat the first observation
     commands = [np.zeros(N_JOINTS)] * m
     errors = [_error(obs.positions, target)]
     shapes = [obs.positions.copy()]
     solve_ms: list[float] = []
+    max_steps = round(config.time_limit / env.control_period)
+    success = errors[-1] < config.tolerance
     failure: str | None = None
     steps = 0
-    max_steps = round(config.time_limit / env.config.control_period)
-    success = errors[-1] < config.tolerance
-    while not success and steps < max_steps:
-        u = mpc.step(np.stack(states[-m:]), np.stack(commands[-(m - 1):]) if m > 1 else np.zeros((0, N_JOINTS)))
-        solve_ms.append(mpc.last_solve_ms)
-        history_states = np.stack(states[-m:])
-        commands.append(u)
-        try:
-            obs = env.step(u)
-        except SimulationDivergedError:
-            failure = "diverged"
-            break
-        steps += 1
-        new_state = to_model(state_of(obs))
-        if learner is not None:
-            learner.update(history_states, np.stack(commands[-m:]), new_state)
-            refresh = getattr(predictor, "refresh", None)
-            if callable(refresh):
-                refresh()  # the fast path keeps its own copy of the head
-        states.append(new_state)
-        errors.append(_error(obs.positions, target))
-        shapes.append(obs.positions.copy())
-        if on_step is not None:
-            on_step(steps, obs, errors[-1])
-        if obs.status.failure is not None:
-            failure = obs.status.failure
-            break
-        success = errors[-1] < config.tolerance
-        # keep the lists short: only the last m entries are ever read
-        del states[:-m], commands[:-m]
+    try:
+        while not success and steps < max_steps:
+            u = mpc.step(np.stack(states[-m:]), np.stack(commands[-(m - 1):]) if m > 1 else np.zeros((0, N_JOINTS)))
+            solve_ms.append(mpc.last_solve_ms)
+            history_states = np.stack(states[-m:])
+            commands.append(u)
+            try:
+                obs = env.step(u)
+            except SimulationDivergedError:
+                failure = "diverged"
+                break
+            steps += 1
+            new_state = to_model(state_of(obs))
+            if learner is not None:
+                learner.update(history_states, np.stack(commands[-m:]), new_state)
+                refresh = getattr(predictor, "refresh", None)
+                if callable(refresh):
+                    refresh()  # the fast path keeps its own copy of the head
+            states.append(new_state)
+            errors.append(_error(obs.positions, target))
+            shapes.append(obs.positions.copy())
+            if on_step is not None:
+                on_step(steps, obs, errors[-1])
+            if obs.status.failure is not None:
+                failure = obs.status.failure
+                break
+            success = errors[-1] < config.tolerance
+            del states[:-m], commands[:-m]  # only the last m entries are ever read
+    finally:
+        env.stop()  # however the trial ends, the arms come to rest
     if not success and failure is None:
         failure = "timeout"
     return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],
-                       time_s=steps * env.config.control_period, steps=steps,
+                       time_s=steps * env.control_period, steps=steps,
                        mpc_step_ms_mean=float(np.mean(solve_ms)) if solve_ms else 0.0, errors=errors, shapes=shapes,
                        online_restorations=learner.restorations if learner else 0)
 

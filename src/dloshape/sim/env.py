@@ -82,17 +82,19 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class Status:
-    """What happened during the last control period. Failures end a trial; clipping only informs."""
+    """What happened during the last control period. Failures end a trial; clipping only informs.
+    ``perception_lost``: the cameras could not give all n nodes (a perceived cell only)."""
 
     table_contact: bool = False
     arm_contact: bool = False
     overextended: bool = False
     joint_limit: bool = False
     diverged: bool = False
+    perception_lost: bool = False
     speed_clipped: bool = False
     limit_clipped: bool = False
 
-    FAILURES = ("diverged", "table_contact", "arm_contact", "overextended", "joint_limit")
+    FAILURES = ("diverged", "table_contact", "arm_contact", "overextended", "joint_limit", "perception_lost")
 
     @property
     def failures(self) -> tuple[str, ...]:
@@ -172,6 +174,14 @@ class DualArmCableEnv:
     @property
     def n_nodes(self) -> int:
         return self.cable.n_nodes
+
+    @property
+    def control_period(self) -> float:
+        return self.config.control_period
+
+    def stop(self) -> None:
+        """Zero the commanded joint velocities (the servos hold their setpoints)."""
+        self.data.ctrl[:] = 0.0
 
     @property
     def time(self) -> float:

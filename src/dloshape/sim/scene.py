@@ -19,9 +19,11 @@ import numpy as np
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.robots import RB5_850E, UR5E, ArmSpec, arm_xml
 
-__all__ = ["ARMS", "CellIndex", "SceneConfig", "build_scene"]
+__all__ = ["ARMS", "STEREO_CAMERAS", "CellIndex", "SceneConfig", "build_scene"]
 
 ARMS: tuple[tuple[str, ArmSpec], ...] = (("left", UR5E), ("right", RB5_850E))
+STEREO_CAMERAS = ("stereo_upper", "stereo_lower")
+STEREO_FOVY = 42.0
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,11 @@ class SceneConfig:
         servo_kp: Position gain of the (shoulder/elbow, wrist) joint servos, N*m/rad.
         servo_kv: Damping gain of the servos, N*m*s/rad.
         cable_armature: Rotor inertia added to each cable joint, kg*m^2 (keeps the stiff chain stable).
+        markers: Number of coloured marker balls on the cable for the stereo cameras (0: none); ball
+            j is centred at arc length (j + 0.5) * length / markers, i.e. on node j of an n = markers cable.
+        marker_rgba: Colour of the markers.
+        marker_margin: Marker balls are this much larger in radius than the cable, metres, so their
+            silhouette (a disc around the projected centre) is not cut by the cable itself.
     """
 
     base_separation: float = 1.3
@@ -45,6 +52,9 @@ class SceneConfig:
     servo_kp: tuple[float, float] = (5000.0, 1000.0)
     servo_kv: tuple[float, float] = (200.0, 20.0)
     cable_armature: float = 2e-5
+    markers: int = 0
+    marker_rgba: tuple[float, float, float, float] = (0.1, 0.85, 0.1, 1.0)
+    marker_margin: float = 0.012
 
 
 def _lookat(eye: tuple[float, float, float], target: tuple[float, float, float]) -> str:
@@ -57,8 +67,17 @@ def _lookat(eye: tuple[float, float, float], target: tuple[float, float, float])
     return " ".join(f"{v:.5f}" for v in (*x, *y))
 
 
-def _cable_xml(cable: CableSpec, armature: float) -> str:
+def _cable_xml(cable: CableSpec, armature: float, markers: int = 0,
+               marker_rgba: tuple[float, float, float, float] = (0.1, 0.85, 0.1, 1.0),
+               marker_margin: float = 0.012) -> str:
     seg = cable.segment_length
+    # Marker j at arc length (j + 0.5) L / markers: in segment k at offset s - k * seg along its x axis.
+    marks: dict[int, list[float]] = {}
+    for j in range(markers):
+        arc = (j + 0.5) * cable.length / markers
+        k = min(int(arc // seg), cable.segments - 1)
+        marks.setdefault(k, []).append(arc - k * seg)
+    rgba = " ".join(f"{c:g}" for c in marker_rgba)
     radius = cable.diameter / 2
     mass = cable.mass / cable.segments
     joint = (f'<joint name="cable/J{{i}}" type="ball" stiffness="{cable.joint_stiffness:.6g}" '
@@ -71,6 +90,9 @@ def _cable_xml(cable: CableSpec, armature: float) -> str:
             parts.append(joint.format(i=i))
         parts.append(f'<geom name="cable/G{i}" class="cable" size="{radius:.6g}" '
                      f'fromto="0 0 0 {seg:.6g} 0 0" mass="{mass:.6g}"/>')
+        for off in marks.get(i, []):
+            parts.append(f'<geom class="marker" size="{radius + marker_margin:.6g}" pos="{off:.6g} 0 0" '
+                         f'rgba="{rgba}"/>')
         if i == cable.segments - 1:
             parts.append(f'<site name="cable/tip" pos="{seg:.6g} 0 0" size="0.004"/>')
     parts.extend(["</body>"] * cable.segments)
@@ -95,7 +117,9 @@ def build_xml(cable: CableSpec, config: SceneConfig | None = None) -> str:
     kp_big, kp_small = cfg.servo_kp
     kv_big, kv_small = cfg.servo_kv
     left = arm_xml(UR5E, "left", (-half, 0, 0), (1, 0, 0, 0),
-                   _gripper_xml("left", cfg.gripper_length, _cable_xml(cable, cfg.cable_armature)), "left_arm")
+                   _gripper_xml("left", cfg.gripper_length,
+                                _cable_xml(cable, cfg.cable_armature, cfg.markers, cfg.marker_rgba,
+                                           cfg.marker_margin)), "left_arm")
     right = arm_xml(RB5_850E, "right", (half, 0, 0), (0, 0, 0, 1),
                     _gripper_xml("right", cfg.gripper_length, ""), "right_arm")
     # Joint servo = PD on the integrated command with velocity feed-forward:
@@ -122,6 +146,10 @@ def build_xml(cable: CableSpec, config: SceneConfig | None = None) -> str:
         f'<camera name="front" pos="0 -1.45 0.7" xyaxes="{_lookat((0, -1.45, 0.7), (0, -0.1, 0.3))}" fovy="45"/>',
         f'<camera name="side" pos="1.6 -1.2 0.9" xyaxes="{_lookat((1.6, -1.2, 0.9), (0, 0, 0.3))}" fovy="50"/>',
         f'<camera name="top" pos="0 -0.3 2.0" xyaxes="{_lookat((0, -0.3, 2.0), (0, 0, 0.2))}" fovy="50"/>',
+        # The stereo pair (like the paper's two Basler cameras in front of the cell), one above the
+        # other so that epipolar lines cross the mostly horizontal cable instead of running along it.
+        *(f'<camera name="{name}" pos="{x:g} -1.1 {z:g}" xyaxes="{_lookat((x, -1.1, z), (0, -0.15, 0.3))}" '
+          f'fovy="{STEREO_FOVY:g}"/>' for name, x, z in (("stereo_upper", 0.05, 1.0), ("stereo_lower", -0.05, 0.55))),
     ])
     return f"""<mujoco model="dloshape_cell">
   <compiler angle="radian" autolimits="true"/>
@@ -135,6 +163,7 @@ def build_xml(cable: CableSpec, config: SceneConfig | None = None) -> str:
     <default class="right_arm"><geom contype="8" conaffinity="5" rgba="0.85 0.85 0.85 1" density="0"/></default>
     <default class="cable"><geom type="capsule" contype="2" conaffinity="1" rgba="0.15 0.15 0.15 1"
       friction="0.6 0.005 0.0001"/></default>
+    <default class="marker"><geom type="sphere" contype="0" conaffinity="0" mass="0" group="1"/></default>
   </default>
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.78 0.7" rgb2="0.75 0.71 0.63" width="256"

@@ -1,0 +1,133 @@
+"""Marker detection, epipolar matching, triangulation and ordering.
+
+Glossary: n markers (the cable's nodes), two views ("first", "second").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dloshape.errors import ConfigError
+from dloshape.perception.camera import StereoRig
+
+__all__ = ["PerceptionResult", "StereoPerception", "detect_markers"]
+
+
+def _cv2() -> Any:
+    try:
+        import cv2
+    except ImportError:
+        raise ConfigError("stereo perception needs OpenCV: pip install 'dloshape[perception]'") from None
+    return cv2
+
+
+def detect_markers(image: np.ndarray, hue: tuple[int, int] = (45, 80), min_saturation: int = 80,
+                   min_value: int = 15, min_area: int = 6) -> np.ndarray:
+    """Centroids (K, 2) in pixels of the coloured blobs in an RGB image (OpenCV hue scale 0-180).
+
+    The value threshold is low on purpose: a ball's shaded side must count too, or the centroid
+    moves towards the light."""
+    cv2 = _cv2()
+    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
+    lo = np.array([hue[0], min_saturation, min_value], np.uint8)
+    hi = np.array([hue[1], 255, 255], np.uint8)
+    mask = cv2.inRange(hsv, lo, hi)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    centres = []
+    for i in range(1, count):
+        if stats[i, cv2.CC_STAT_AREA] < min_area:
+            continue
+        # The smallest circle around the blob: a ball's outline is a circle around its centre, and
+        # the cable crossing the ball hides part of the blob but rarely its outermost points (the
+        # plain centroid would move away from the cable).
+        ys, xs = np.nonzero(labels == i)
+        (cx, cy), _radius = cv2.minEnclosingCircle(np.stack([xs, ys], axis=1).astype(np.float32))
+        centres.append((cx, cy))
+    return np.asarray(centres, dtype=float).reshape(-1, 2)
+
+
+@dataclass
+class PerceptionResult:
+    """What the cameras saw: ``nodes`` (n, 3) ordered left to right, or ``None`` with a status."""
+
+    nodes: np.ndarray | None
+    status: str  # "ok", "missing_markers", "extra_markers", "bad_match"
+    detected: tuple[int, int]
+    epipolar_px: float = float("nan")
+    reprojection_px: float = float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+class StereoPerception:
+    """From two images to the cable's n nodes.
+
+    Args:
+        rig: The calibrated cameras.
+        markers: n, the number of markers on the cable.
+        max_epipolar_px: Largest distance of a match from its epipolar line.
+        max_reprojection_px: Largest reprojection error of a triangulated marker.
+    """
+
+    def __init__(self, rig: StereoRig, markers: int, max_epipolar_px: float = 3.0, max_reprojection_px: float = 3.0):
+        if markers < 2:
+            raise ConfigError(f"need at least 2 markers, got {markers}")
+        self.rig = rig
+        self.markers = markers
+        self.max_epipolar_px = max_epipolar_px
+        self.max_reprojection_px = max_reprojection_px
+        self._F = rig.fundamental()
+
+    def __call__(self, first: np.ndarray, second: np.ndarray, left_end: np.ndarray) -> PerceptionResult:
+        """Perceive the nodes in a pair of RGB images; ``left_end`` (3,) is the left gripper's position
+        (from the robot's kinematics), which fixes the node order."""
+        p1, p2 = detect_markers(first), detect_markers(second)
+        return self.from_points(p1, p2, left_end)
+
+    def from_points(self, p1: np.ndarray, p2: np.ndarray, left_end: np.ndarray) -> PerceptionResult:
+        n = self.markers
+        detected = (len(p1), len(p2))
+        if min(detected) < n:
+            return PerceptionResult(None, "missing_markers", detected)
+        if max(detected) > n:
+            return PerceptionResult(None, "extra_markers", detected)
+        from scipy.optimize import linear_sum_assignment
+
+        h1 = np.hstack([p1, np.ones((n, 1))])
+        h2 = np.hstack([p2, np.ones((n, 1))])
+        lines = h1 @ self._F.T  # epipolar lines in the second image, one per first-image point
+        dist = np.abs(lines @ h2.T) / np.linalg.norm(lines[:, :2], axis=1, keepdims=True)  # (n, n)
+        rows, cols = linear_sum_assignment(dist)
+        worst = float(dist[rows, cols].max())
+        if worst > self.max_epipolar_px:
+            return PerceptionResult(None, "bad_match", detected, worst)
+        points = self._triangulate(p1[rows], p2[cols])
+        reproj = max(float(np.linalg.norm(cam.project(points) - p, axis=1).max())
+                     for cam, p in ((self.rig.first, p1[rows]), (self.rig.second, p2[cols])))
+        if reproj > self.max_reprojection_px:
+            return PerceptionResult(None, "bad_match", detected, worst, reproj)
+        return PerceptionResult(_order_chain(points, np.asarray(left_end, float)), "ok", detected, worst, reproj)
+
+    def _triangulate(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+        cv2 = _cv2()
+        hom = cv2.triangulatePoints(self.rig.first.P, self.rig.second.P, x1.T.astype(float), x2.T.astype(float))
+        return (hom[:3] / hom[3]).T
+
+
+def _order_chain(points: np.ndarray, left_end: np.ndarray) -> np.ndarray:
+    """Order points along the cable: start at the one nearest the left gripper, then nearest neighbours."""
+    remaining = list(range(len(points)))
+    current = int(np.argmin(np.linalg.norm(points - left_end, axis=1)))
+    order = [current]
+    remaining.remove(current)
+    while remaining:
+        d = np.linalg.norm(points[remaining] - points[current], axis=1)
+        current = remaining[int(np.argmin(d))]
+        order.append(current)
+        remaining.remove(current)
+    return points[order]

@@ -1,0 +1,114 @@
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dloshape import CABLES, ConfigError, DataError
+from dloshape.perception import StereoPerception, StereoRig, detect_markers
+from dloshape.perception.camera import CameraModel, mujoco_camera
+from dloshape.perception.cell import PerceivedCell
+from dloshape.sim import DualArmCableEnv, EnvConfig, SceneConfig
+from dloshape.sim.scene import STEREO_CAMERAS
+from dloshape.sim.scripted import GripperPathFollower, wave_path
+
+pytest.importorskip("cv2", reason="the perception extra is not installed")
+
+
+def _cell(name: str) -> PerceivedCell:
+    env = DualArmCableEnv(name, config=EnvConfig(scene=SceneConfig(markers=CABLES[name].n_nodes)))
+    env.reset(seed=1, perturb=1.0)
+    return PerceivedCell(env)
+
+
+@pytest.mark.parametrize("name", ["real_original", "real_lighter", "real_longer", "real_less_nodes"])
+def test_perceived_nodes_match_the_simulator_within_5_mm(name: str) -> None:
+    cell = _cell(name)
+    env = cell.env
+    follower = GripperPathFollower(env, wave_path(0.08, 0.4))
+    worst = 0.0
+    for _ in range(8):
+        truth = env.step(follower.command())
+        seen = cell.perceive(truth)
+        assert not seen.status.perception_lost, cell.last_result
+        worst = max(worst, float(np.linalg.norm(seen.positions - truth.positions, axis=1).max()))
+    assert worst < 0.005, worst  # every node, every frame
+    cell.close()
+
+
+def test_projection_round_trip_of_the_virtual_cameras() -> None:
+    env = DualArmCableEnv("real_original")
+    obs = env.reset()
+    rig = StereoRig(*(mujoco_camera(env.model, env.data, n, 640, 480) for n in STEREO_CAMERAS))
+    points = obs.positions
+    per = StereoPerception(rig, len(points))
+    res = per.from_points(rig.first.project(points), rig.second.project(points), env.grip_positions()[0])
+    assert res.ok and np.abs(res.nodes - points).max() < 1e-6  # exact pixels triangulate exactly
+    shuffled = rig.second.project(points)[::-1]  # the matching, not the input order, pairs the views
+    assert np.abs(per.from_points(rig.first.project(points), shuffled, env.grip_positions()[0]).nodes
+                  - points).max() < 1e-6
+
+
+def test_missing_and_extra_markers_give_a_status_not_a_shape() -> None:
+    cell = _cell("real_original")
+    env = cell.env
+    marker_geoms = np.nonzero(env.model.geom_group == 1)[0]
+    env.model.geom_rgba[marker_geoms[3]] = (0.1, 0.1, 0.1, 1)  # one marker no longer green: occluded
+    before = cell.last_observation
+    obs = cell.step(np.zeros(12))
+    assert obs.status.perception_lost and obs.status.failure == "perception_lost"
+    assert cell.last_result is not None and cell.last_result.status == "missing_markers"
+    assert before is None or np.array_equal(obs.positions, before.positions)  # the last good shape is kept
+    per = cell.perception
+    pts = np.random.default_rng(0).uniform(0, 400, (8, 2))
+    assert per.from_points(pts, pts, np.zeros(3)).status == "extra_markers"
+
+
+def test_bad_matches_are_rejected() -> None:
+    env = DualArmCableEnv("real_original")
+    obs = env.reset()
+    rig = StereoRig(*(mujoco_camera(env.model, env.data, n, 640, 480) for n in STEREO_CAMERAS))
+    p1, p2 = rig.first.project(obs.positions), rig.second.project(obs.positions)
+    p2[2] += (40.0, 25.0)  # one marker misplaced in one view
+    assert StereoPerception(rig, 7).from_points(p1, p2, np.zeros(3)).status == "bad_match"
+
+
+def test_detection_finds_green_blobs() -> None:
+    image = np.zeros((60, 80, 3), np.uint8)
+    image[10:16, 20:26] = (30, 220, 30)
+    image[40:48, 50:58] = (30, 220, 30)
+    image[30:34, 5:9] = (220, 30, 30)  # red: not a marker
+    found = detect_markers(image)
+    assert len(found) == 2
+    np.testing.assert_allclose(sorted(found.tolist()), [[22.5, 12.5], [53.5, 43.5]], atol=0.6)
+
+
+def test_dense_markers_are_refused() -> None:
+    env = DualArmCableEnv("original", config=EnvConfig(scene=SceneConfig(markers=24)))
+    with pytest.raises(ConfigError, match="touch each other"):
+        PerceivedCell(env)
+    with pytest.raises(ConfigError, match="one marker per node"):
+        PerceivedCell(DualArmCableEnv("real_original"))
+
+
+def test_calibration_file_round_trip(tmp_path: Path) -> None:
+    env = DualArmCableEnv("real_original")
+    env.reset()
+    rig = StereoRig(*(mujoco_camera(env.model, env.data, n, 640, 480) for n in STEREO_CAMERAS))
+    back = StereoRig.load(rig.save(tmp_path / "calib.json"))
+    np.testing.assert_allclose(back.first.P, rig.first.P)
+    assert isinstance(back.second, CameraModel)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(DataError, match="not a dloshape stereo calibration"):
+        StereoRig.load(tmp_path / "bad.json")
+
+
+def test_perception_in_the_loop_cell_steps() -> None:
+    cell = _cell("real_less_nodes")
+    assert cell.reset(seed=2, perturb=0.5).status.ok
+    obs = cell.step(np.full(12, 0.1))
+    assert obs.positions.shape == (5, 3) and obs.status.ok
+    assert np.abs(obs.velocities).max() > 0
+    assert dataclasses.is_dataclass(obs)
