@@ -280,6 +280,36 @@ def _cmd_stability(args: argparse.Namespace) -> None:
         print(json.dumps({"cable": cable.name, "targets": rows}))
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> None:
+    import glob
+
+    import numpy as np
+
+    from dloshape.errors import ConfigError, DataError
+    from dloshape.perception.calibration import stereo_calibrate
+    from dloshape.perception.stereo import _cv2
+
+    cv2 = _cv2()
+    try:
+        cols, rows = (int(v) for v in args.board.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--board must look like 9x6 (inner corners), got {args.board!r}") from None
+    files = [sorted(glob.glob(pattern)) for pattern in (args.first, args.second)]
+    if not files[0] or len(files[0]) != len(files[1]):
+        raise DataError(f"need the same, non-zero number of images for both cameras, got {len(files[0])} and "
+                        f"{len(files[1])}")
+    images = [[cv2.imread(f, cv2.IMREAD_GRAYSCALE) for f in group] for group in files]
+    for group, names in zip(images, files, strict=True):
+        for image, name in zip(group, names, strict=True):
+            if image is None:
+                raise DataError(f"{name}: not a readable image")
+    world = np.load(args.world_from_board) if args.world_from_board else None
+    rig, rms = stereo_calibrate(images[0], images[1], (cols, rows), args.square, world_from_board=world)
+    rig.save(args.out)
+    print(f"{args.out}: stereo calibration from {len(files[0])} pairs, RMS reprojection error {rms:.3f} px, "
+          f"baseline {100 * float(np.linalg.norm(rig.first.centre - rig.second.centre)):.1f} cm")
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from dloshape.demo import run_control_demo, run_demo
 
@@ -414,6 +444,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="DE seed (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_stability)
+
+    p = sub.add_parser("calibrate", help="stereo calibration from checkerboard image pairs (OpenCV)")
+    p.add_argument("--first", required=True, help="glob of the first camera's images, e.g. 'calib/upper/*.png'")
+    p.add_argument("--second", required=True, help="glob of the second camera's images, same order")
+    p.add_argument("--board", default="9x6", help="inner corners per row x per column (default: %(default)s)")
+    p.add_argument("--square", type=float, required=True, help="square side, m")
+    p.add_argument("--world-from-board", help=".npy 4x4 pose of the first pair's board in the robot frame")
+    p.add_argument("--out", required=True, help="calibration file (.json)")
+    p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
     p.add_argument("table", choices=["table1", "table2", "table3", "interpolation"],
