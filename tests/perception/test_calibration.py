@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dloshape import DataError, DualArmCableEnv
-from dloshape.perception import StereoPerception, StereoRig
+from dloshape.perception import StereoRig
 from dloshape.perception.calibration import board_points, stereo_calibrate
 from dloshape.perception.camera import CameraModel, mujoco_camera
 from dloshape.sim.scene import STEREO_CAMERAS
