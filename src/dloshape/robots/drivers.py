@@ -1,0 +1,91 @@
+"""The arm driver protocol and the two thin hardware adapters.
+
+The adapters are not tested against hardware here (no robot is reachable from CI); what they do is
+kept to one vendor call per method, so the safety layer above them — which is tested against the
+simulated arms — carries the logic.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from dloshape.errors import ConfigError
+
+__all__ = ["ArmDriver", "RB5Driver", "URDriver"]
+
+
+@runtime_checkable
+class ArmDriver(Protocol):
+    """One 6-joint arm commanded by joint velocities (rad/s)."""
+
+    def joint_positions(self) -> np.ndarray:
+        """(6,) measured joint angles, rad."""
+        ...
+
+    def speed_joints(self, velocities: np.ndarray, acceleration: float, duration: float) -> None:
+        """Move at (6,) joint velocities for ``duration`` seconds (the arm stops by itself after it)."""
+        ...
+
+    def stop(self) -> None:
+        """Decelerate to rest now."""
+        ...
+
+
+def _require(module: str, extra: str) -> Any:
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ConfigError(f"this driver needs {module}: pip install 'dloshape[{extra}]'") from None
+
+
+class URDriver:
+    """UR5e through ur_rtde: ``speedJ`` for velocities, ``getActualQ`` for joint angles."""
+
+    def __init__(self, host: str, stop_acceleration: float = 2.0):
+        control = _require("rtde_control", "ur")
+        receive = _require("rtde_receive", "ur")
+        self._control = control.RTDEControlInterface(host)
+        self._receive = receive.RTDEReceiveInterface(host)
+        self._stop_acc = stop_acceleration
+
+    def joint_positions(self) -> np.ndarray:
+        return np.asarray(self._receive.getActualQ(), dtype=float)
+
+    def speed_joints(self, velocities: np.ndarray, acceleration: float, duration: float) -> None:
+        self._control.speedJ([float(v) for v in velocities], acceleration, duration)
+
+    def stop(self) -> None:
+        self._control.speedStop(self._stop_acc)
+
+
+class RB5Driver:
+    """RB5-850E through rbpodo: ``move_speed_j`` (deg/s) for velocities, the data channel for angles."""
+
+    def __init__(self, host: str, gain: float = 1.0, alpha: float = 0.5):
+        rb = _require("rbpodo", "rb5")
+        self._rb = rb
+        self._robot = rb.Cobot(host)
+        self._data = rb.CobotData(host)
+        self._rc = rb.ResponseCollector()
+        self._gain, self._alpha = gain, alpha
+
+    def joint_positions(self) -> np.ndarray:
+        state = self._data.request_data()
+        return np.radians(np.asarray(state.sdata.jnt_ang[:6], dtype=float))
+
+    def speed_joints(self, velocities: np.ndarray, acceleration: float, duration: float) -> None:
+        # t1: time to reach the speed, t2: how long it is held if no new command arrives.
+        deg = np.degrees(np.asarray(velocities, dtype=float))
+        self._robot.move_speed_j(self._rc, deg, max(0.002, duration / 4), min(0.19, max(0.021, duration)),
+                                 self._gain, self._alpha)
+        self._rc.error().throw_if_not_empty()
+
+    def stop(self) -> None:
+        self._robot.move_speed_j(self._rc, np.zeros(6), 0.002, 0.021, self._gain, self._alpha)
+        self._rc.clear()
+
+

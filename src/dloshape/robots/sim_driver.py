@@ -1,0 +1,54 @@
+"""The simulated arms as :class:`ArmDriver` s, so the safety layer and ``RealCell`` run against the
+simulator exactly as they would against the hardware (used by the tests and for dry runs)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from dloshape.sim.env import N_JOINTS, DualArmCableEnv, Observation
+
+__all__ = ["SimArmDriver", "SimArms"]
+
+
+class SimArms:
+    """Holds the pending command of both simulated arms; ``tick()`` advances the cell one period."""
+
+    def __init__(self, env: DualArmCableEnv):
+        self.env = env
+        self.pending = np.zeros(N_JOINTS)
+        self.stops = [0, 0]
+        self.lock = threading.Lock()
+
+    def driver(self, side: str) -> SimArmDriver:
+        return SimArmDriver(self, 0 if side == "left" else 1)
+
+    def tick(self) -> Observation:
+        with self.lock:
+            command = self.pending.copy()
+        return self.env.step(command)
+
+
+class SimArmDriver:
+    """One simulated arm: velocities are applied at the next ``SimArms.tick``."""
+
+    def __init__(self, arms: SimArms, index: int):
+        self.arms = arms
+        self.index = index
+        self.fail_next = False  # tests set this to make the next command raise, like a lost connection
+
+    def joint_positions(self) -> np.ndarray:
+        return self.arms.env.joint_positions()[6 * self.index: 6 * self.index + 6]
+
+    def speed_joints(self, velocities: np.ndarray, acceleration: float, duration: float) -> None:
+        if self.fail_next:
+            self.fail_next = False
+            raise ConnectionError("simulated connection loss")
+        with self.arms.lock:
+            self.arms.pending[6 * self.index: 6 * self.index + 6] = velocities
+
+    def stop(self) -> None:
+        with self.arms.lock:
+            self.arms.pending[6 * self.index: 6 * self.index + 6] = 0.0
+            self.arms.stops[self.index] += 1

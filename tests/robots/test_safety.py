@@ -1,0 +1,116 @@
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from dloshape import ConfigError, DualArmCableEnv
+from dloshape.cell import Cell
+from dloshape.control.loop import TrialConfig, run_trial
+from dloshape.experiments.targets import make_target
+from dloshape.models import load_model
+from dloshape.pretrained import default_checkpoint
+from dloshape.robots import SafeArm, SafetyConfig, SafetyStop
+from dloshape.robots.cell import RealCell
+from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
+from dloshape.robots.sim_driver import SimArms
+from dloshape.sim import CABLES
+
+
+@pytest.fixture
+def arms() -> SimArms:
+    env = DualArmCableEnv("original")
+    env.reset()
+    return SimArms(env)
+
+
+def _safe(arms: SimArms, side: str = "left", **cfg: float) -> SafeArm:
+    k = 0 if side == "left" else 1
+    return SafeArm(arms.driver(side), arms.env.index.joint_range[6 * k: 6 * k + 6], SafetyConfig(**cfg), side)
+
+
+def test_sim_drivers_are_arm_drivers(arms: SimArms) -> None:
+    assert isinstance(arms.driver("left"), ArmDriver)
+    assert isinstance(arms.env, Cell)
+
+
+def test_speed_is_bounded(arms: SimArms) -> None:
+    with _safe(arms, max_speed=0.3) as arm:
+        sent = arm.command(np.array([1.0, -2.0, 0.1, 0, 0, 0]))
+        np.testing.assert_allclose(sent, [0.3, -0.3, 0.1, 0, 0, 0])
+        assert arm.last_clipped
+        np.testing.assert_allclose(arms.pending[:6], sent)
+        before = arms.env.joint_positions()[:6]
+        arms.tick()
+        moved = arms.env.joint_positions()[:6] - before
+        assert np.abs(moved).max() <= 0.3 * 0.05 + 1e-3
+
+
+def test_joints_near_a_limit_only_move_away(arms: SimArms) -> None:
+    q = arms.env.joint_positions()[:6]
+    narrow = np.stack([q - 0.05, q + 0.05], axis=1)  # every joint within the 0.1 rad margin of both limits
+    arm = SafeArm(arms.driver("left"), narrow, SafetyConfig(limit_margin=0.1))
+    assert np.all(arm.command(np.full(6, 0.2)) == 0) and np.all(arm.command(np.full(6, -0.2)) == 0)
+    wide = np.stack([q - 0.05, q + 1.0], axis=1)  # near the lower limits only
+    arm2 = SafeArm(arms.driver("left"), wide, SafetyConfig(limit_margin=0.1))
+    np.testing.assert_allclose(arm2.command(np.array([0.2, -0.2, 0.2, -0.2, 0.2, -0.2])), [0.2, 0, 0.2, 0, 0.2, 0])
+    arm.close()
+    arm2.close()
+
+
+def test_watchdog_stops_a_silent_controller(arms: SimArms) -> None:
+    with _safe(arms, watchdog_timeout=0.1) as arm:
+        arm.command(np.full(6, 0.1))
+        for _ in range(6):  # commands keep coming: no trip
+            time.sleep(0.03)
+            arm.command(np.full(6, 0.1))
+        assert arm.watchdog_trips == 0 and np.all(arms.pending[:6] == 0.1)
+        time.sleep(0.35)  # the controller went quiet
+        assert arm.watchdog_trips >= 1 and np.all(arms.pending[:6] == 0)
+
+
+def test_driver_errors_and_bad_commands_stop_the_arm(arms: SimArms) -> None:
+    driver = arms.driver("right")
+    arm = SafeArm(driver, arms.env.index.joint_range[6:], SafetyConfig())
+    arm.command(np.full(6, 0.1))
+    driver.fail_next = True
+    with pytest.raises(SafetyStop, match="driver error"):
+        arm.command(np.full(6, 0.1))
+    assert arms.stops[1] >= 1 and np.all(arms.pending[6:] == 0)
+    with pytest.raises(SafetyStop, match="refused"):
+        arm.command(np.array([0.1, np.nan, 0, 0, 0, 0]))
+    with pytest.raises(SafetyStop, match="refused"):
+        arm.command(np.zeros(5))
+    arm.close()
+
+
+def test_safety_config_is_checked() -> None:
+    with pytest.raises(ConfigError, match="max_speed"):
+        SafetyConfig(max_speed=5.0)
+
+
+def test_controller_runs_unchanged_against_a_real_cell_on_simulated_arms(arms: SimArms) -> None:
+    left, right = _safe(arms, "left"), _safe(arms, "right")
+    env = arms.env
+    cell = RealCell(left, right, nodes=lambda: env.last_observation.positions if env.last_observation else None,
+                    cable=CABLES["original"], control_period=env.control_period, wait=lambda _dt: arms.tick())
+    start = cell.observe()
+    assert isinstance(cell, Cell) and start.status.ok
+    target = make_target(CABLES["original"], 0).positions
+    result = run_trial(cell, load_model(default_checkpoint()), target, TrialConfig(time_limit=0.3), start=start)
+    assert result.steps == 6 and len(result.errors) == 7
+    assert result.errors[-1] < result.errors[0]  # it moves the cable towards the target
+    assert arms.stops[0] >= 1 and arms.stops[1] >= 1 and np.all(arms.pending == 0)  # stopped at the end
+    left.close()
+    right.close()
+
+
+def test_hardware_drivers_need_their_extras() -> None:
+    import importlib.util
+
+    for driver, module, extra in ((URDriver, "rtde_control", "ur"), (RB5Driver, "rbpodo", "rb5")):
+        if importlib.util.find_spec(module) is not None:
+            continue  # installed: constructing it would try to reach a robot
+        with pytest.raises(ConfigError, match=f"dloshape\\[{extra}\\]"):
+            driver("192.0.2.1")
