@@ -15,8 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.errors import ConfigError
-from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset
+from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset, pick
 
 __all__ = ["run_interpolation_comparison", "run_table3", "table3_markdown", "trial_key"]
 
@@ -51,9 +50,7 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     """Run (or resume) the campaign and write ``table3.md``; returns its path."""
     from dloshape.pretrained import default_checkpoint
 
-    if preset not in TABLE3_PRESETS:
-        raise ConfigError(f"preset must be one of {', '.join(TABLE3_PRESETS)}, got {preset!r}")
-    p = TABLE3_PRESETS[preset]
+    p = pick(TABLE3_PRESETS, preset)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
@@ -147,9 +144,7 @@ def run_interpolation_comparison(preset: str, out: str | Path, checkpoint: str |
     from dloshape.pretrained import default_checkpoint
     from dloshape.sim import CABLES
 
-    if preset not in TABLE3_PRESETS:
-        raise ConfigError(f"preset must be one of {', '.join(TABLE3_PRESETS)}, got {preset!r}")
-    p = TABLE3_PRESETS[preset]
+    p = pick(TABLE3_PRESETS, preset)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())

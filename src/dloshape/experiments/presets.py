@@ -3,9 +3,25 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
-__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "PAPER_TABLE3", "TABLE1_PRESETS", "TABLE2_PRESETS", "TABLE3_PRESETS",
-           "Row", "Table1Preset", "Table2Preset", "Table3Preset"]
+from dloshape.errors import ConfigError
+
+T = TypeVar("T")
+
+__all__ = [
+    "PAPER_TABLE1",
+    "PAPER_TABLE2",
+    "PAPER_TABLE3",
+    "TABLE1_PRESETS",
+    "TABLE2_PRESETS",
+    "TABLE3_PRESETS",
+    "Row",
+    "Table1Preset",
+    "Table2Preset",
+    "Table3Preset",
+    "pick",
+]
 
 
 @dataclass(frozen=True)
@@ -126,3 +142,10 @@ TABLE3_PRESETS = {
     # The paper: 10 targets x 3 trials, T = 70 s, e = 4 cm.
     "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
 }
+
+
+def pick(presets: dict[str, T], name: str) -> T:
+    """The preset called ``name``, or a one-line error listing the choices."""
+    if name not in presets:
+        raise ConfigError(f"preset must be one of {', '.join(presets)}, got {name!r}")
+    return presets[name]

@@ -11,9 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from dloshape.data.collect import CollectConfig, collect
-from dloshape.errors import ConfigError
 from dloshape.evaluate import evaluate
-from dloshape.experiments.presets import PAPER_TABLE1, PAPER_TABLE2, TABLE1_PRESETS, TABLE2_PRESETS, Row
+from dloshape.experiments.presets import PAPER_TABLE1, PAPER_TABLE2, TABLE1_PRESETS, TABLE2_PRESETS, Row, pick
 from dloshape.models.base import ModelSpec
 from dloshape.sim.cable import CABLES
 from dloshape.train import PRESETS, train
@@ -40,9 +39,7 @@ def _log(message: str, quiet: bool) -> None:
 
 def reproduce_table1(preset: str, out: str | Path, workers: int = 2, quiet: bool = False) -> Path:
     """Run Table I; returns the Markdown file written."""
-    if preset not in TABLE1_PRESETS:
-        raise ConfigError(f"preset must be one of {', '.join(TABLE1_PRESETS)}, got {preset!r}")
-    p = TABLE1_PRESETS[preset]
+    p = pick(TABLE1_PRESETS, preset)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     data = out / "data" / "original.h5"
@@ -118,9 +115,7 @@ def _plot_table1(results: dict[str, dict[str, Any]], rows: tuple[Row, ...], path
 
 def reproduce_table2(preset: str, out: str | Path, workers: int = 2, quiet: bool = False) -> Path:
     """Run Table II (prediction error against the number of segments n)."""
-    if preset not in TABLE2_PRESETS:
-        raise ConfigError(f"preset must be one of {', '.join(TABLE2_PRESETS)}, got {preset!r}")
-    p = TABLE2_PRESETS[preset]
+    p = pick(TABLE2_PRESETS, preset)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
