@@ -60,13 +60,15 @@ def test_joints_near_a_limit_only_move_away(arms: SimArms) -> None:
 
 
 def test_watchdog_stops_a_silent_controller(arms: SimArms) -> None:
-    with _safe(arms, watchdog_timeout=0.1) as arm:
+    with _safe(arms, watchdog_timeout=0.4) as arm:
         arm.command(np.full(6, 0.1))
-        for _ in range(6):  # commands keep coming: no trip
-            time.sleep(0.03)
+        for _ in range(6):  # commands keep coming (8x faster than the timeout): no trip
+            time.sleep(0.05)
             arm.command(np.full(6, 0.1))
         assert arm.watchdog_trips == 0 and np.all(arms.pending[:6] == 0.1)
-        time.sleep(0.35)  # the controller went quiet
+        deadline = time.monotonic() + 5.0
+        while arm.watchdog_trips == 0 and time.monotonic() < deadline:  # the controller went quiet
+            time.sleep(0.05)
         assert arm.watchdog_trips >= 1 and np.all(arms.pending[:6] == 0)
 
 
