@@ -115,3 +115,10 @@ def test_linear_flops_are_counted() -> None:
     # LSTM over 24 nodes, 2 layers, 196 units, both directions, plus the per-node head.
     lstm = 24 * 2 * 2 * 4 * 196 * ((15 + 196) + (392 + 196))
     assert count_flops(model) == lstm + 24 * 2 * 392 * 3
+
+
+def test_flops_do_not_depend_on_train_or_eval_mode() -> None:
+    model = build_model(ModelSpec("transformer", "pos", 1, 24))
+    train_flops = count_flops(model)
+    model.eval()
+    assert count_flops(model) == train_flops > 100e6 and not model.training

@@ -43,10 +43,15 @@ def count_flops(model: DynamicsModel) -> int:
         lstm_total += lstm_flops(module, batch, steps)  # type: ignore[arg-type]
 
     handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, nn.LSTM)]
+    was_training = model.training
+    # In eval mode nn.TransformerEncoderLayer may take a fused kernel the FLOP counter cannot see
+    # into; train mode (no dropout in our models) runs the same arithmetic through counted ops.
+    model.train()
     try:
         with torch.no_grad(), FlopCounterMode(display=False) as counter:
             model(states, commands)
     finally:
+        model.train(was_training)
         for h in handles:
             h.remove()
     return int(counter.get_total_flops()) + lstm_total
