@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from dloshape.data.windows import WindowDataset
@@ -200,7 +199,3 @@ def _last_metrics(path: Path) -> dict[str, Any]:
     lines = path.read_text().strip().splitlines()
     return json.loads(lines[-1]) if lines else {}
 
-
-def seed_everything(seed: int) -> np.random.Generator:
-    torch.manual_seed(seed)
-    return np.random.default_rng(seed)

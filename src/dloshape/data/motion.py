@@ -80,7 +80,7 @@ class WaypointMotion:
         arm_geoms = np.concatenate(env.index.arm_geoms)
         self._model.geom_margin[arm_geoms] = self.config.collision_margin
         self._data = mujoco.MjData(self._model)
-        self._groups = env._geom_group
+        self._groups = env.geom_groups
         big = np.array([link.big for _, arm in ARMS for link in arm.links])
         self._step = np.where(big, self.config.step_big, self.config.step_small)
         self._target: np.ndarray | None = None
@@ -116,7 +116,7 @@ class WaypointMotion:
     def feasible(self, q: np.ndarray) -> bool:
         """Whether the arms at joint angles ``q`` (12,) are a safe configuration for this cable."""
         env, cfg, m, d = self.env, self.config, self._model, self._data
-        lo, hi = env._setpoint_lo, env._setpoint_hi
+        lo, hi = env.setpoint_limits
         if (q < lo).any() or (q > hi).any():
             return False
         d.qpos[env.index.arm_qpos] = q

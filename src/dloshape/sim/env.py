@@ -179,6 +179,16 @@ class DualArmCableEnv:
     def control_period(self) -> float:
         return self.config.control_period
 
+    @property
+    def geom_groups(self) -> np.ndarray:
+        """(ngeom,) collision group of every geom: 0 table, 1 cable, 2 left arm, 3 right arm, -1 other."""
+        return self._geom_group
+
+    @property
+    def setpoint_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(12,) lowest and highest joint setpoints a command may reach (limits minus the margin)."""
+        return self._setpoint_lo, self._setpoint_hi
+
     def stop(self) -> None:
         """Zero the commanded joint velocities (the servos hold their setpoints)."""
         self.data.ctrl[:] = 0.0
