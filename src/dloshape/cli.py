@@ -211,7 +211,17 @@ def _cmd_control(args: argparse.Namespace) -> None:
     env = DualArmCableEnv(cable, config=EnvConfig(control_period=1.0 / fps, scene=scene))
     start = start_trial(env, args.seed)
     cell: Cell = env
-    if args.perception == "stereo":
+    if args.real:
+        from dloshape.robots.real import build_real_cell, load_real_config
+
+        real = build_real_cell(load_real_config(args.real), cable)
+        if abs(real.control_period - env.control_period) > 1e-9:
+            raise DloShapeError(f"the real cell runs at {1 / real.control_period:g} Hz but the model was trained "
+                                f"at {fps:g} fps; use a model trained at the cell's rate")
+        cell, start = real, real.observe()
+        if start.status.perception_lost:
+            raise DloShapeError("the cameras do not see all markers at the start; check lighting and markers")
+    elif args.perception == "stereo":
         from dloshape.perception.cell import PerceivedCell
 
         perceived = PerceivedCell(env)
@@ -431,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--video", help="write a video of the trial (.mp4 or .gif)")
     p.add_argument("--plot", help="write a Fig. 5-style PNG of the trial")
+    p.add_argument("--real", metavar="CONFIG", help="drive the real arms: a real-cell JSON file (docs/real_world.md)")
     p.add_argument("--perception", choices=["none", "stereo"], default="none",
                    help="stereo: observe the cable through the two virtual cameras and its markers instead of "
                         "the simulator's ground truth")

@@ -116,3 +116,41 @@ def test_hardware_drivers_need_their_extras() -> None:
             continue  # installed: constructing it would try to reach a robot
         with pytest.raises(ConfigError, match=f"dloshape\\[{extra}\\]"):
             driver("192.0.2.1")
+
+
+def test_real_cell_assembly_with_simulated_robots_and_cameras(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from dloshape.perception.camera import StereoRig, mujoco_camera
+    from dloshape.robots.real import build_real_cell, load_real_config
+    from dloshape.sim import EnvConfig, SceneConfig
+    from dloshape.sim.render import CellRenderer
+    from dloshape.sim.scene import STEREO_CAMERAS
+
+    pytest.importorskip("cv2")
+    cable = CABLES["real_less_nodes"]
+    env = DualArmCableEnv(cable, config=EnvConfig(scene=SceneConfig(markers=cable.n_nodes)))
+    env.reset(seed=2, perturb=0.5)
+    StereoRig(*(mujoco_camera(env.model, env.data, n, 640, 480) for n in STEREO_CAMERAS)).save(tmp_path / "s.json")
+    (tmp_path / "cell.json").write_text(json.dumps({"ur_host": "sim", "rb5_host": "sim", "calibration": "s.json",
+                                                    "control_period": env.control_period}))
+    config = load_real_config(tmp_path / "cell.json")
+    arms = SimArms(env)
+    renderer = CellRenderer(env.model, 640, 480)
+
+    class SimCameras:
+        def grab(self):  # type: ignore[no-untyped-def]
+            return tuple(renderer.render(env.data, n) for n in STEREO_CAMERAS)
+
+    cell = build_real_cell(config, cable, cameras=SimCameras(), drivers=(arms.driver("left"), arms.driver("right")),
+                           wait=lambda _dt: arms.tick())
+    start = cell.observe()
+    assert start.status.ok and np.linalg.norm(start.positions - env.last_observation.positions, axis=1).max() < 0.005
+    obs = cell.step(np.full(12, 0.1))
+    assert obs.status.ok and np.abs(obs.velocities).max() > 0
+    cell.stop()
+    assert np.all(arms.pending == 0)
+    renderer.close()
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(ConfigError, match="missing calibration, rb5_host, ur_host"):
+        load_real_config(tmp_path / "bad.json")

@@ -1,0 +1,127 @@
+"""Assembling the real cell from a JSON file: robots, cameras, calibration, safety settings.
+
+Example ``real_cell.json``::
+
+    {"ur_host": "192.168.0.10", "rb5_host": "192.168.0.20", "calibration": "stereo.json",
+     "cameras": [0, 1], "control_period": 0.2,
+     "safety": {"max_speed": 0.3, "watchdog_timeout": 0.5, "command_duration": 0.2}}
+
+``cameras`` are OpenCV capture indices or URLs (USB or GigE cameras with an OpenCV backend); a
+camera pair that needs a vendor SDK (Basler pylon) plugs in as any object with ``grab()``
+returning two RGB images.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import mujoco
+import numpy as np
+
+from dloshape.errors import ConfigError, DataError
+from dloshape.perception.camera import StereoRig
+from dloshape.perception.stereo import StereoPerception, _cv2
+from dloshape.robots.cell import RealCell
+from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
+from dloshape.robots.safety import SafeArm, SafetyConfig
+from dloshape.sim.cable import CableSpec
+from dloshape.sim.scene import build_scene
+
+__all__ = ["CameraPair", "OpenCVCameraPair", "RealCellConfig", "build_real_cell", "load_real_config"]
+
+
+class CameraPair(Protocol):
+    def grab(self) -> tuple[np.ndarray, np.ndarray]:
+        """One (near-)simultaneous RGB image from each camera, first camera first."""
+        ...
+
+
+class OpenCVCameraPair:
+    """Two ``cv2.VideoCapture`` devices."""
+
+    def __init__(self, first: int | str, second: int | str):
+        cv2 = _cv2()
+        self._cv2 = cv2
+        self._caps = [cv2.VideoCapture(first), cv2.VideoCapture(second)]
+        for cap, name in zip(self._caps, (first, second), strict=True):
+            if not cap.isOpened():
+                raise DataError(f"camera {name!r} cannot be opened")
+
+    def grab(self) -> tuple[np.ndarray, np.ndarray]:
+        for cap in self._caps:  # grab both first, then decode: keeps the two exposures close in time
+            cap.grab()
+        images = []
+        for cap in self._caps:
+            ok, frame = cap.retrieve()
+            if not ok:
+                raise DataError("a camera returned no image")
+            images.append(self._cv2.cvtColor(frame, self._cv2.COLOR_BGR2RGB))
+        return images[0], images[1]
+
+
+@dataclass(frozen=True)
+class RealCellConfig:
+    ur_host: str
+    rb5_host: str
+    calibration: str
+    cameras: tuple[Any, Any] = (0, 1)
+    control_period: float = 0.2
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+
+def load_real_config(path: str | Path) -> RealCellConfig:
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path}: not a readable JSON file ({exc})") from None
+    missing = {"ur_host", "rb5_host", "calibration"} - set(d)
+    if missing:
+        raise ConfigError(f"{path}: missing {', '.join(sorted(missing))}")
+    calibration = Path(d["calibration"])
+    if not calibration.is_absolute():
+        calibration = path.parent / calibration
+    return RealCellConfig(ur_host=d["ur_host"], rb5_host=d["rb5_host"], calibration=str(calibration),
+                          cameras=tuple(d.get("cameras", (0, 1))),
+                          control_period=float(d.get("control_period", 0.2)),
+                          safety=SafetyConfig(**d.get("safety", {})))
+
+
+class _LeftGripper:
+    """Forward kinematics of the left gripper point from measured joint angles (the cell's model)."""
+
+    def __init__(self, cable: CableSpec):
+        self.model, self.index = build_scene(cable)
+        self.data = mujoco.MjData(self.model)
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        self.data.qpos[self.index.arm_qpos] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.site_xpos[self.index.grip_sites[0]].copy()
+
+
+def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPair | None = None,
+                    drivers: tuple[ArmDriver, ArmDriver] | None = None, **cell_kw: Any) -> RealCell:
+    """The real cell: safe UR5e and RB5 arms, the camera pair and stereo perception of n markers.
+
+    ``cameras`` and ``drivers`` default to the configured hardware; tests pass simulated ones.
+    """
+    rig = StereoRig.load(config.calibration)
+    perception = StereoPerception(rig, cable.n_nodes)
+    left_driver, right_driver = drivers or (URDriver(config.ur_host), RB5Driver(config.rb5_host))
+    camera_pair = cameras or OpenCVCameraPair(*config.cameras)
+    model, index = build_scene(cable)
+    ranges = model.jnt_range[[model.dof_jntid[d] for d in index.arm_dof]]
+    left = SafeArm(left_driver, ranges[:6], config.safety, "ur5e")
+    right = SafeArm(right_driver, ranges[6:], config.safety, "rb5")
+    gripper = _LeftGripper(cable)
+
+    def nodes() -> np.ndarray | None:
+        first, second = camera_pair.grab()
+        q = np.concatenate([left.joint_positions(), right.joint_positions()])
+        return perception(first, second, gripper(q)).nodes
+
+    return RealCell(left, right, nodes, cable, control_period=config.control_period, **cell_kw)
