@@ -25,6 +25,9 @@ test: install
 
 bench: install
 	$(BIN)/dloshape bench sim --json
+	$(BIN)/dloshape bench model --json
+	$(BIN)/dloshape bench mpc --json --checkpoint src/dloshape/pretrained/default.pt
+	$(BIN)/dloshape bench collect --json --episodes 40
 
 clean:
 	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache
