@@ -146,3 +146,19 @@ def test_ray_backend_gives_the_same_data(reference: Path, tmp_path: Path) -> Non
     pytest.importorskip("ray", reason="the ray extra is not installed")
     collect(_tiny(), tmp_path / "ray.h5", workers=2, backend="ray", progress=False)
     _same_data(reference, tmp_path / "ray.h5")
+
+
+@pytest.mark.parametrize("name", ["real_original", "real_longer", "shorter", "less_nodes"])
+def test_collection_works_for_other_presets(tmp_path: Path, name: str) -> None:
+    out = tmp_path / f"{name}.h5"
+    collect(CollectConfig(cable=CABLES[name], episodes=2, duration=1.0, seed=5), out, workers=1, progress=False)
+    assert read_info(out).nodes == CABLES[name].n_nodes
+
+
+def test_overwrite_discards_an_unfinished_run_with_other_settings(tmp_path: Path) -> None:
+    out = tmp_path / "x.h5"
+    parts = tmp_path / "x.h5.parts"
+    parts.mkdir()
+    (parts / "manifest.json").write_text('{"episodes": 99}')
+    collect(_tiny(episodes=1), out, workers=1, progress=False, overwrite=True)
+    assert read_info(out).episodes == 1 and not parts.exists()

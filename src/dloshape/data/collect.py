@@ -162,10 +162,12 @@ def _record(env: DualArmCableEnv, rng: np.random.Generator, config: CollectConfi
 # The journal of finished episodes
 
 class _Journal:
-    def __init__(self, out: Path, settings: dict[str, Any]):
+    def __init__(self, out: Path, settings: dict[str, Any], discard_other: bool = False):
         self.dir = out.with_name(out.name + ".parts")
         self.settings = settings
         manifest = self.dir / "manifest.json"
+        if discard_other and manifest.exists() and json.loads(manifest.read_text()) != settings:
+            shutil.rmtree(self.dir)  # --overwrite: an unfinished run with other settings goes too
         if self.dir.exists() and manifest.exists():
             saved = json.loads(manifest.read_text())
             if saved != settings:
@@ -313,7 +315,7 @@ def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: s
         backend: ``"processes"`` (local) or ``"ray"``.
         address: Ray cluster address (``None``: start a local instance).
         progress: Show a progress bar.
-        overwrite: Replace an existing complete dataset.
+        overwrite: Replace an existing dataset, and an unfinished collection with other settings.
     """
     from tqdm import tqdm
 
@@ -332,7 +334,7 @@ def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: s
             return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
         raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
-    journal = _Journal(out, settings)
+    journal = _Journal(out, settings, discard_other=overwrite)
     todo = [i for i in range(config.episodes) if not journal.done(i)]
     resumed = config.episodes - len(todo)
     bar = tqdm(total=config.episodes, initial=resumed, unit="ep", desc=f"collect {config.cable.name}",

@@ -215,25 +215,18 @@ class DualArmCableEnv:
             raise ConfigError(f"perturb must be in [0, 1], got {perturb}")
         cfg, cable, m, d, idx = self.config, self.cable, self.model, self.data, self.index
         mujoco.mj_resetData(m, d)
-        r = self.rng.uniform(-1.0, 1.0, 4) * perturb
-        chord = min(cfg.start_chord * (1 + 0.15 * r[0]), 0.97) * cable.length
-        chord = min(chord, cfg.start_chord_max * (1 + 0.1 * r[0]))
-        pitches = sag_shape(cable.segments, cable.length, chord)
-        sag = cable.segment_length * np.sin(pitches[: cable.segments // 2]).sum()
-        height = max(cfg.start_height, sag + cable.diameter + 0.15) + 0.08 * r[1]
-        centre = np.array([0.0, cfg.start_offset_y + 0.12 * r[2], height])
-        yaw = 0.3 * r[3]  # rotate the cable's plane about z
-        c, s = math.cos(yaw), math.sin(yaw)
-        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        half = rz @ np.array([chord / 2, 0.0, 0.0])
-        targets = ((centre - half, rz @ rot_y(pitches[0])), (centre + half, rz @ rot_y(pitches[-1])))
-        q = np.zeros(N_JOINTS)
-        for k in range(2):
-            sl = slice(6 * k, 6 * k + 6)
-            q[sl], err = solve_ik(m, d, idx.grip_sites[k], idx.arm_qpos[sl], idx.arm_dof[sl], idx.joint_range[sl],
-                                  targets[k][0], targets[k][1], _IK_SEEDS[k])
-            if err > 1e-3:
-                raise ConfigError(f"start configuration unreachable for cable {cable.name!r} (IK error {err:.3g})")
+        # A perturbed start the arms cannot reach (long cables near the edge of the workspace) is
+        # drawn again with a smaller spread; only an unreachable nominal start is an error.
+        attempts = 8 if perturb > 0 else 1
+        for attempt in range(attempts):
+            scale = perturb * (1 - attempt / attempts)
+            q, pitches, err = self._start_pose(self.rng.uniform(-1.0, 1.0, 4) * scale)
+            if err <= 1e-3:
+                break
+        else:
+            q, pitches, err = self._start_pose(np.zeros(4))
+        if err > 1e-3:
+            raise ConfigError(f"start configuration unreachable for cable {cable.name!r} (IK error {err:.3g})")
         d.qpos[idx.arm_qpos] = q
         # Cable joint i turns segment i - 1 into segment i: a rotation about the local y axis.
         turn = np.diff(pitches)
@@ -247,6 +240,29 @@ class DualArmCableEnv:
         self._time0 = float(d.time)
         self._last = self._observe(np.zeros(N_JOINTS), Status())
         return self._last
+
+    def _start_pose(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Joint angles, segment pitches and IK error of the start pose for perturbation ``r`` (4,)."""
+        cfg, cable, m, d, idx = self.config, self.cable, self.model, self.data, self.index
+        chord = min(cfg.start_chord * (1 + 0.15 * r[0]), 0.97) * cable.length
+        chord = min(chord, cfg.start_chord_max * (1 + 0.1 * r[0]))
+        pitches = sag_shape(cable.segments, cable.length, chord)
+        sag = cable.segment_length * np.sin(pitches[: cable.segments // 2]).sum()
+        height = max(cfg.start_height, sag + cable.diameter + 0.15) + 0.08 * r[1]
+        centre = np.array([0.0, cfg.start_offset_y + 0.12 * r[2], height])
+        yaw = 0.3 * r[3]  # rotate the cable's plane about z
+        c, s = math.cos(yaw), math.sin(yaw)
+        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        half = rz @ np.array([chord / 2, 0.0, 0.0])
+        targets = ((centre - half, rz @ rot_y(pitches[0])), (centre + half, rz @ rot_y(pitches[-1])))
+        q = np.zeros(N_JOINTS)
+        worst = 0.0
+        for k in range(2):
+            sl = slice(6 * k, 6 * k + 6)
+            q[sl], err = solve_ik(m, d, idx.grip_sites[k], idx.arm_qpos[sl], idx.arm_dof[sl], idx.joint_range[sl],
+                                  targets[k][0], targets[k][1], _IK_SEEDS[k])
+            worst = max(worst, err)
+        return q, pitches, worst
 
     def step(self, command: np.ndarray) -> Observation:
         """Apply joint velocities for one control period and observe.
