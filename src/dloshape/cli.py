@@ -468,7 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
     p.add_argument("table", choices=["table1", "table2", "table3", "interpolation"],
                    help="which table (interpolation: index vs arc-length on the n = 28 and n = 12 cables)")
-    p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="size (default: %(default)s)")
+    p.add_argument("--preset", choices=["quick", "paper", "hard"], default="quick",
+                   help="size (default: %(default)s; hard: table3 with targets further from the starts)")
     p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
     p.add_argument("--workers", type=int, default=2, help="parallel workers (default: %(default)s)")
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="table3: where trials run")

@@ -74,3 +74,17 @@ def test_cli_control_json_plot_and_target_file(model_path: Path, tmp_path: Path,
     np.save(target, np.zeros((5, 3)))
     assert main(["control", "--checkpoint", str(model_path), "--target", str(target)]) == 2
     assert "(24, 3)" in capsys.readouterr().err
+
+
+def test_longer_target_motions_move_targets_further() -> None:
+    env = DualArmCableEnv("original")
+    start = start_trial(env, 0).positions
+
+    def distance(target: np.ndarray) -> float:
+        return float(np.sqrt(((target - start) ** 2).sum(-1).mean()))
+
+    easy = [distance(make_target(CABLES["original"], k).positions) for k in range(3)]
+    hard = [distance(make_target(CABLES["original"], k, motion_seconds=(8.0, 14.0)).positions) for k in range(3)]
+    assert np.median(hard) > np.median(easy)
+    with pytest.raises(ConfigError, match="motion_seconds"):
+        make_target(CABLES["original"], 0, motion_seconds=(3.0, 1.0))

@@ -35,7 +35,7 @@ def _run_one(task: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(1)
     cable = CABLES[task["cable"]]
     model = load_model(task["checkpoint"])
-    target = make_target(cable, task["target"]).positions
+    target = make_target(cable, task["target"], motion_seconds=tuple(task.get("target_motion", (2.0, 5.0)))).positions
     env = DualArmCableEnv(cable)
     start = start_trial(env, task["trial"])
     config = TrialConfig(method=task["method"], time_limit=task["time_limit"], tolerance=task["tolerance"],
@@ -57,7 +57,7 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     results_path = out / "results.jsonl"
     done = _load_results(results_path)
     tasks = [{"key": trial_key(c, m, t, j), "cable": c, "method": m, "target": t, "trial": j, "checkpoint": ckpt,
-              "time_limit": p.time_limit, "tolerance": p.tolerance}
+              "time_limit": p.time_limit, "tolerance": p.tolerance, "target_motion": p.target_motion}
              for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
     _run_tasks(tasks, done, results_path, workers, backend, quiet, "table3")
     md = out / "table3.md"

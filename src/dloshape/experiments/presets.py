@@ -134,6 +134,7 @@ class Table3Preset:
     trials: int
     time_limit: float
     tolerance: float = 0.04
+    target_motion: tuple[float, float] = (2.0, 5.0)  # seconds of random motion that make a target
 
 
 TABLE3_PRESETS = {
@@ -141,6 +142,8 @@ TABLE3_PRESETS = {
     "quick": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0),
     # The paper: 10 targets x 3 trials, T = 70 s, e = 4 cm.
     "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
+    # The paper's protocol on targets made by 8-14 s of random motion: further from the starts.
+    "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, target_motion=(8.0, 14.0)),
 }
 
 

@@ -27,15 +27,22 @@ class Target:
     index: int
 
 
-def make_target(cable: CableSpec, index: int, seed: int = 0, max_attempts: int = 20) -> Target:
-    """Target ``index`` of ``cable``: 2-5 s of random waypoint motion from a random start, then 2 s still."""
+def make_target(cable: CableSpec, index: int, seed: int = 0, max_attempts: int = 20,
+                motion_seconds: tuple[float, float] = (2.0, 5.0)) -> Target:
+    """Target ``index`` of ``cable``: random waypoint motion from a random start for a random time in
+    ``motion_seconds`` (default 2-5 s), then 2 s with the arms still. Longer motions give targets
+    further from the start configurations (a harder set)."""
     env = DualArmCableEnv(cable)
+    fps = round(1 / env.control_period)
+    lo, hi = (round(t * fps) for t in motion_seconds)
+    if not 0 < lo <= hi:
+        raise ConfigError(f"motion_seconds must be an increasing pair of positive times, got {motion_seconds}")
     for attempt in range(max_attempts):
         rng = np.random.default_rng([seed, index, attempt, 7])
         env.reset(seed=int(rng.integers(2**31)), perturb=1.0)
         motion = WaypointMotion(env, rng)
         ok = True
-        for _ in range(int(rng.integers(40, 101))):
+        for _ in range(int(rng.integers(lo, hi + 1))):
             if not env.step(motion.command()).status.ok:
                 ok = False
                 break
