@@ -91,10 +91,9 @@ def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], devi
     from dloshape.data.store import read_info
 
     info = read_info(data)
-    model = load_model(checkpoint, device=device)
+    # Refuses data with another node count, naming the mismatch; both state types are in every file.
+    model = load_model(checkpoint, nodes=info.nodes, device=device)
     spec = model.spec
-    # Refuse data the model cannot read, naming the mismatch.
-    load_model(checkpoint, nodes=info.nodes, state=spec.state)
     tc = getattr(model, "meta", {}).get("train_config", {})
     vf = val_fraction if val_fraction is not None else tc.get("val_fraction", 0.3)
     ss = split_seed if split_seed is not None else tc.get("split_seed", 0)

@@ -63,3 +63,14 @@ def test_fast_path_checks_inputs_and_model() -> None:
         fast(torch.randn(1, 3, 24, 3), torch.randn(1, 3, 12))
     with pytest.raises(ConfigError, match="timeseries"):
         FastTimeSeries(build_model(ModelSpec("chain-bilstm", "pos", 1, 24)))
+
+
+def test_refresh_head_follows_a_changed_head() -> None:
+    model = _model("pos", 3)
+    fast = FastTimeSeries(model)
+    states, commands = torch.randn(1, 3, 24, 3), torch.randn(1, 3, 12)
+    with torch.no_grad():
+        model.head.weight.mul_(1.5)
+        expected = model(states, commands)
+    fast.refresh_head()
+    assert (fast(states, commands) - expected).abs().max() < 1e-5

@@ -130,9 +130,9 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             new_state = to_model(state_of(obs))
             if learner is not None:
                 learner.update(history_states, np.stack(commands[-m:]), new_state)
-                refresh = getattr(predictor, "refresh", None)
+                refresh = getattr(predictor, "refresh_head", None)
                 if callable(refresh):
-                    refresh()  # the fast path keeps its own copy of the head
+                    refresh()  # the fast path keeps its own (scaled) copy of the head
             states.append(new_state)
             errors.append(_error(obs.positions, target))
             shapes.append(obs.positions.copy())

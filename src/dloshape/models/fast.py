@@ -167,12 +167,17 @@ class FastTimeSeries:
             # Input projections stay in PyTorch (its small-batch GEMM is the fastest here).
             layers.append((w_ih.t().contiguous().float(), bias.float(), arr(p["weight_hh"].T), arr(r["weight_hh"].T)))
         self._layers = layers
+        self._out_shape = (spec.nodes, spec.dim)
+        self.refresh_head()
+
+    def refresh_head(self) -> None:
+        """Re-read only the head (what online learning changes), scaled to the physical change of state."""
+        m = self.model
         d_std = m.delta_std.reshape(-1).detach().cpu().double()
         d_mean = m.delta_mean.reshape(-1).detach().cpu().double()
         head_w = m.head.weight.detach().cpu().double() * d_std[:, None]
         head_b = m.head.bias.detach().cpu().double() * d_std + d_mean
         self._head = (head_w.t().contiguous().float(), head_b.float())
-        self._out_shape = (spec.nodes, spec.dim)
 
     def forward_unchecked(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
         """The fast forward without shape checks (inputs: float32 CPU tensors without grad)."""
