@@ -109,7 +109,7 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     model = build_model(ModelSpec("timeseries", state, history, nodes)).eval()
     fast = FastTimeSeries(model)
     result: dict[str, Any] = {"model": "timeseries", "state": state, "history": history, "nodes": nodes,
-                              "threads": threads}
+                              "threads": threads, "backend": fast.backend}
     worst = 0.0
     for batch in (1, 32):
         states = torch.randn(batch, history, nodes, model.spec.dim) * 0.1

@@ -4,8 +4,11 @@ import pytest
 import torch
 
 from dloshape import ConfigError
-from dloshape.models import ModelSpec, Normalization, build_model
+from dloshape.models import ModelSpec, Normalization, build_model, native
 from dloshape.models.fast import FastTimeSeries
+
+BACKENDS = [pytest.param("native", marks=pytest.mark.skipif(native.load() is None, reason="no C compiler")),
+            "numba"]
 
 
 def _model(state: str, history: int, nodes: int = 24, **kw) -> torch.nn.Module:  # type: ignore[no-untyped-def]
@@ -23,11 +26,13 @@ def _model(state: str, history: int, nodes: int = 24, **kw) -> torch.nn.Module: 
     return model
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize(("state", "history", "batch"), [("pos", 5, 1), ("pos", 1, 2), ("pos-vel", 3, 4),
-                                                         ("pos", 5, 3)])
-def test_fast_path_matches_eager(state: str, history: int, batch: int) -> None:
+                                                         ("pos", 5, 3), ("pos", 10, 1)])
+def test_fast_path_matches_eager(state: str, history: int, batch: int, backend: str) -> None:
     model = _model(state, history)
-    fast = FastTimeSeries(model)
+    fast = FastTimeSeries(model, backend=backend)
+    assert fast.backend == backend
     states = torch.randn(batch, history, 24, model.spec.dim)
     commands = torch.randn(batch, history, 12)
     with torch.no_grad():
@@ -37,9 +42,10 @@ def test_fast_path_matches_eager(state: str, history: int, batch: int) -> None:
     assert (got - expected).abs().max() < 1e-5
 
 
-def test_fast_path_real_architecture_and_refresh() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fast_path_real_architecture_and_refresh(backend: str) -> None:
     model = _model("pos", 5, nodes=7, hidden=128, layers=3)
-    fast = FastTimeSeries(model)
+    fast = FastTimeSeries(model, backend=backend)
     states, commands = torch.randn(1, 5, 7, 3), torch.randn(1, 5, 12)
     with torch.no_grad():
         model.head.bias.add_(0.5)
@@ -65,12 +71,45 @@ def test_fast_path_checks_inputs_and_model() -> None:
         FastTimeSeries(build_model(ModelSpec("chain-bilstm", "pos", 1, 24)))
 
 
-def test_refresh_head_follows_a_changed_head() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_refresh_head_follows_a_changed_head(backend: str) -> None:
     model = _model("pos", 3)
-    fast = FastTimeSeries(model)
+    fast = FastTimeSeries(model, backend=backend)
     states, commands = torch.randn(1, 3, 24, 3), torch.randn(1, 3, 12)
     with torch.no_grad():
         model.head.weight.mul_(1.5)
         expected = model(states, commands)
     fast.refresh_head()
     assert (fast(states, commands) - expected).abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fast_path_takes_longer_command_windows_and_strided_inputs(backend: str) -> None:
+    # The controller passes commands for more steps than the history, and views of expanded tensors.
+    model = _model("pos", 4, nodes=12, hidden=40, layers=1)
+    fast = FastTimeSeries(model, backend=backend)
+    states = torch.randn(1, 4, 12, 3).expand(3, -1, -1, -1)
+    commands = torch.randn(3, 9, 12)
+    with torch.no_grad():
+        expected = model(states.contiguous(), commands[:, :4].contiguous())
+    assert (fast(states, commands) - expected).abs().max() < 1e-5
+
+
+def test_native_kernel_can_be_switched_off(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setenv("DLOSHAPE_NATIVE", "0")
+    assert native.load.__wrapped__() is None
+    with pytest.raises(ConfigError, match="C compiler"):
+        monkeypatch.setattr(native, "load", native.load.__wrapped__)
+        FastTimeSeries(_model("pos", 2), backend="native")
+    assert FastTimeSeries(_model("pos", 2)).backend == "numba"
+
+
+@pytest.mark.skipif(native.load() is None, reason="no C compiler")
+def test_native_kernel_is_built_once_into_the_cache(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setenv("DLOSHAPE_CACHE", str(tmp_path))
+    assert native.load.__wrapped__() is not None
+    built = list(native.cache_dir().glob("fastlstm-*.so"))
+    assert len(built) == 1
+    stamp = built[0].stat().st_mtime_ns
+    assert native.load.__wrapped__() is not None
+    assert built[0].stat().st_mtime_ns == stamp  # reused, not rebuilt

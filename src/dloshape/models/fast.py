@@ -1,12 +1,17 @@
 """The fast inference path for the time-series bi-LSTM at small batch sizes.
 
-At batch 1 a PyTorch LSTM spends most of its time in per-operator overhead. Here the recurrences
-— every time step of both directions of a layer, with h @ W_hh and the gates fused — run in one
-Numba-compiled call per layer, with a rational tanh (the approximation Eigen uses for float32,
-error ~1e-7). The input projections of all time steps (one small matrix product per layer) and
-the head stay in PyTorch, whose small-batch GEMM is the fastest here, and the normalisation is
-folded into their weights. ``FastTimeSeries`` takes and returns the same tensors as the model and
-is tested against it to 1e-5. Measured speed-up: see ``dloshape bench model`` and the README.
+At batch 1 a PyTorch LSTM spends most of its time in per-operator overhead. Two backends:
+
+- ``native`` (preferred): the whole forward — input projections, both directions of every layer,
+  the gates, the head and the residual — in one call of a small C kernel (``_fastlstm.c``) that is
+  compiled for this CPU on first use (see :mod:`dloshape.models.native`).
+- ``numba`` (where no C compiler exists): the recurrences of each layer in one Numba call, the
+  input projections and the head in PyTorch.
+
+Both use a rational tanh (the approximation Eigen uses for float32, error ~1e-7) and fold the
+normalisation into the first projection and the head. ``FastTimeSeries`` takes and returns the
+same tensors as the model and is tested against it to 1e-5. Measured speed-up: see
+``dloshape bench model`` and the README.
 """
 
 from __future__ import annotations
@@ -15,7 +20,8 @@ import numpy as np
 import torch
 
 from dloshape.errors import ConfigError
-from dloshape.models.base import DynamicsModel
+from dloshape.models import native
+from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.timeseries import TimeSeriesBiLSTM
 
 __all__ = ["FastTimeSeries", "fast_available", "make_fast"]
@@ -120,6 +126,15 @@ if numba is not None:
         return out
 
 
+def _panelled(w: np.ndarray, width: int = 16) -> np.ndarray:
+    """A row-major (K, N) matrix as the native kernel reads it: panels of ``width`` columns, each
+    contiguous over the rows (N padded with zeros to a multiple of ``width``), flattened."""
+    k, n = w.shape
+    padded = np.zeros((k, -(-n // width) * width), np.float32)
+    padded[:, :n] = w
+    return np.ascontiguousarray(padded.reshape(k, -1, width).transpose(1, 0, 2)).ravel()
+
+
 class FastTimeSeries:
     """Compiled forward pass of a :class:`TimeSeriesBiLSTM`, same call signature as the model.
 
@@ -130,11 +145,18 @@ class FastTimeSeries:
 
     max_batch = 4
 
-    def __init__(self, model: DynamicsModel):
-        if numba is None:
-            raise ConfigError("the fast path needs numba (pip install numba)")
+    def __init__(self, model: DynamicsModel, backend: str = "auto"):
         if not isinstance(model, TimeSeriesBiLSTM):
             raise ConfigError(f"the fast path supports the timeseries model, not {model.spec.model!r}")
+        if backend not in ("auto", "native", "numba"):
+            raise ConfigError(f"unknown fast-path backend {backend!r} (auto, native or numba)")
+        lib = native.load() if backend in ("auto", "native") else None
+        if backend == "native" and lib is None:
+            raise ConfigError("the native fast path needs a C compiler (cc, gcc or clang; see DLOSHAPE_NATIVE)")
+        if lib is None and numba is None:
+            raise ConfigError("the fast path needs a C compiler or numba (pip install numba)")
+        self._lib = lib
+        self.backend = "native" if lib is not None else "numba"
         self.model = model
         self.spec = model.spec
         self.refresh()
@@ -168,6 +190,22 @@ class FastTimeSeries:
             layers.append((w_ih.t().contiguous().float(), bias.float(), arr(p["weight_hh"].T), arr(r["weight_hh"].T)))
         self._layers = layers
         self._out_shape = (spec.nodes, spec.dim)
+        if self._lib is not None:
+            # One buffer in the kernel's order: per layer w_ih (K, 8H) | bias | w_hh fwd (H, 4H) | w_hh bwd,
+            # then the head (M * 2H, O) | its bias, every matrix in 16-column panels (see _fastlstm.c);
+            # the head's slice is rewritten by refresh_head.
+            parts = [np.concatenate([_panelled(w.numpy()), b.numpy().ravel(), _panelled(wf), _panelled(wb)])
+                     for w, b, wf, wb in layers]
+            body = np.concatenate(parts)
+            size = spec.nodes * spec.dim
+            head_size = _panelled(np.zeros((spec.history * 2 * lstm.hidden_size, size), np.float32)).size + size
+            self._packed = np.concatenate([body, np.zeros(head_size, np.float32)]).astype(np.float32)
+            self._head_offset = body.size
+            self._packed_ptr = self._packed.ctypes.data
+            self._hidden, self._num_layers = lstm.hidden_size, lstm.num_layers
+            self._scratch = np.zeros(self._lib.dlo_scratch_size(spec.history, lstm.hidden_size, size + N_COMMANDS),
+                                     np.float32)
+            self._scratch_ptr = self._scratch.ctypes.data
         self.refresh_head()
 
     def refresh_head(self) -> None:
@@ -178,9 +216,27 @@ class FastTimeSeries:
         head_w = m.head.weight.detach().cpu().double() * d_std[:, None]
         head_b = m.head.bias.detach().cpu().double() * d_std + d_mean
         self._head = (head_w.t().contiguous().float(), head_b.float())
+        if self._lib is not None:
+            w, b = _panelled(self._head[0].numpy()), self._head[1].numpy()
+            o = self._head_offset
+            self._packed[o:o + w.size] = w
+            self._packed[o + w.size:o + w.size + b.size] = b
+
+    def _forward_native(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        b, m = states.shape[:2]
+        s = states.contiguous()
+        u = commands.contiguous()
+        size = self.spec.nodes * self.spec.dim
+        out = torch.empty(b, *self._out_shape)
+        assert self._lib is not None
+        self._lib.dlo_forward(b, m, size, u.shape[-1], u.shape[1], self._hidden, self._num_layers, size,
+                              s.data_ptr(), u.data_ptr(), self._packed_ptr, out.data_ptr(), self._scratch_ptr)
+        return out
 
     def forward_unchecked(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
         """The fast forward without shape checks (inputs: float32 CPU tensors without grad)."""
+        if self._lib is not None:
+            return self._forward_native(states, commands)
         b, m = states.shape[:2]
         x = torch.cat([states.reshape(b, m, -1), commands[:, :m]], dim=-1).reshape(b * m, -1)
         for w_ih, bias, w_f, w_b in self._layers:
@@ -200,6 +256,6 @@ class FastTimeSeries:
 
 def make_fast(model: DynamicsModel) -> FastTimeSeries | DynamicsModel:
     """The fast path where one exists for ``model`` (timeseries + numba), else the model itself."""
-    if numba is not None and isinstance(model, TimeSeriesBiLSTM):
+    if isinstance(model, TimeSeriesBiLSTM) and (numba is not None or native.load() is not None):
         return FastTimeSeries(model)
     return model
