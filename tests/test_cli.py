@@ -52,7 +52,9 @@ def test_bench_collect_json(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bench_model_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "model", "--json", "--repeats", "20"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert set(result["latency_ms"]) == {"eager", "fast"} and result["speedup"] > 0
+    assert {"eager", "fast"} <= set(result["latency_ms"]) and result["speedup"] > 0
+    if result["backend"] == "native":  # two cores here: the two-thread kernel is timed as well
+        assert {"eager_2threads", "fast_2threads"} <= set(result["latency_ms"]) and result["speedup_2threads"] > 0
     assert result["max_abs_diff"] < 1e-5
 
 

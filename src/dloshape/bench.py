@@ -96,7 +96,15 @@ def bench_collect(episodes: int = 100, workers: int = 2, cable: str = "original"
 
 def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: int = 500,
                 threads: int = 1) -> dict[str, Any]:
-    """Time the time-series model at batch 1 and 32: eager PyTorch against the fast path, same weights."""
+    """Time the time-series model at batch 1 and 32: eager PyTorch against the fast path, same weights.
+
+    ``latency_ms`` / ``speedup`` compare both on ``threads`` threads (default one). Where the machine
+    has two cores, batch 1 is also timed on two: ``fast_2threads`` runs the native kernel's two
+    directions on two cores, and ``speedup_2threads`` divides eager's better time (one or two torch
+    threads) by it.
+    """
+    import os
+
     import torch
 
     from dloshape.evaluate import latency_ms
@@ -108,6 +116,7 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     torch.manual_seed(0)
     model = build_model(ModelSpec("timeseries", state, history, nodes)).eval()
     fast = FastTimeSeries(model)
+    two = FastTimeSeries(model, threads=2) if fast.backend == "native" and (os.cpu_count() or 1) >= 2 else None
     result: dict[str, Any] = {"model": "timeseries", "state": state, "history": history, "nodes": nodes,
                               "threads": threads, "backend": fast.backend}
     worst = 0.0
@@ -115,19 +124,27 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
         states = torch.randn(batch, history, nodes, model.spec.dim) * 0.1
         commands = torch.randn(batch, history, N_COMMANDS) * 0.1
         with torch.inference_mode():
-            worst = max(worst, float((fast(states, commands) - model(states, commands)).abs().max()))
+            for candidate in (fast, two) if batch == 1 and two is not None else (fast,):
+                worst = max(worst, float((candidate(states, commands) - model(states, commands)).abs().max()))
 
         def eager(s: torch.Tensor, u: torch.Tensor, b: int = batch) -> torch.Tensor:
             return model(s.expand(b, *s.shape[1:]), u.expand(b, *u.shape[1:]))
 
-        def quick(s: torch.Tensor, u: torch.Tensor, b: int = batch) -> torch.Tensor:
-            return fast(s.expand(b, *s.shape[1:]).contiguous(), u.expand(b, *u.shape[1:]).contiguous())
+        def quick(s: torch.Tensor, u: torch.Tensor, b: int = batch, f: Any = fast) -> torch.Tensor:
+            return f(s.expand(b, *s.shape[1:]).contiguous(), u.expand(b, *u.shape[1:]).contiguous())
 
         eager_ms = latency_ms(model, repeats=repeats, fn=eager)
         fast_ms = latency_ms(model, repeats=repeats, fn=quick)
         key = "" if batch == 1 else f"_batch{batch}"
         result[f"latency_ms{key}"] = {"eager": eager_ms, "fast": fast_ms}
         result[f"speedup{key}"] = eager_ms / fast_ms
+        if batch == 1 and two is not None:
+            torch.set_num_threads(2)
+            eager2_ms = latency_ms(model, repeats=repeats, fn=eager)
+            torch.set_num_threads(threads)
+            fast2_ms = latency_ms(model, repeats=repeats, fn=lambda s, u: quick(s, u, f=two))
+            result["latency_ms"].update(eager_2threads=eager2_ms, fast_2threads=fast2_ms)
+            result["speedup_2threads"] = min(eager_ms, eager2_ms) / fast2_ms
     result["max_abs_diff"] = worst
     return result
 

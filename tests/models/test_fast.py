@@ -29,9 +29,12 @@ def _model(state: str, history: int, nodes: int = 24, **kw) -> torch.nn.Module: 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize(("state", "history", "batch"), [("pos", 5, 1), ("pos", 1, 2), ("pos-vel", 3, 4),
                                                          ("pos", 5, 3), ("pos", 10, 1)])
-def test_fast_path_matches_eager(state: str, history: int, batch: int, backend: str) -> None:
+@pytest.mark.parametrize("threads", [1, 2])
+def test_fast_path_matches_eager(state: str, history: int, batch: int, backend: str, threads: int) -> None:
+    if threads == 2 and backend != "native":
+        pytest.skip("two threads: native backend only")
     model = _model(state, history)
-    fast = FastTimeSeries(model, backend=backend)
+    fast = FastTimeSeries(model, backend=backend, threads=threads)
     assert fast.backend == backend
     states = torch.randn(batch, history, 24, model.spec.dim)
     commands = torch.randn(batch, history, 12)
@@ -93,6 +96,13 @@ def test_fast_path_takes_longer_command_windows_and_strided_inputs(backend: str)
     with torch.no_grad():
         expected = model(states.contiguous(), commands[:, :4].contiguous())
     assert (fast(states, commands) - expected).abs().max() < 1e-5
+
+
+def test_two_threads_need_the_native_backend() -> None:
+    with pytest.raises(ConfigError, match="native"):
+        FastTimeSeries(_model("pos", 2), backend="numba", threads=2)
+    with pytest.raises(ConfigError, match="1 or 2"):
+        FastTimeSeries(_model("pos", 2), threads=3)
 
 
 def test_native_kernel_can_be_switched_off(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -4,12 +4,22 @@
  * with ctypes. Plain C loops written so the compiler vectorises them: every inner loop runs over a
  * contiguous row of weights, four weight rows at a time, so the accumulators are read and written
  * a quarter as often. Weights come packed in one float32 buffer (see native.py for the layout):
- * per layer  w_ih (K_l, 8H) | bias (8H) | w_hh forward (H, 4H) | w_hh backward (H, 4H),
+ * per layer  w_ih forward (K_l, 4H) | w_ih backward (K_l, 4H) | bias (8H, forward first) |
+ *            w_hh forward (H, 4H) | w_hh backward (H, 4H),
  * then       w_head (M * 2H, O) | b_head (O); every matrix panelled (below), a bias plain.
- * Gate order is PyTorch's (i, f, g, o); the forward direction's gates come first in w_ih.
- * Normalisation is folded into the first projection and the head by the caller.
+ * Gate order is PyTorch's (i, f, g, o). Normalisation is folded into the first projection and the
+ * head by the caller.
+ *
+ * With two threads (dlo_set_threads(2)) the two directions of every layer run on two cores at
+ * once — each core then keeps its half of the weights in its own L2 cache — and meet at a barrier
+ * after each layer; the head is split by output columns. The second thread is started once and
+ * spins briefly between calls before it sleeps.
  */
+#define _GNU_SOURCE
+#include <pthread.h>
+#include <stdatomic.h>
 #include <string.h>
+#include <time.h>
 
 /* tanh as a rational function on [-7.9, 7.9] (the float32 kernel Eigen uses), error ~1e-7. */
 static inline float tanh_r(float v) {
@@ -154,94 +164,199 @@ static void proj_acc(int M, int K, int N, const float *restrict x, long ldx, con
 /* Floats one panelled (K, N) matrix takes. */
 static inline long panelled(int K, int N) { return (long)panels(N) * K * PW; }
 
-/* Both directions of one layer. pre (M, 8H): input projections plus biases; y (M, 2H) out.
- * scratch: 4H + 2H floats. */
-static void recurrence(int M, int H, const float *restrict pre, const float *restrict whf,
-                       const float *restrict whb, float *restrict y, float *restrict scratch) {
+/* One direction of one layer. pre (M, 4H): that direction's input projections plus biases;
+ * writes y[t, col .. col + H) for every t (y has 2H columns). scratch: 6H floats. */
+static void recurrence(int M, int H, int dir, const float *restrict pre, const float *restrict whh,
+                       float *restrict y, float *restrict scratch) {
     float *restrict z = scratch;          /* 4H gate pre-activations */
     float *restrict h = scratch + 4 * H;  /* H */
     float *restrict c = h + H;            /* H */
-    for (int dir = 0; dir < 2; dir++) {
-        const float *restrict whh = dir ? whb : whf;
-        const int off = 4 * H * dir, col = H * dir;
-        for (int s = 0; s < M; s++) {
-            const int t = dir ? M - 1 - s : s;
-            memcpy(z, pre + (long)t * 8 * H + off, sizeof(float) * 4 * H);
-            if (s > 0) gemv_acc(H, 4 * H, h, whh, z);
-            /* sigmoid(x) = (tanh(x / 2) + 1) / 2; g uses tanh */
-            for (int j = 0; j < 2 * H; j++) z[j] = 0.5f * tanh_r(0.5f * z[j]) + 0.5f;
-            for (int j = 2 * H; j < 3 * H; j++) z[j] = tanh_r(z[j]);
-            for (int j = 3 * H; j < 4 * H; j++) z[j] = 0.5f * tanh_r(0.5f * z[j]) + 0.5f;
-            float *restrict yt = y + (long)t * 2 * H + col;
-            if (s == 0) {
-                for (int j = 0; j < H; j++) c[j] = z[j] * z[2 * H + j];
-            } else {
-                for (int j = 0; j < H; j++) c[j] = z[H + j] * c[j] + z[j] * z[2 * H + j];
-            }
-            for (int j = 0; j < H; j++) {
-                h[j] = z[3 * H + j] * tanh_r(c[j]);
-                yt[j] = h[j];
-            }
+    const int col = H * dir;
+    for (int s = 0; s < M; s++) {
+        const int t = dir ? M - 1 - s : s;
+        memcpy(z, pre + (long)t * 4 * H, sizeof(float) * 4 * H);
+        if (s > 0) gemv_acc(H, 4 * H, h, whh, z);
+        /* sigmoid(x) = (tanh(x / 2) + 1) / 2; g uses tanh */
+        for (int j = 0; j < 2 * H; j++) z[j] = 0.5f * tanh_r(0.5f * z[j]) + 0.5f;
+        for (int j = 2 * H; j < 3 * H; j++) z[j] = tanh_r(z[j]);
+        for (int j = 3 * H; j < 4 * H; j++) z[j] = 0.5f * tanh_r(0.5f * z[j]) + 0.5f;
+        float *restrict yt = y + (long)t * 2 * H + col;
+        if (s == 0) {
+            for (int j = 0; j < H; j++) c[j] = z[j] * z[2 * H + j];
+        } else {
+            for (int j = 0; j < H; j++) c[j] = z[H + j] * c[j] + z[j] * z[2 * H + j];
+        }
+        for (int j = 0; j < H; j++) {
+            h[j] = z[3 * H + j] * tanh_r(c[j]);
+            yt[j] = h[j];
         }
     }
 }
 
-/* Scratch floats needed by dlo_forward. */
-long dlo_scratch_size(int M, int H, int K0) { return (long)M * 8 * H + 2L * M * 2 * H + 6L * H + (long)M * K0; }
+/* Floats of scratch per lane, and shared. */
+static inline long lane_scratch(int M, int H, int K0) { return (long)M * 4 * H + 6L * H + (long)M * K0; }
+static inline long shared_scratch(int M, int H) { return 2L * M * 2 * H; }
 
-/* Write the row-major matrix src (K, N) into dst in the panelled layout (panelled(K, N) floats). */
-void dlo_pack(int K, int N, const float *restrict src, float *restrict dst) {
-    for (int p = 0; p < panels(N); p++)
-        for (int k = 0; k < K; k++)
-            for (int j = 0; j < PW; j++) {
-                const int c = p * PW + j;
-                dst[((long)p * K + k) * PW + j] = c < N ? src[(long)k * N + c] : 0.0f;
-            }
-}
+/* Scratch floats needed by dlo_forward (enough for two lanes). */
+long dlo_scratch_size(int M, int H, int K0) { return shared_scratch(M, H) + 2 * lane_scratch(M, H, K0); }
 
 /* Floats a panelled (K, N) matrix takes (for the caller's buffer layout). */
 long dlo_panelled(int K, int N) { return panelled(K, N); }
 
-/* out (B, S) = states[:, M-1] + head(bi-LSTM(states, commands)).
- * states (B, M, S), commands (B, MC, A) with MC >= M (the first M steps are used). */
-void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const float *restrict states,
-                 const float *restrict commands, const float *restrict packed, float *restrict out,
-                 float *restrict scratch) {
-    float *pre = scratch;                        /* M * 8H */
-    float *ya = pre + (long)M * 8 * H;           /* M * 2H */
-    float *yb = ya + (long)M * 2 * H;            /* M * 2H */
-    float *rec = yb + (long)M * 2 * H;           /* 6H */
-    float *xin = rec + 6L * H;                   /* M * (S + A) */
-    for (int b = 0; b < B; b++) {
-        const float *sb = states + (long)b * M * S;
-        const float *ub = commands + (long)b * MC * A;
-        const float *p = packed;
-        const float *x = 0;
+typedef struct {
+    int B, M, S, A, MC, H, L, O, lanes;
+    const float *states, *commands, *packed;
+    float *out, *scratch;
+} job_t;
+
+/* A barrier for the two lanes (sense-reversing, spinning: phases last microseconds). */
+static atomic_int bar_count, bar_sense;
+static int lane_sense[2];
+
+static inline void cpu_relax(void) {
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#endif
+}
+
+static void barrier(int lane) {
+    const int sense = lane_sense[lane] = !lane_sense[lane];
+    if (atomic_fetch_add_explicit(&bar_count, 1, memory_order_acq_rel) == 1) {
+        atomic_store_explicit(&bar_count, 0, memory_order_relaxed);
+        atomic_store_explicit(&bar_sense, sense, memory_order_release);
+    } else {
+        while (atomic_load_explicit(&bar_sense, memory_order_acquire) != sense) cpu_relax();
+    }
+}
+
+/* One lane's share of the forward pass: both directions with one lane, direction `lane` with two. */
+static void run_lane(const job_t *j, int lane) {
+    const int M = j->M, S = j->S, A = j->A, H = j->H, O = j->O, K0 = S + A;
+    float *ya = j->scratch, *yb = ya + (long)M * 2 * H;
+    float *mine = j->scratch + shared_scratch(M, H) + lane * lane_scratch(M, H, K0);
+    float *pre = mine, *rec = pre + (long)M * 4 * H, *xin = rec + 6L * H;
+    for (int b = 0; b < j->B; b++) {
+        const float *sb = j->states + (long)b * M * S;
+        const float *ub = j->commands + (long)b * j->MC * A;
+        for (int t = 0; t < M; t++) {  /* the input rows [X_t, U_t], gathered */
+            memcpy(xin + (long)t * K0, sb + (long)t * S, sizeof(float) * S);
+            memcpy(xin + (long)t * K0 + S, ub + (long)t * A, sizeof(float) * A);
+        }
+        const float *p = j->packed, *x = xin;
+        long ldx = K0;
         float *y = ya;
-        for (int l = 0; l < L; l++) {
-            const int K = l == 0 ? S + A : 2 * H;
-            const float *w_ih = p, *bias = p + panelled(K, 8 * H);
-            const float *whf = bias + 8 * H, *whb = whf + panelled(H, 4 * H);
-            p = whb + panelled(H, 4 * H);
-            for (int t = 0; t < M; t++) memcpy(pre + (long)t * 8 * H, bias, sizeof(float) * 8 * H);
-            if (l == 0) {  /* the input rows [X_t, U_t], gathered */
-                for (int t = 0; t < M; t++) {
-                    memcpy(xin + (long)t * K, sb + (long)t * S, sizeof(float) * S);
-                    memcpy(xin + (long)t * K + S, ub + (long)t * A, sizeof(float) * A);
-                }
-                proj_acc(M, K, 8 * H, xin, K, w_ih, pre);
-            } else {
-                proj_acc(M, K, 8 * H, x, 2 * H, w_ih, pre);
+        for (int l = 0; l < j->L; l++) {
+            const int K = l == 0 ? K0 : 2 * H;
+            const float *w_ih = p, *bias = p + 2 * panelled(K, 4 * H);
+            const float *w_hh = bias + 8 * H;
+            p = w_hh + 2 * panelled(H, 4 * H);
+            for (int dir = 0; dir < 2; dir++) {
+                if (j->lanes == 2 && dir != lane) continue;
+                for (int t = 0; t < M; t++) memcpy(pre + (long)t * 4 * H, bias + dir * 4 * H, sizeof(float) * 4 * H);
+                proj_acc(M, K, 4 * H, x, ldx, w_ih + dir * panelled(K, 4 * H), pre);
+                recurrence(M, H, dir, pre, w_hh + dir * panelled(H, 4 * H), y, rec);
             }
-            recurrence(M, H, pre, whf, whb, y, rec);
+            if (j->lanes == 2) barrier(lane);
             x = y;
+            ldx = 2 * H;
             y = (y == ya) ? yb : ya;
         }
+        /* the head, split by output panels between the lanes */
         const float *w_head = p, *b_head = p + panelled(M * 2 * H, O);
-        float *ob = out + (long)b * O;
+        const int np = panels(O), split = j->lanes == 2 ? (np + 1) / 2 : np;
+        const int p0 = lane == 0 ? 0 : split, p1 = lane == 0 ? split : np;
+        const int c0 = p0 * PW, c1 = p1 * PW < O ? p1 * PW : O;
+        float *ob = j->out + (long)b * O;
         const float *last = sb + (long)(M - 1) * S;
-        for (int j = 0; j < O; j++) ob[j] = b_head[j];
-        gemv_acc(M * 2 * H, O, x, w_head, ob);
-        for (int j = 0; j < O; j++) ob[j] += last[j];
+        if (c1 > c0) {
+            for (int c = c0; c < c1; c++) ob[c] = b_head[c];
+            gemv_acc(M * 2 * H, c1 - c0, x, w_head + (long)p0 * M * 2 * H * PW, ob + c0);
+            for (int c = c0; c < c1; c++) ob[c] += last[c];
+        }
+        if (j->lanes == 2) barrier(lane);
     }
+}
+
+/* The second thread: waits for a job (spinning a little, then sleeping), runs lane 1 of it. */
+static pthread_mutex_t pool_mu = PTHREAD_MUTEX_INITIALIZER;
+static pthread_cond_t pool_cv = PTHREAD_COND_INITIALIZER;
+static pthread_mutex_t call_mu = PTHREAD_MUTEX_INITIALIZER;
+static job_t pool_job;
+static atomic_int pool_gen, pool_done;
+static int pool_started;
+
+static double now_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+#define SPIN_SECONDS 2e-4 /* how long the idle second thread spins before it sleeps */
+
+static void *worker_main(void *arg) {
+    (void)arg;
+    int seen = atomic_load(&pool_gen);
+    for (;;) {
+        const double until = now_s() + SPIN_SECONDS;
+        for (int spins = 1; atomic_load_explicit(&pool_gen, memory_order_acquire) == seen; spins++) {
+            cpu_relax();
+            if ((spins & 63) == 0 && now_s() > until) break;
+        }
+        if (atomic_load_explicit(&pool_gen, memory_order_acquire) == seen) {
+            pthread_mutex_lock(&pool_mu);
+            while (atomic_load(&pool_gen) == seen) pthread_cond_wait(&pool_cv, &pool_mu);
+            pthread_mutex_unlock(&pool_mu);
+        }
+        seen = atomic_load(&pool_gen);
+        run_lane(&pool_job, 1);
+        atomic_store_explicit(&pool_done, seen, memory_order_release);
+    }
+    return 0;
+}
+
+static void after_fork_in_child(void) {  /* the child has no second thread */
+    pool_started = 0;
+    pthread_mutex_init(&pool_mu, 0);
+    pthread_cond_init(&pool_cv, 0);
+    pthread_mutex_init(&call_mu, 0);
+}
+
+/* Starts the second thread if it is not running; returns 1 when it runs. */
+int dlo_start_worker(void) {
+    pthread_mutex_lock(&call_mu);
+    if (!pool_started) {
+        static int atfork_done;
+        if (!atfork_done) atfork_done = pthread_atfork(0, 0, after_fork_in_child) == 0;
+        pthread_t t;
+        pthread_attr_t attr;
+        pthread_attr_init(&attr);
+        pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+        pool_started = pthread_create(&t, &attr, worker_main, 0) == 0;
+        pthread_attr_destroy(&attr);
+    }
+    const int started = pool_started;
+    pthread_mutex_unlock(&call_mu);
+    return started;
+}
+
+/* out (B, S) = states[:, M-1] + head(bi-LSTM(states, commands)).
+ * states (B, M, S), commands (B, MC, A) with MC >= M (the first M steps are used).
+ * threads: 1, or 2 to run the directions on two cores (needs dlo_start_worker() first). */
+void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const float *states,
+                 const float *commands, const float *packed, float *out, float *scratch, int threads) {
+    job_t j = {B, M, S, A, MC, H, L, O, 1, states, commands, packed, out, scratch};
+    pthread_mutex_lock(&call_mu);  /* one call at a time: the lanes share the pool */
+    if (threads >= 2 && pool_started) {
+        j.lanes = 2;
+        pool_job = j;
+        const int gen = atomic_fetch_add_explicit(&pool_gen, 1, memory_order_acq_rel) + 1;
+        pthread_mutex_lock(&pool_mu);
+        pthread_cond_signal(&pool_cv);
+        pthread_mutex_unlock(&pool_mu);
+        run_lane(&j, 0);
+        while (atomic_load_explicit(&pool_done, memory_order_acquire) != gen) cpu_relax();
+    } else {
+        run_lane(&j, 0);
+    }
+    pthread_mutex_unlock(&call_mu);
 }

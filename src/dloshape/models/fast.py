@@ -140,12 +140,14 @@ class FastTimeSeries:
 
     Weights are copied at construction; call :meth:`refresh` after changing the model's weights
     (online learning does, for the head). Batches larger than ``max_batch`` go to the eager model,
-    whose batched kernels win there.
+    whose batched kernels win there. ``threads=2`` (native backend) runs the two directions of each
+    layer on two cores; use it only where a core is free — with every core busy (parallel trials)
+    its spinning barrier makes it slower, not faster.
     """
 
     max_batch = 4
 
-    def __init__(self, model: DynamicsModel, backend: str = "auto"):
+    def __init__(self, model: DynamicsModel, backend: str = "auto", threads: int = 1):
         if not isinstance(model, TimeSeriesBiLSTM):
             raise ConfigError(f"the fast path supports the timeseries model, not {model.spec.model!r}")
         if backend not in ("auto", "native", "numba"):
@@ -155,7 +157,12 @@ class FastTimeSeries:
             raise ConfigError("the native fast path needs a C compiler (cc, gcc or clang; see DLOSHAPE_NATIVE)")
         if lib is None and numba is None:
             raise ConfigError("the fast path needs a C compiler or numba (pip install numba)")
+        if threads not in (1, 2):
+            raise ConfigError(f"the fast path runs on 1 or 2 threads, not {threads}")
+        if threads == 2 and (lib is None or not lib.dlo_start_worker()):
+            raise ConfigError("two fast-path threads need the native backend (a C compiler) and pthreads")
         self._lib = lib
+        self.threads = threads
         self.backend = "native" if lib is not None else "numba"
         self.model = model
         self.spec = model.spec
@@ -191,10 +198,13 @@ class FastTimeSeries:
         self._layers = layers
         self._out_shape = (spec.nodes, spec.dim)
         if self._lib is not None:
-            # One buffer in the kernel's order: per layer w_ih (K, 8H) | bias | w_hh fwd (H, 4H) | w_hh bwd,
+            # One buffer in the kernel's order: per layer w_ih fwd (K, 4H) | w_ih bwd | bias (8H) |
+            # w_hh fwd (H, 4H) | w_hh bwd,
             # then the head (M * 2H, O) | its bias, every matrix in 16-column panels (see _fastlstm.c);
             # the head's slice is rewritten by refresh_head.
-            parts = [np.concatenate([_panelled(w.numpy()), b.numpy().ravel(), _panelled(wf), _panelled(wb)])
+            four_h = 4 * lstm.hidden_size
+            parts = [np.concatenate([_panelled(w.numpy()[:, :four_h]), _panelled(w.numpy()[:, four_h:]),
+                                     b.numpy().ravel(), _panelled(wf), _panelled(wb)])
                      for w, b, wf, wb in layers]
             body = np.concatenate(parts)
             size = spec.nodes * spec.dim
@@ -230,7 +240,8 @@ class FastTimeSeries:
         out = torch.empty(b, *self._out_shape)
         assert self._lib is not None
         self._lib.dlo_forward(b, m, size, u.shape[-1], u.shape[1], self._hidden, self._num_layers, size,
-                              s.data_ptr(), u.data_ptr(), self._packed_ptr, out.data_ptr(), self._scratch_ptr)
+                              s.data_ptr(), u.data_ptr(), self._packed_ptr, out.data_ptr(), self._scratch_ptr,
+                              self.threads)
         return out
 
     def forward_unchecked(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:

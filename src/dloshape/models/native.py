@@ -26,7 +26,7 @@ __all__ = ["cache_dir", "load"]
 log = logging.getLogger(__name__)
 
 FLAGS = ["-O3", "-march=native", "-mtune=native", "-ffast-math", "-fno-finite-math-only", "-fPIC", "-shared",
-         "-std=c99"]
+         "-std=gnu11", "-pthread"]
 _X86_FLAGS = ["-mprefer-vector-width=512"]  # use the full width where AVX-512 exists (a no-op elsewhere)
 
 
@@ -88,8 +88,10 @@ def load() -> ctypes.CDLL | None:
             return None
     lib = ctypes.CDLL(str(target))
     c_int, ptr = ctypes.c_int, ctypes.c_void_p
-    lib.dlo_forward.argtypes = [c_int] * 8 + [ptr] * 5
+    lib.dlo_forward.argtypes = [c_int] * 8 + [ptr] * 5 + [c_int]
     lib.dlo_forward.restype = None
     lib.dlo_scratch_size.argtypes = [c_int, c_int, c_int]
     lib.dlo_scratch_size.restype = ctypes.c_long
+    lib.dlo_start_worker.argtypes = []
+    lib.dlo_start_worker.restype = c_int
     return lib
