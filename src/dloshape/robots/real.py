@@ -6,9 +6,10 @@ Example ``real_cell.json``::
      "cameras": [0, 1], "control_period": 0.2,
      "safety": {"max_speed": 0.3, "watchdog_timeout": 0.5, "command_duration": 0.2}}
 
-``cameras`` are OpenCV capture indices or URLs (USB or GigE cameras with an OpenCV backend); a
-camera pair that needs a vendor SDK (Basler pylon) plugs in as any object with ``grab()``
-returning two RGB images.
+``cameras`` are two OpenCV capture indices or URLs (USB or GigE cameras with an OpenCV backend),
+or Basler cameras through the pylon SDK: ``{"type": "basler", "serials": ["40012345", "40012346"],
+"exposure_us": 5000}`` (see :mod:`dloshape.robots.cameras`). Any other camera pair plugs in as an
+object with ``grab()`` returning two RGB images.
 """
 
 from __future__ import annotations
@@ -16,14 +17,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from dloshape.errors import ConfigError, DataError
 from dloshape.perception.camera import StereoRig
-from dloshape.perception.stereo import StereoPerception, _cv2
+from dloshape.perception.stereo import StereoPerception
+from dloshape.robots.cameras import CameraPair, OpenCVCameraPair, open_camera_pair
 from dloshape.robots.cell import RealCell
 from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
 from dloshape.robots.safety import SafeArm, SafetyConfig
@@ -33,41 +35,12 @@ from dloshape.sim.scene import build_scene
 __all__ = ["CameraPair", "OpenCVCameraPair", "RealCellConfig", "build_real_cell", "load_real_config"]
 
 
-class CameraPair(Protocol):
-    def grab(self) -> tuple[np.ndarray, np.ndarray]:
-        """One (near-)simultaneous RGB image from each camera, first camera first."""
-        ...
-
-
-class OpenCVCameraPair:
-    """Two ``cv2.VideoCapture`` devices."""
-
-    def __init__(self, first: int | str, second: int | str):
-        cv2 = _cv2()
-        self._cv2 = cv2
-        self._caps = [cv2.VideoCapture(first), cv2.VideoCapture(second)]
-        for cap, name in zip(self._caps, (first, second), strict=True):
-            if not cap.isOpened():
-                raise DataError(f"camera {name!r} cannot be opened")
-
-    def grab(self) -> tuple[np.ndarray, np.ndarray]:
-        for cap in self._caps:  # grab both first, then decode: keeps the two exposures close in time
-            cap.grab()
-        images = []
-        for cap in self._caps:
-            ok, frame = cap.retrieve()
-            if not ok:
-                raise DataError("a camera returned no image")
-            images.append(self._cv2.cvtColor(frame, self._cv2.COLOR_BGR2RGB))
-        return images[0], images[1]
-
-
 @dataclass(frozen=True)
 class RealCellConfig:
     ur_host: str
     rb5_host: str
     calibration: str
-    cameras: tuple[Any, Any] = (0, 1)
+    cameras: Any = (0, 1)  # two OpenCV devices, or a {"type": "basler", ...} entry
     control_period: float = 0.2
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
@@ -85,9 +58,17 @@ def load_real_config(path: str | Path) -> RealCellConfig:
     if not calibration.is_absolute():
         calibration = path.parent / calibration
     return RealCellConfig(ur_host=d["ur_host"], rb5_host=d["rb5_host"], calibration=str(calibration),
-                          cameras=tuple(d.get("cameras", (0, 1))),
+                          cameras=_cameras(d.get("cameras", [0, 1]), path),
                           control_period=float(d.get("control_period", 0.2)),
                           safety=SafetyConfig(**d.get("safety", {})))
+
+
+def _cameras(spec: Any, path: Path) -> Any:
+    if isinstance(spec, dict):
+        return dict(spec)
+    if isinstance(spec, list) and len(spec) == 2:
+        return tuple(spec)
+    raise ConfigError(f"{path}: cameras must be two OpenCV devices or a {{\"type\": \"basler\", ...}} entry")
 
 
 class _LeftGripper:
@@ -112,7 +93,7 @@ def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPai
     rig = StereoRig.load(config.calibration)
     perception = StereoPerception(rig, cable.n_nodes)
     left_driver, right_driver = drivers or (URDriver(config.ur_host), RB5Driver(config.rb5_host))
-    camera_pair = cameras or OpenCVCameraPair(*config.cameras)
+    camera_pair = cameras or open_camera_pair(config.cameras)
     model, index = build_scene(cable)
     ranges = model.jnt_range[[model.dof_jntid[d] for d in index.arm_dof]]
     left = SafeArm(left_driver, ranges[:6], config.safety, "ur5e")
