@@ -148,10 +148,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
 
     out = args.out or f"runs/{args.table}-{args.preset}"
-    if args.table in ("table3", "interpolation"):
-        from dloshape.experiments.campaign import run_interpolation_comparison, run_table3
+    if args.table in ("table3", "table4", "interpolation"):
+        from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
 
-        campaign = run_table3 if args.table == "table3" else run_interpolation_comparison
+        campaigns = {"table3": run_table3, "table4": run_table4, "interpolation": run_interpolation_comparison}
+        campaign = campaigns[args.table]
         md = campaign(args.preset, out, checkpoint=args.checkpoint, workers=args.workers, backend=args.backend,
                       quiet=args.quiet)
     else:
@@ -466,14 +467,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
-    p.add_argument("table", choices=["table1", "table2", "table3", "interpolation"],
-                   help="which table (interpolation: index vs arc-length on the n = 28 and n = 12 cables)")
+    p.add_argument("table", choices=["table1", "table2", "table3", "table4", "interpolation"],
+                   help="which table (table4: Table IV's protocol in the simulator with stereo perception in the "
+                   "loop; interpolation: index vs arc-length on the n = 28 and n = 12 cables)")
     p.add_argument("--preset", choices=["quick", "paper", "hard"], default="quick",
                    help="size (default: %(default)s; hard: table3 with targets further from the starts)")
     p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
     p.add_argument("--workers", type=int, default=2, help="parallel workers (default: %(default)s)")
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="table3: where trials run")
-    p.add_argument("--checkpoint", help="table3: the model (default: the bundled pretrained model)")
+    p.add_argument("--checkpoint", help="table3: the model (default: the bundled pretrained model); table4: a "
+                   "model of the real cables (n = 7), required")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_reproduce)
 

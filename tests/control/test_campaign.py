@@ -48,3 +48,32 @@ def test_table3_and_interpolation_campaigns_end_to_end(tmp_path, monkeypatch) ->
     assert "| more_nodes | 28 | index |" in text and "| less_nodes | arclength |" in text
     with _pytest.raises(Exception, match="preset"):
         campaign.run_table3("huge", tmp_path)
+
+
+def test_table4_in_the_simulator_runs_at_the_models_rate_on_perceived_shapes(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    import pytest as _pytest
+
+    from dloshape import ConfigError
+    from dloshape.experiments import campaign
+    from dloshape.experiments.presets import PAPER_TABLE4, TABLE4_PRESETS
+    from dloshape.models import ModelSpec, build_model
+    from dloshape.models.checkpoint import save_checkpoint
+    from dloshape.pretrained import default_checkpoint
+
+    assert set(TABLE4_PRESETS["paper"].rows) == set(PAPER_TABLE4) and TABLE4_PRESETS["paper"].tolerance == 0.03
+    ckpt = tmp_path / "five.pt"
+    save_checkpoint(ckpt, build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(), fps=5.0)
+    tiny = Table3Preset(rows=(("real_original", "mpc"), ("real_less_nodes", "mpc+i")), targets=1, trials=1,
+                        time_limit=0.4, tolerance=0.03)
+    monkeypatch.setitem(campaign.TABLE4_PRESETS, "quick", tiny)
+    md = campaign.run_table4("quick", tmp_path / "t4", checkpoint=ckpt, workers=1, quiet=True)
+    assert "| real_original | mpc | 0/1 (4/5) | 0/1 (12/15) |" in md.read_text()
+    rows = [json.loads(x) for x in (tmp_path / "t4" / "results.jsonl").read_text().splitlines()]
+    assert [r["steps"] for r in rows] == [2, 2]  # 0.4 s at 5 Hz: the loop ran at the model's 5 fps
+    assert all(r["failure"] == "timeout" for r in rows)
+    with _pytest.raises(ConfigError, match="7 nodes"):
+        campaign.run_table4("quick", tmp_path / "x", checkpoint=default_checkpoint(), workers=1, quiet=True)
+    with _pytest.raises(ConfigError, match="needs --checkpoint"):
+        campaign.run_table4("quick", tmp_path / "x", workers=1, quiet=True)

@@ -1,4 +1,5 @@
-"""``dloshape reproduce table3``: closed-loop trials for every (cable, method) row of Table III.
+"""``dloshape reproduce table3|table4``: closed-loop trials for every (cable, method) row of Table III,
+or of Table IV run in the simulator on what the stereo cameras see (perception in the loop).
 
 Each trial (cable, method, target k, start j) is independent and deterministic; finished trials
 are appended to ``results.jsonl`` as they end, so an interrupted campaign resumes where it
@@ -15,9 +16,16 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset, pick
+from dloshape.experiments.presets import (
+    PAPER_TABLE3,
+    PAPER_TABLE4,
+    TABLE3_PRESETS,
+    TABLE4_PRESETS,
+    Table3Preset,
+    pick,
+)
 
-__all__ = ["run_interpolation_comparison", "run_table3", "table3_markdown", "trial_key"]
+__all__ = ["run_interpolation_comparison", "run_table3", "run_table4", "table3_markdown", "trial_key"]
 
 
 def trial_key(cable: str, method: str, target: int, trial: int) -> str:
@@ -27,22 +35,38 @@ def trial_key(cable: str, method: str, target: int, trial: int) -> str:
 def _run_one(task: dict[str, Any]) -> dict[str, Any]:
     import torch
 
+    from dloshape.cell import Cell
     from dloshape.control.loop import TrialConfig, run_trial
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import load_model
-    from dloshape.sim import CABLES, DualArmCableEnv
+    from dloshape.sim import CABLES, DualArmCableEnv, EnvConfig, SceneConfig
 
     torch.set_num_threads(1)
     cable = CABLES[task["cable"]]
     model = load_model(task["checkpoint"])
     target = make_target(cable, task["target"], motion_seconds=tuple(task.get("target_motion", (2.0, 5.0)))).positions
-    env = DualArmCableEnv(cable)
+    perception = bool(task.get("perception"))
+    # The cell runs at the rate the model was trained at (a 5 fps model: the paper's 5 Hz loop).
+    fps = float(getattr(model, "meta", {}).get("fps", 20.0))
+    env = DualArmCableEnv(cable, config=EnvConfig(control_period=1.0 / fps,
+                                                  scene=SceneConfig(markers=cable.n_nodes if perception else 0)))
     start = start_trial(env, task["trial"])
+    keys = ("key", "cable", "method", "target", "trial", "interpolation")
+    head = {k: task[k] for k in keys if k in task}
+    cell: Cell = env
+    if perception:
+        from dloshape.perception.cell import PerceivedCell
+
+        perceived = PerceivedCell(env)
+        start = perceived.perceive(start)
+        cell = perceived
+        if start.status.perception_lost:
+            return {**head, "success": False, "failure": "perception_lost", "final_error_m": float("nan"),
+                    "time_s": 0.0, "steps": 0, "mpc_step_ms_mean": 0.0, "online_restorations": 0}
     config = TrialConfig(method=task["method"], time_limit=task["time_limit"], tolerance=task["tolerance"],
                          interpolation=task.get("interpolation", "index"))
-    result = run_trial(env, model, target, config, start=start)
-    keys = ("key", "cable", "method", "target", "trial", "interpolation")
-    return {**{k: task[k] for k in keys if k in task}, **result.to_dict()}
+    result = run_trial(cell, model, target, config, start=start)
+    return {**head, **result.to_dict()}
 
 
 def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
@@ -62,6 +86,36 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     _run_tasks(tasks, done, results_path, workers, backend, quiet, "table3")
     md = out / "table3.md"
     md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset))
+    return md
+
+
+def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
+               backend: str = "processes", quiet: bool = False) -> Path:
+    """Table IV's rows and protocol in the simulator, perception in the loop; writes ``table4.md``.
+
+    ``checkpoint`` is required: a model of the real cables' n = 7 nodes, trained at the rate the loop
+    should run at (the paper's 5 Hz: ``dloshape collect --cable real_original --fps 5`` + ``train``).
+    """
+    from dloshape.errors import ConfigError
+    from dloshape.models import load_model
+
+    p = pick(TABLE4_PRESETS, preset)
+    if checkpoint is None:
+        raise ConfigError("table4 needs --checkpoint: a model of the real cables (n = 7), e.g. trained at 5 fps")
+    spec = load_model(checkpoint).spec
+    if spec.nodes != 7:
+        raise ConfigError(f"table4 needs a model of the real cables' 7 nodes; {checkpoint} has {spec.nodes}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / "results.jsonl"
+    done = _load_results(results_path)
+    tasks = [{"key": trial_key(c, m, t, j), "cable": c, "method": m, "target": t, "trial": j,
+              "checkpoint": str(checkpoint), "time_limit": p.time_limit, "tolerance": p.tolerance,
+              "target_motion": p.target_motion, "perception": True}
+             for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
+    _run_tasks(tasks, done, results_path, workers, backend, quiet, "table4")
+    md = out / "table4.md"
+    md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset, table=4))
     return md
 
 
@@ -110,23 +164,28 @@ def _run_tasks(tasks: list[dict[str, Any]], done: dict[str, dict[str, Any]], res
         bar.close()
 
 
-def table3_markdown(rows: list[dict[str, Any]], preset: Table3Preset, name: str) -> str:
-    """Achieved targets, success rate, mean error and time of successful trials, beside the paper's."""
+def table3_markdown(rows: list[dict[str, Any]], preset: Table3Preset, name: str, table: int = 3) -> str:
+    """Achieved targets, success rate, mean error and time of successful trials, beside the paper's
+    (Table III, or Table IV with ``table=4``)."""
+    paper_table, paper_targets, paper_trials = (PAPER_TABLE3, 10, 30) if table == 3 else (PAPER_TABLE4, 5, 15)
     lines = ["| cable | method | achieved targets | success rate | error [m] | time [s] |", "|---|---|---|---|---|---|"]
     for cable, method in preset.rows:
         mine = [r for r in rows if r["cable"] == cable and r["method"] == method]
         ok = [r for r in mine if r["success"]]
         achieved = len({r["target"] for r in ok})
-        paper = PAPER_TABLE3[(cable, method)]
+        paper = paper_table[(cable, method)]
         err = f"{np.mean([r['final_error_m'] for r in ok]):.4f}" if ok else "—"
         tim = f"{np.mean([r['time_s'] for r in ok]):.2f}" if ok else "—"
-        lines.append(f"| {cable} | {method} | {achieved}/{preset.targets} ({paper[0]}/10) | "
-                     f"{len(ok)}/{len(mine)} ({paper[1]}/30) | {err} ({paper[2]:.4f}) | {tim} ({paper[3]:.2f}) |")
+        lines.append(f"| {cable} | {method} | {achieved}/{preset.targets} ({paper[0]}/{paper_targets}) | "
+                     f"{len(ok)}/{len(mine)} ({paper[1]}/{paper_trials}) | {err} ({paper[2]:.4f}) | {tim} "
+                     f"({paper[3]:.2f}) |")
     failures: dict[str, int] = {}
     for r in rows:
         if r["failure"]:
             failures[r["failure"]] = failures.get(r["failure"], 0) + 1
-    return (f"# Table III, reproduced ({name} preset: {preset.targets} targets x {preset.trials} trials, "
+    title = ("Table III, reproduced" if table == 3 else
+             "Table IV's protocol in the simulator, perception in the loop (paper: real world)")
+    return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
             f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm)\n\nEach cell: ours (paper). Error and "
             "time are means over successful trials.\n\n" + "\n".join(lines)
             + f"\n\nFailures: {json.dumps(failures) if failures else 'none'}\n")

@@ -13,9 +13,11 @@ __all__ = [
     "PAPER_TABLE1",
     "PAPER_TABLE2",
     "PAPER_TABLE3",
+    "PAPER_TABLE4",
     "TABLE1_PRESETS",
     "TABLE2_PRESETS",
     "TABLE3_PRESETS",
+    "TABLE4_PRESETS",
     "Row",
     "Table1Preset",
     "Table2Preset",
@@ -144,6 +146,28 @@ TABLE3_PRESETS = {
     "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
     # The paper's protocol on targets made by 8-14 s of random motion: further from the starts.
     "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, target_motion=(8.0, 14.0)),
+}
+
+
+# Paper Table IV (real world): (cable, method) -> (achieved targets of 5, successes of 15, error m, time s).
+PAPER_TABLE4: dict[tuple[str, str], tuple[int, int, float, float]] = {
+    ("real_original", "mpc"): (4, 12, 0.0287, 29.49),
+    ("real_original", "mpc+ol"): (4, 10, 0.0292, 33.45),
+    ("real_lighter", "mpc"): (3, 7, 0.0292, 30.97),
+    ("real_lighter", "mpc+ol"): (4, 11, 0.0286, 31.44),
+    ("real_longer", "mpc"): (4, 10, 0.0295, 27.08),
+    ("real_longer", "mpc+ol"): (4, 12, 0.0282, 28.70),
+    ("real_less_nodes", "mpc+i"): (4, 7, 0.0295, 22.12),
+    ("real_less_nodes", "mpc+ol+i"): (4, 10, 0.0289, 24.41),
+}
+
+# Table IV's protocol in the simulator, on what the two virtual cameras see (perception in the loop,
+# at the rate the model was trained at: the paper's 5 Hz with a 5 fps model).
+TABLE4_PRESETS = {
+    # 8 rows x 2 targets x 1 trial.
+    "quick": Table3Preset(rows=tuple(PAPER_TABLE4), targets=2, trials=1, time_limit=85.0, tolerance=0.03),
+    # The paper's real-world protocol: 5 targets x 3 trials, T = 85 s, e = 3 cm.
+    "paper": Table3Preset(rows=tuple(PAPER_TABLE4), targets=5, trials=3, time_limit=85.0, tolerance=0.03),
 }
 
 
