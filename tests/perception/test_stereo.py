@@ -112,3 +112,21 @@ def test_perception_in_the_loop_cell_steps() -> None:
     assert obs.positions.shape == (5, 3) and obs.status.ok
     assert np.abs(obs.velocities).max() > 0
     assert dataclasses.is_dataclass(obs)
+
+
+def test_cell_built_before_the_first_reset_has_a_real_rig() -> None:
+    # A fresh simulator has never computed its camera poses; the rig must not come out degenerate.
+    env = DualArmCableEnv("real_original", config=EnvConfig(scene=SceneConfig(markers=7)))
+    cell = PerceivedCell(env)
+    truth = env.reset(seed=1, perturb=1.0)
+    seen = cell.perceive(truth)
+    assert not seen.status.perception_lost, cell.last_result
+    assert float(np.linalg.norm(seen.positions - truth.positions, axis=1).max()) < 0.005
+    cell.close()
+
+
+def test_a_rig_without_baseline_is_refused() -> None:
+    k = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    cam = CameraModel(k, np.eye(3), np.zeros(3), 640, 480)
+    with pytest.raises(ConfigError, match="same place"):
+        StereoRig(cam, cam)

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.errors import DataError
+from dloshape.errors import ConfigError, DataError
 
 __all__ = ["CameraModel", "StereoRig", "mujoco_camera"]
 
@@ -62,6 +62,11 @@ class StereoRig:
     first: CameraModel
     second: CameraModel
 
+    def __post_init__(self) -> None:
+        centres = [-cam.R.T @ cam.t for cam in (self.first, self.second)]
+        if np.linalg.norm(centres[0] - centres[1]) < 1e-6:
+            raise ConfigError("the two cameras of the stereo rig are at the same place: no baseline to triangulate")
+
     def fundamental(self) -> np.ndarray:
         """F with x2^T F x1 = 0 for pixels x1 (first camera) and x2 (second) of one world point."""
         r = self.second.R @ self.first.R.T
@@ -95,6 +100,13 @@ def mujoco_camera(model: object, data: object, name: str, width: int, height: in
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
     if cam < 0:
         raise DataError(f"no camera named {name!r} in the model")
+    if not np.any(data.cam_xmat[cam]):  # type: ignore[attr-defined]
+        # The pose was never computed (no mj_forward since the data was made): compute it on a copy.
+        scratch = mujoco.MjData(model)
+        scratch.qpos[:] = data.qpos  # type: ignore[attr-defined]
+        mujoco.mj_kinematics(model, scratch)
+        mujoco.mj_camlight(model, scratch)  # camera poses are computed here, not in mj_kinematics
+        data = scratch
     fovy = math.radians(float(model.cam_fovy[cam]))  # type: ignore[attr-defined]
     f = 0.5 * height / math.tan(0.5 * fovy)
     # OpenCV puts pixel centres on integers, so the image centre is at ((W - 1) / 2, (H - 1) / 2).
