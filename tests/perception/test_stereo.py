@@ -130,3 +130,19 @@ def test_a_rig_without_baseline_is_refused() -> None:
     cam = CameraModel(k, np.eye(3), np.zeros(3), 640, 480)
     with pytest.raises(ConfigError, match="same place"):
         StereoRig(cam, cam)
+
+
+def test_two_overlapping_balls_are_split_when_a_marker_is_missing() -> None:
+    import cv2
+
+    image = np.zeros((120, 200, 3), np.uint8)
+    centres = [(30.0, 60.0), (90.0, 60.0), (140.0, 60.0), (155.0, 66.0)]  # the last two overlap
+    for x, y in centres:
+        cv2.circle(image, (int(x), int(y)), 10, (40, 200, 40), -1)
+    assert len(detect_markers(image)) == 3
+    found = detect_markers(image, expected=4)
+    assert len(found) == 4
+    for x, y in centres:  # every ball has a detection nearby (the split halves are rougher)
+        assert np.min(np.linalg.norm(found - (x, y), axis=1)) < 5
+    # A shortfall with no oversized blob stays a shortfall (the caller reports missing markers).
+    assert len(detect_markers(image[:, :120], expected=4)) == 2

@@ -25,28 +25,49 @@ def _cv2() -> Any:
 
 
 def detect_markers(image: np.ndarray, hue: tuple[int, int] = (45, 80), min_saturation: int = 80,
-                   min_value: int = 15, min_area: int = 6) -> np.ndarray:
+                   min_value: int = 15, min_area: int = 6, expected: int | None = None) -> np.ndarray:
     """Centroids (K, 2) in pixels of the coloured blobs in an RGB image (OpenCV hue scale 0-180).
 
     The value threshold is low on purpose: a ball's shaded side must count too, or the centroid
-    moves towards the light."""
+    moves towards the light. With ``expected`` markers and fewer blobs, blobs much larger than the
+    typical one are taken for two balls seen overlapping and split in two (k-means on their pixels);
+    the stereo match's epipolar and reprojection checks reject a split that does not fit."""
     cv2 = _cv2()
     hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
     lo = np.array([hue[0], min_saturation, min_value], np.uint8)
     hi = np.array([hue[1], 255, 255], np.uint8)
     mask = cv2.inRange(hsv, lo, hi)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    centres = []
+    blobs = []
     for i in range(1, count):
         if stats[i, cv2.CC_STAT_AREA] < min_area:
             continue
-        # The smallest circle around the blob: a ball's outline is a circle around its centre, and
-        # the cable crossing the ball hides part of the blob but rarely its outermost points (the
-        # plain centroid would move away from the cable).
         ys, xs = np.nonzero(labels == i)
-        (cx, cy), _radius = cv2.minEnclosingCircle(np.stack([xs, ys], axis=1).astype(np.float32))
-        centres.append((cx, cy))
+        blobs.append(np.stack([xs, ys], axis=1).astype(np.float32))
+    if expected is not None and 0 < len(blobs) < expected:
+        blobs = _split_merged(blobs, expected, cv2)
+    # The smallest circle around each blob: a ball's outline is a circle around its centre, and the
+    # cable crossing the ball hides part of the blob but rarely its outermost points (the plain
+    # centroid would move away from the cable).
+    centres = [cv2.minEnclosingCircle(b)[0] for b in blobs]
     return np.asarray(centres, dtype=float).reshape(-1, 2)
+
+
+def _split_merged(blobs: list[np.ndarray], expected: int, cv2: Any, ratio: float = 1.5) -> list[np.ndarray]:
+    """Split the largest blobs (area > ``ratio`` x the median) in two until ``expected`` are found."""
+    blobs = list(blobs)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
+    while len(blobs) < expected:
+        areas = np.array([len(b) for b in blobs])
+        largest = int(np.argmax(areas))
+        if len(blobs) < 2 or areas[largest] < ratio * np.median(areas):
+            break  # nothing looks like two balls: leave the shortfall to the caller's status
+        _, labels, _ = cv2.kmeans(blobs[largest], 2, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+        halves = [blobs[largest][labels.ravel() == k] for k in (0, 1)]
+        if min(len(h) for h in halves) == 0:
+            break
+        blobs[largest:largest + 1] = halves
+    return blobs
 
 
 @dataclass
@@ -86,7 +107,7 @@ class StereoPerception:
     def __call__(self, first: np.ndarray, second: np.ndarray, left_end: np.ndarray) -> PerceptionResult:
         """Perceive the nodes in a pair of RGB images; ``left_end`` (3,) is the left gripper's position
         (from the robot's kinematics), which fixes the node order."""
-        p1, p2 = detect_markers(first), detect_markers(second)
+        p1, p2 = detect_markers(first, expected=self.markers), detect_markers(second, expected=self.markers)
         return self.from_points(p1, p2, left_end)
 
     def from_points(self, p1: np.ndarray, p2: np.ndarray, left_end: np.ndarray) -> PerceptionResult:
