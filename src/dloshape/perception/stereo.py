@@ -29,9 +29,9 @@ def detect_markers(image: np.ndarray, hue: tuple[int, int] = (45, 80), min_satur
     """Centroids (K, 2) in pixels of the coloured blobs in an RGB image (OpenCV hue scale 0-180).
 
     The value threshold is low on purpose: a ball's shaded side must count too, or the centroid
-    moves towards the light. With ``expected`` markers and fewer blobs, blobs much larger than the
-    typical one are taken for two balls seen overlapping and split in two (k-means on their pixels);
-    the stereo match's epipolar and reprojection checks reject a split that does not fit."""
+    moves towards the light. With ``expected`` markers and fewer blobs, blobs far from round are taken
+    for two balls seen overlapping and split in two (k-means on their pixels); the stereo match's
+    epipolar and reprojection checks reject a split that does not fit."""
     cv2 = _cv2()
     hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
     lo = np.array([hue[0], min_saturation, min_value], np.uint8)
@@ -53,20 +53,22 @@ def detect_markers(image: np.ndarray, hue: tuple[int, int] = (45, 80), min_satur
     return np.asarray(centres, dtype=float).reshape(-1, 2)
 
 
-def _split_merged(blobs: list[np.ndarray], expected: int, cv2: Any, ratio: float = 1.5) -> list[np.ndarray]:
-    """Split the largest blobs (area > ``ratio`` x the median) in two until ``expected`` are found."""
+def _split_merged(blobs: list[np.ndarray], expected: int, cv2: Any, max_fill: float = 0.7) -> list[np.ndarray]:
+    """Split blobs in two, least round first, until ``expected`` are found. A ball, even partly hidden
+    by the cable, fills most of its smallest enclosing circle; two overlapping balls fill much less
+    of theirs (about a third when they just touch), so only blobs filling < ``max_fill`` are split."""
     blobs = list(blobs)
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
     while len(blobs) < expected:
-        areas = np.array([len(b) for b in blobs])
-        largest = int(np.argmax(areas))
-        if len(blobs) < 2 or areas[largest] < ratio * np.median(areas):
+        fill = np.array([len(b) / (np.pi * max(cv2.minEnclosingCircle(b)[1], 0.5) ** 2) for b in blobs])
+        worst = int(np.argmin(fill))
+        if fill[worst] >= max_fill or len(blobs[worst]) < 4:
             break  # nothing looks like two balls: leave the shortfall to the caller's status
-        _, labels, _ = cv2.kmeans(blobs[largest], 2, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
-        halves = [blobs[largest][labels.ravel() == k] for k in (0, 1)]
+        _, labels, _ = cv2.kmeans(blobs[worst], 2, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+        halves = [blobs[worst][labels.ravel() == k] for k in (0, 1)]
         if min(len(h) for h in halves) == 0:
             break
-        blobs[largest:largest + 1] = halves
+        blobs[worst:worst + 1] = halves
     return blobs
 
 
