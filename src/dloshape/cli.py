@@ -148,7 +148,17 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
 
     out = args.out or f"runs/{args.table}-{args.preset}"
-    if args.table in ("table3", "table4", "interpolation"):
+    if args.table == "online":
+        from dloshape.experiments.online import online_ablation, write_online_ablation
+        from dloshape.models import load_model
+        from dloshape.pretrained import default_checkpoint
+
+        ckpt = args.checkpoint or default_checkpoint()
+        steps, episodes = (200, 3) if args.preset == "quick" else (1400, 10)  # paper: T = 70 s at 20 fps
+        fps = float(getattr(load_model(ckpt), "meta", {}).get("fps", 20.0))
+        result = online_ablation(ckpt, args.cable, steps=steps, episodes=episodes, quiet=args.quiet)
+        md = write_online_ablation(result, out, fps=fps)
+    elif args.table in ("table3", "table4", "interpolation"):
         from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
 
         campaigns = {"table3": run_table3, "table4": run_table4, "interpolation": run_interpolation_comparison}
@@ -467,9 +477,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
-    p.add_argument("table", choices=["table1", "table2", "table3", "table4", "interpolation"],
+    p.add_argument("table", choices=["table1", "table2", "table3", "table4", "interpolation", "online"],
                    help="which table (table4: Table IV's protocol in the simulator with stereo perception in the "
-                   "loop; interpolation: index vs arc-length on the n = 28 and n = 12 cables)")
+                   "loop; interpolation: index vs arc-length on the n = 28 and n = 12 cables; online: how much "
+                   "online learning changes the predictions within a trial, at several learning rates)")
     p.add_argument("--preset", choices=["quick", "paper", "hard"], default="quick",
                    help="size (default: %(default)s; hard: table3 with targets further from the starts)")
     p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
@@ -477,6 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="table3: where trials run")
     p.add_argument("--checkpoint", help="table3: the model (default: the bundled pretrained model); table4: a "
                    "model of the real cables (n = 7), required")
+    p.add_argument("--cable", default="shorter", help="online: the cable to replay (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_reproduce)
 
