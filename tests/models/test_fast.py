@@ -61,9 +61,23 @@ def test_fast_path_real_architecture_and_refresh(backend: str) -> None:
 def test_fast_path_large_batches_use_eager_kernels() -> None:
     model = _model("pos", 2)
     fast = FastTimeSeries(model)
-    states, commands = torch.randn(16, 2, 24, 3), torch.randn(16, 2, 12)
+    batch = fast.max_batch + 3
+    states, commands = torch.randn(batch, 2, 24, 3), torch.randn(batch, 2, 12)
     with torch.no_grad():
         assert (fast(states, commands) - model(states, commands)).abs().max() < 1e-6
+
+
+@pytest.mark.skipif(native.load() is None, reason="no C compiler")
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("batch", [9, 32])
+def test_native_kernel_takes_population_sized_batches(batch: int, threads: int) -> None:
+    model = _model("pos", 5)
+    fast = FastTimeSeries(model, backend="native", threads=threads)
+    assert fast.max_batch >= 32
+    states, commands = torch.randn(batch, 5, 24, 3), torch.randn(batch, 6, 12)
+    with torch.no_grad():
+        expected = model(states, commands[:, :5])
+    assert (fast(states, commands) - expected).abs().max() < 1e-5
 
 
 def test_fast_path_checks_inputs_and_model() -> None:

@@ -102,7 +102,7 @@ static void gemv_acc(int K, int N, const float *restrict x, const float *restric
  * are read once for all rows, with one accumulator vector per row and panel in registers. */
 #define PROJ_ROWS(R)                                                                                  \
     static void proj_rows_##R(int K, int N, const float *restrict x, long ldx, const float *restrict w, \
-                              float *restrict pre) {                                                  \
+                              float *restrict pre, long ldo) {                                        \
         const int np = panels(N);                                                                     \
         int p = 0;                                                                                    \
         for (; p + 2 <= np; p += 2) {                                                                 \
@@ -118,8 +118,8 @@ static void gemv_acc(int K, int N, const float *restrict x, const float *restric
                 }                                                                                     \
             }                                                                                         \
             for (int r = 0; r < R; r++) {                                                             \
-                add_panel(pre + (long)r * N, N, p, a[r]);                                             \
-                add_panel(pre + (long)r * N, N, p + 1, b[r]);                                         \
+                add_panel(pre + (long)r * ldo, N, p, a[r]);                                           \
+                add_panel(pre + (long)r * ldo, N, p + 1, b[r]);                                       \
             }                                                                                         \
         }                                                                                             \
         if (p < np) {                                                                                 \
@@ -130,7 +130,7 @@ static void gemv_acc(int K, int N, const float *restrict x, const float *restric
                 const v16 va = load16(wa + (long)k * PW);                                             \
                 for (int r = 0; r < R; r++) a[r] += x[r * ldx + k] * va;                              \
             }                                                                                         \
-            for (int r = 0; r < R; r++) add_panel(pre + (long)r * N, N, p, a[r]);                     \
+            for (int r = 0; r < R; r++) add_panel(pre + (long)r * ldo, N, p, a[r]);                   \
         }                                                                                             \
     }
 PROJ_ROWS(1)
@@ -142,21 +142,22 @@ PROJ_ROWS(6)
 PROJ_ROWS(7)
 PROJ_ROWS(8)
 
+/* pre (M, N; row stride ldo) += x (M, K; row stride ldx) @ w (K, N; panelled), eight rows at a time. */
 static void proj_acc(int M, int K, int N, const float *restrict x, long ldx, const float *restrict w,
-                     float *restrict pre) {
+                     float *restrict pre, long ldo) {
     for (int t = 0; t < M; t += 8) {
         const int r = M - t < 8 ? M - t : 8;
         const float *xt = x + (long)t * ldx;
-        float *pt = pre + (long)t * N;
+        float *pt = pre + (long)t * ldo;
         switch (r) {
-            case 1: proj_rows_1(K, N, xt, ldx, w, pt); break;
-            case 2: proj_rows_2(K, N, xt, ldx, w, pt); break;
-            case 3: proj_rows_3(K, N, xt, ldx, w, pt); break;
-            case 4: proj_rows_4(K, N, xt, ldx, w, pt); break;
-            case 5: proj_rows_5(K, N, xt, ldx, w, pt); break;
-            case 6: proj_rows_6(K, N, xt, ldx, w, pt); break;
-            case 7: proj_rows_7(K, N, xt, ldx, w, pt); break;
-            default: proj_rows_8(K, N, xt, ldx, w, pt); break;
+            case 1: proj_rows_1(K, N, xt, ldx, w, pt, ldo); break;
+            case 2: proj_rows_2(K, N, xt, ldx, w, pt, ldo); break;
+            case 3: proj_rows_3(K, N, xt, ldx, w, pt, ldo); break;
+            case 4: proj_rows_4(K, N, xt, ldx, w, pt, ldo); break;
+            case 5: proj_rows_5(K, N, xt, ldx, w, pt, ldo); break;
+            case 6: proj_rows_6(K, N, xt, ldx, w, pt, ldo); break;
+            case 7: proj_rows_7(K, N, xt, ldx, w, pt, ldo); break;
+            default: proj_rows_8(K, N, xt, ldx, w, pt, ldo); break;
         }
     }
 }
@@ -164,41 +165,49 @@ static void proj_acc(int M, int K, int N, const float *restrict x, long ldx, con
 /* Floats one panelled (K, N) matrix takes. */
 static inline long panelled(int K, int N) { return (long)panels(N) * K * PW; }
 
-/* One direction of one layer. pre (M, 4H): that direction's input projections plus biases;
- * writes y[t, col .. col + H) for every t (y has 2H columns). scratch: 6H floats. */
-static void recurrence(int M, int H, int dir, const float *restrict pre, const float *restrict whh,
-                       float *restrict y, float *restrict scratch) {
-    float *restrict z = scratch;          /* 4H gate pre-activations */
-    float *restrict h = scratch + 4 * H;  /* H */
-    float *restrict c = h + H;            /* H */
+/* One direction of one layer for B samples. pre (B, M, 4H): that direction's input projections
+ * plus biases; writes y[b, t, col .. col + H) (y is (B, M, 2H)). z: B x 4H, h and c: B x H scratch.
+ * With one sample the h @ W_hh product is a matrix-vector product (eight FMA chains over two
+ * panels); with several it is a small matrix product, eight rows at a time. */
+static void recurrence(int B, int M, int H, int dir, const float *restrict pre, const float *restrict whh,
+                       float *restrict y, float *restrict z, float *restrict h, float *restrict c) {
     const int col = H * dir;
     for (int s = 0; s < M; s++) {
         const int t = dir ? M - 1 - s : s;
-        memcpy(z, pre + (long)t * 4 * H, sizeof(float) * 4 * H);
-        if (s > 0) gemv_acc(H, 4 * H, h, whh, z);
-        /* sigmoid(x) = (tanh(x / 2) + 1) / 2; g uses tanh */
-        for (int j = 0; j < 2 * H; j++) z[j] = 0.5f * tanh_r(0.5f * z[j]) + 0.5f;
-        for (int j = 2 * H; j < 3 * H; j++) z[j] = tanh_r(z[j]);
-        for (int j = 3 * H; j < 4 * H; j++) z[j] = 0.5f * tanh_r(0.5f * z[j]) + 0.5f;
-        float *restrict yt = y + (long)t * 2 * H + col;
-        if (s == 0) {
-            for (int j = 0; j < H; j++) c[j] = z[j] * z[2 * H + j];
-        } else {
-            for (int j = 0; j < H; j++) c[j] = z[H + j] * c[j] + z[j] * z[2 * H + j];
+        for (int b = 0; b < B; b++)
+            memcpy(z + (long)b * 4 * H, pre + ((long)b * M + t) * 4 * H, sizeof(float) * 4 * H);
+        if (s > 0) {
+            if (B == 1) gemv_acc(H, 4 * H, h, whh, z);
+            else proj_acc(B, H, 4 * H, h, H, whh, z, 4 * H);
         }
-        for (int j = 0; j < H; j++) {
-            h[j] = z[3 * H + j] * tanh_r(c[j]);
-            yt[j] = h[j];
+        for (int b = 0; b < B; b++) {
+            float *restrict zb = z + (long)b * 4 * H, *restrict hb = h + (long)b * H, *restrict cb = c + (long)b * H;
+            /* sigmoid(x) = (tanh(x / 2) + 1) / 2; g uses tanh */
+            for (int j = 0; j < 2 * H; j++) zb[j] = 0.5f * tanh_r(0.5f * zb[j]) + 0.5f;
+            for (int j = 2 * H; j < 3 * H; j++) zb[j] = tanh_r(zb[j]);
+            for (int j = 3 * H; j < 4 * H; j++) zb[j] = 0.5f * tanh_r(0.5f * zb[j]) + 0.5f;
+            if (s == 0) {
+                for (int j = 0; j < H; j++) cb[j] = zb[j] * zb[2 * H + j];
+            } else {
+                for (int j = 0; j < H; j++) cb[j] = zb[H + j] * cb[j] + zb[j] * zb[2 * H + j];
+            }
+            float *restrict yt = y + ((long)b * M + t) * 2 * H + col;
+            for (int j = 0; j < H; j++) {
+                hb[j] = zb[3 * H + j] * tanh_r(cb[j]);
+                yt[j] = hb[j];
+            }
         }
     }
 }
 
-/* Floats of scratch per lane, and shared. */
-static inline long lane_scratch(int M, int H, int K0) { return (long)M * 4 * H + 6L * H + (long)M * K0; }
-static inline long shared_scratch(int M, int H) { return 2L * M * 2 * H; }
+/* Floats of scratch per lane, and shared, for B samples. */
+static inline long lane_scratch(int B, int M, int H, int K0) {
+    return (long)B * (M * 4L * H + 6L * H + (long)M * K0);
+}
+static inline long shared_scratch(int B, int M, int H) { return 2L * B * M * 2 * H; }
 
-/* Scratch floats needed by dlo_forward (enough for two lanes). */
-long dlo_scratch_size(int M, int H, int K0) { return shared_scratch(M, H) + 2 * lane_scratch(M, H, K0); }
+/* Scratch floats needed by dlo_forward for up to B samples (enough for two lanes). */
+long dlo_scratch_size(int B, int M, int H, int K0) { return shared_scratch(B, M, H) + 2 * lane_scratch(B, M, H, K0); }
 
 /* Floats a panelled (K, N) matrix takes (for the caller's buffer layout). */
 long dlo_panelled(int K, int N) { return panelled(K, N); }
@@ -229,52 +238,55 @@ static void barrier(int lane) {
     }
 }
 
-/* One lane's share of the forward pass: both directions with one lane, direction `lane` with two. */
+/* One lane's share of the forward pass over the whole batch: both directions with one lane,
+ * direction `lane` with two. */
 static void run_lane(const job_t *j, int lane) {
-    const int M = j->M, S = j->S, A = j->A, H = j->H, O = j->O, K0 = S + A;
-    float *ya = j->scratch, *yb = ya + (long)M * 2 * H;
-    float *mine = j->scratch + shared_scratch(M, H) + lane * lane_scratch(M, H, K0);
-    float *pre = mine, *rec = pre + (long)M * 4 * H, *xin = rec + 6L * H;
-    for (int b = 0; b < j->B; b++) {
-        const float *sb = j->states + (long)b * M * S;
-        const float *ub = j->commands + (long)b * j->MC * A;
-        for (int t = 0; t < M; t++) {  /* the input rows [X_t, U_t], gathered */
-            memcpy(xin + (long)t * K0, sb + (long)t * S, sizeof(float) * S);
-            memcpy(xin + (long)t * K0 + S, ub + (long)t * A, sizeof(float) * A);
+    const int B = j->B, M = j->M, S = j->S, A = j->A, H = j->H, O = j->O, K0 = S + A, BM = B * M;
+    float *ya = j->scratch, *yb = ya + (long)BM * 2 * H;
+    float *mine = j->scratch + shared_scratch(B, M, H) + lane * lane_scratch(B, M, H, K0);
+    float *pre = mine, *z = pre + (long)BM * 4 * H, *h = z + (long)B * 4 * H, *c = h + (long)B * H;
+    float *xin = c + (long)B * H;
+    for (int b = 0; b < B; b++)  /* the input rows [X_t, U_t] of every sample, gathered */
+        for (int t = 0; t < M; t++) {
+            float *row = xin + ((long)b * M + t) * K0;
+            memcpy(row, j->states + ((long)b * M + t) * S, sizeof(float) * S);
+            memcpy(row + S, j->commands + ((long)b * j->MC + t) * A, sizeof(float) * A);
         }
-        const float *p = j->packed, *x = xin;
-        long ldx = K0;
-        float *y = ya;
-        for (int l = 0; l < j->L; l++) {
-            const int K = l == 0 ? K0 : 2 * H;
-            const float *w_ih = p, *bias = p + 2 * panelled(K, 4 * H);
-            const float *w_hh = bias + 8 * H;
-            p = w_hh + 2 * panelled(H, 4 * H);
-            for (int dir = 0; dir < 2; dir++) {
-                if (j->lanes == 2 && dir != lane) continue;
-                for (int t = 0; t < M; t++) memcpy(pre + (long)t * 4 * H, bias + dir * 4 * H, sizeof(float) * 4 * H);
-                proj_acc(M, K, 4 * H, x, ldx, w_ih + dir * panelled(K, 4 * H), pre);
-                recurrence(M, H, dir, pre, w_hh + dir * panelled(H, 4 * H), y, rec);
-            }
-            if (j->lanes == 2) barrier(lane);
-            x = y;
-            ldx = 2 * H;
-            y = (y == ya) ? yb : ya;
-        }
-        /* the head, split by output panels between the lanes */
-        const float *w_head = p, *b_head = p + panelled(M * 2 * H, O);
-        const int np = panels(O), split = j->lanes == 2 ? (np + 1) / 2 : np;
-        const int p0 = lane == 0 ? 0 : split, p1 = lane == 0 ? split : np;
-        const int c0 = p0 * PW, c1 = p1 * PW < O ? p1 * PW : O;
-        float *ob = j->out + (long)b * O;
-        const float *last = sb + (long)(M - 1) * S;
-        if (c1 > c0) {
-            for (int c = c0; c < c1; c++) ob[c] = b_head[c];
-            gemv_acc(M * 2 * H, c1 - c0, x, w_head + (long)p0 * M * 2 * H * PW, ob + c0);
-            for (int c = c0; c < c1; c++) ob[c] += last[c];
+    const float *p = j->packed, *x = xin;
+    long ldx = K0;
+    float *y = ya;
+    for (int l = 0; l < j->L; l++) {
+        const int K = l == 0 ? K0 : 2 * H;
+        const float *w_ih = p, *bias = p + 2 * panelled(K, 4 * H);
+        const float *w_hh = bias + 8 * H;
+        p = w_hh + 2 * panelled(H, 4 * H);
+        for (int dir = 0; dir < 2; dir++) {
+            if (j->lanes == 2 && dir != lane) continue;
+            for (int r = 0; r < BM; r++) memcpy(pre + (long)r * 4 * H, bias + dir * 4 * H, sizeof(float) * 4 * H);
+            proj_acc(BM, K, 4 * H, x, ldx, w_ih + dir * panelled(K, 4 * H), pre, 4 * H);
+            recurrence(B, M, H, dir, pre, w_hh + dir * panelled(H, 4 * H), y, z, h, c);
         }
         if (j->lanes == 2) barrier(lane);
+        x = y;
+        ldx = 2 * H;
+        y = (y == ya) ? yb : ya;
     }
+    /* the head, split by output panels between the lanes: out = last state + b + y_flat @ W */
+    const int KH = M * 2 * H;
+    const float *w_head = p, *b_head = p + panelled(KH, O);
+    const int np = panels(O), split = j->lanes == 2 ? (np + 1) / 2 : np;
+    const int p0 = lane == 0 ? 0 : split, p1 = lane == 0 ? split : np;
+    const int c0 = p0 * PW, c1 = p1 * PW < O ? p1 * PW : O;
+    if (c1 > c0) {
+        for (int b = 0; b < B; b++) {
+            float *ob = j->out + (long)b * O;
+            const float *last = j->states + ((long)b * M + M - 1) * S;
+            for (int q = c0; q < c1; q++) ob[q] = b_head[q] + last[q];
+        }
+        if (B == 1) gemv_acc(KH, c1 - c0, x, w_head + (long)p0 * KH * PW, j->out + c0);
+        else proj_acc(B, KH, c1 - c0, x, KH, w_head + (long)p0 * KH * PW, j->out + c0, O);
+    }
+    if (j->lanes == 2) barrier(lane);
 }
 
 /* The second thread: waits for a job (spinning a little, then sleeping), runs lane 1 of it. */

@@ -145,7 +145,8 @@ class FastTimeSeries:
     its spinning barrier makes it slower, not faster.
     """
 
-    max_batch = 4
+    NATIVE_MAX_BATCH = 64  # the native kernel takes the whole batch in one pass (an MPC population)
+    NUMBA_MAX_BATCH = 4
 
     def __init__(self, model: DynamicsModel, backend: str = "auto", threads: int = 1):
         if not isinstance(model, TimeSeriesBiLSTM):
@@ -162,6 +163,7 @@ class FastTimeSeries:
         if threads == 2 and (lib is None or not lib.dlo_start_worker()):
             raise ConfigError("two fast-path threads need the native backend (a C compiler) and pthreads")
         self._lib = lib
+        self.max_batch = self.NATIVE_MAX_BATCH if lib is not None else self.NUMBA_MAX_BATCH
         self.threads = threads
         self.backend = "native" if lib is not None else "numba"
         self.model = model
@@ -213,8 +215,8 @@ class FastTimeSeries:
             self._head_offset = body.size
             self._packed_ptr = self._packed.ctypes.data
             self._hidden, self._num_layers = lstm.hidden_size, lstm.num_layers
-            self._scratch = np.zeros(self._lib.dlo_scratch_size(spec.history, lstm.hidden_size, size + N_COMMANDS),
-                                     np.float32)
+            self._scratch = np.zeros(self._lib.dlo_scratch_size(self.max_batch, spec.history, lstm.hidden_size,
+                                                                size + N_COMMANDS), np.float32)
             self._scratch_ptr = self._scratch.ctypes.data
         self.refresh_head()
 

@@ -90,7 +90,7 @@ def load() -> ctypes.CDLL | None:
     c_int, ptr = ctypes.c_int, ctypes.c_void_p
     lib.dlo_forward.argtypes = [c_int] * 8 + [ptr] * 5 + [c_int]
     lib.dlo_forward.restype = None
-    lib.dlo_scratch_size.argtypes = [c_int, c_int, c_int]
+    lib.dlo_scratch_size.argtypes = [c_int, c_int, c_int, c_int]
     lib.dlo_scratch_size.restype = ctypes.c_long
     lib.dlo_start_worker.argtypes = []
     lib.dlo_start_worker.restype = c_int
