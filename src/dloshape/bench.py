@@ -179,7 +179,8 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     config = MPCConfig()
     span = env.cable.length * (env.n_nodes - 1) / env.n_nodes
 
-    fast_mpc = MPC(make_fast(model), m, target, config.stretch_ratio * span, config)
+    fast_threads = 2 if torch.get_num_threads() >= 2 else 1  # the baseline's eager model gets as many
+    fast_mpc = MPC(make_fast(model, threads=fast_threads), m, target, config.stretch_ratio * span, config)
 
     def one_by_one(s: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return torch.cat([model(s[i:i + 1], u[i:i + 1]) for i in range(s.shape[0])])
@@ -196,15 +197,23 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
             return np.concatenate(costs)
 
     plain = PlainMPC(one_by_one, m, target, config.stretch_ratio * span, config)
-    fast_ms, plain_ms, diff = [], [], 0.0
-    for _ in range(steps):
-        u_fast = fast_mpc.step(states, past)
+    fast_ms, plain_ms, fast_u, plain_u = [], [], [], []
+    for _ in range(3):  # warm-up (first-call costs, the second thread, caches), then a fresh controller
+        fast_mpc.step(states, past)
+    fast_mpc = MPC(fast_mpc.predict, m, target, config.stretch_ratio * span, config)
+    torch_threads = torch.get_num_threads()
+    if fast_threads == 2:  # the kernel's two threads take both cores; torch's own (idle-spinning) pool would contend
+        torch.set_num_threads(1)
+    for _ in range(steps):  # each controller's steps back to back, as in a control loop
+        fast_u.append(fast_mpc.step(states, past))
         fast_ms.append(fast_mpc.last_solve_ms)
-        u_plain = plain.step(states, past)
+    torch.set_num_threads(torch_threads)
+    for _ in range(steps):
+        plain_u.append(plain.step(states, past))
         plain_ms.append(plain.last_solve_ms)
-        diff = max(diff, float(np.abs(u_fast - u_plain).max()))
+    diff = max(float(np.abs(a - b).max()) for a, b in zip(fast_u, plain_u, strict=True))
     fast_med, plain_med = float(np.median(fast_ms)), float(np.median(plain_ms))
     return {"mpc_step_ms": fast_med, "baseline_mpc_step_ms": plain_med, "speedup": plain_med / fast_med,
             "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
-            "max_command_diff": diff, "steps": steps, "threads": torch.get_num_threads(),
+            "max_command_diff": diff, "steps": steps, "threads": torch_threads, "fast_threads": fast_threads,
             "baseline": "same DE, each candidate rolled out alone by the eager model at batch 1"}

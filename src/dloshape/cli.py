@@ -214,8 +214,10 @@ def _cmd_control(args: argparse.Namespace) -> None:
     model = load_model(args.checkpoint or default_checkpoint())
     target = _load_target(args.target, cable, args.seed)
     mpc = dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon)
+    from dloshape.models.fast import default_threads
+
     config = TrialConfig(method=args.method, time_limit=args.time_limit, tolerance=args.tolerance,
-                         interpolation=args.interpolation, mpc=mpc)
+                         interpolation=args.interpolation, mpc=mpc, fast_threads=args.threads or default_threads())
     fps = float(getattr(model, "meta", {}).get("fps", 20.0))
     # The cell runs at the rate the model was trained at (the paper's real system: 5 Hz).
     scene = SceneConfig(markers=cable.n_nodes if args.perception == "stereo" else 0)
@@ -456,6 +458,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perception", choices=["none", "stereo"], default="none",
                    help="stereo: observe the cable through the two virtual cameras and its markers instead of "
                         "the simulator's ground truth")
+    p.add_argument("--threads", type=int, choices=[1, 2], help="threads of the model's fast path (default: 2 "
+                   "where the machine has two cores; use 1 when running trials in parallel)")
     p.set_defaults(func=_cmd_control)
 
     p = sub.add_parser("stability", help="Jacobian spectral radius at each target shape (the paper's Appendix)")

@@ -51,8 +51,10 @@ def run_control_demo(out: str | Path = "dloshape-demo", method: str = "mpc+ol", 
         if k % 10 == 0:
             log(f"  t = {k * env.config.control_period:5.2f} s   error {100 * error:5.2f} cm")
 
-    result = run_trial(env, model, target, TrialConfig(method=method, time_limit=time_limit), start=start,
-                       on_step=on_step)
+    from dloshape.models.fast import default_threads
+
+    config = TrialConfig(method=method, time_limit=time_limit, fast_threads=default_threads())
+    result = run_trial(env, model, target, config, start=start, on_step=on_step)
     summary: dict[str, Any] = result.to_dict()
     summary["wall_s"] = time.perf_counter() - wall
     summary["picture"] = str(plot_trial(result.shapes, target, result.errors, env.config.control_period,

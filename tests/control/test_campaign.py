@@ -77,3 +77,23 @@ def test_table4_in_the_simulator_runs_at_the_models_rate_on_perceived_shapes(tmp
         campaign.run_table4("quick", tmp_path / "x", checkpoint=default_checkpoint(), workers=1, quiet=True)
     with _pytest.raises(ConfigError, match="needs --checkpoint"):
         campaign.run_table4("quick", tmp_path / "x", workers=1, quiet=True)
+
+
+def test_a_trial_on_two_fast_threads_gives_torch_its_threads_back() -> None:
+    import numpy as np
+    import torch
+
+    from dloshape.control.loop import TrialConfig, run_trial
+    from dloshape.experiments.targets import make_target, start_trial
+    from dloshape.models import load_model
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.sim import CABLES, DualArmCableEnv
+
+    model = load_model(default_checkpoint())
+    env = DualArmCableEnv(CABLES["original"])
+    target = make_target(CABLES["original"], 0).positions
+    before = torch.get_num_threads()
+    results = [run_trial(env, model, target, TrialConfig(time_limit=0.15, fast_threads=t),
+                         start=start_trial(env, 0)).errors for t in (1, 2)]
+    assert torch.get_num_threads() == before
+    np.testing.assert_allclose(results[0], results[1], atol=1e-6)  # same decisions on one or two threads

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
 from dloshape.cell import Cell
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
@@ -35,6 +36,8 @@ class TrialConfig:
         interpolation: ``index`` (Eq. 8) or ``arclength``.
         mpc: MPC settings.
         online: Online-learning settings.
+        fast_threads: Threads of the model's fast path (1, or 2 where a core is free: not in
+            parallel trials).
     """
 
     method: str = "mpc"
@@ -43,12 +46,15 @@ class TrialConfig:
     interpolation: str = "index"
     mpc: MPCConfig = field(default_factory=MPCConfig)
     online: OnlineConfig = field(default_factory=OnlineConfig)
+    fast_threads: int = 1
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if not self.time_limit > 0 or not self.tolerance > 0:
             raise ConfigError("time_limit and tolerance must be positive")
+        if self.fast_threads not in (1, 2):
+            raise ConfigError(f"fast_threads must be 1 or 2, got {self.fast_threads}")
 
 
 @dataclass
@@ -97,7 +103,12 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         return resample_nodes(x, spec.nodes, config.interpolation) if n_env != spec.nodes else x
 
     learner = OnlineLearner(model, config.online) if "+ol" in config.method else None
-    predictor = make_fast(model)
+    predictor = make_fast(model, threads=config.fast_threads)
+    torch_threads = torch.get_num_threads()
+    if getattr(predictor, "threads", 1) == 2:
+        # The fast path's two threads take both cores; PyTorch's own pool (the small tensor work
+        # around each call) would spin on the same cores and make every step slower.
+        torch.set_num_threads(1)
     to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
     n = env.cable.n_nodes
     span = env.cable.length * (n - 1) / n
@@ -145,6 +156,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             del states[:-m], commands[:-m]  # only the last m entries are ever read
     finally:
         env.stop()  # however the trial ends, the arms come to rest
+        torch.set_num_threads(torch_threads)
     if not success and failure is None:
         failure = "timeout"
     return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],

@@ -24,7 +24,7 @@ from dloshape.models import native
 from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.timeseries import TimeSeriesBiLSTM
 
-__all__ = ["FastTimeSeries", "fast_available", "make_fast"]
+__all__ = ["FastTimeSeries", "default_threads", "fast_available", "make_fast"]
 
 try:  # Numba is a dependency, but the package keeps working (eager) without it.
     import numba
@@ -267,8 +267,18 @@ class FastTimeSeries:
             return self.forward_unchecked(states.detach().cpu().float(), commands.detach().cpu().float())
 
 
-def make_fast(model: DynamicsModel) -> FastTimeSeries | DynamicsModel:
-    """The fast path where one exists for ``model`` (timeseries + numba), else the model itself."""
+def make_fast(model: DynamicsModel, threads: int = 1) -> FastTimeSeries | DynamicsModel:
+    """The fast path where one exists for ``model`` (timeseries, with a C compiler or numba), else
+    the model itself. ``threads=2`` asks for the two-core native kernel and falls back to one thread
+    where it cannot run."""
     if isinstance(model, TimeSeriesBiLSTM) and (numba is not None or native.load() is not None):
-        return FastTimeSeries(model)
+        two = threads >= 2 and native.load() is not None
+        return FastTimeSeries(model, threads=2 if two else 1)
     return model
+
+
+def default_threads() -> int:
+    """Threads for the fast path of a single trial: two where the machine has two cores to spare."""
+    import os
+
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
