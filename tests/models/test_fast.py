@@ -69,7 +69,7 @@ def test_fast_path_large_batches_use_eager_kernels() -> None:
 
 @pytest.mark.skipif(native.load() is None, reason="no C compiler")
 @pytest.mark.parametrize("threads", [1, 2])
-@pytest.mark.parametrize("batch", [9, 32])
+@pytest.mark.parametrize("batch", [9, 32, 64])
 def test_native_kernel_takes_population_sized_batches(batch: int, threads: int) -> None:
     model = _model("pos", 5)
     fast = FastTimeSeries(model, backend="native", threads=threads)
