@@ -209,8 +209,6 @@ static inline long shared_scratch(int B, int M, int H) { return 2L * B * M * 2 *
 /* Scratch floats needed by dlo_forward for up to B samples (enough for two lanes). */
 long dlo_scratch_size(int B, int M, int H, int K0) { return shared_scratch(B, M, H) + 2 * lane_scratch(B, M, H, K0); }
 
-/* Floats a panelled (K, N) matrix takes (for the caller's buffer layout). */
-long dlo_panelled(int K, int N) { return panelled(K, N); }
 
 typedef struct {
     int B, M, S, A, MC, H, L, O, lanes;

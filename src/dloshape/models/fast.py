@@ -126,11 +126,19 @@ if numba is not None:
         return out
 
 
-def _panelled(w: np.ndarray, width: int = 16) -> np.ndarray:
+PANEL = 16  # columns per panel of the native kernel (PW in _fastlstm.c)
+
+
+def _panelled_size(k: int, n: int, width: int = PANEL) -> int:
+    """Floats a (K, N) matrix takes in panels (N padded to a multiple of ``width``)."""
+    return k * -(-n // width) * width
+
+
+def _panelled(w: np.ndarray, width: int = PANEL) -> np.ndarray:
     """A row-major (K, N) matrix as the native kernel reads it: panels of ``width`` columns, each
     contiguous over the rows (N padded with zeros to a multiple of ``width``), flattened."""
     k, n = w.shape
-    padded = np.zeros((k, -(-n // width) * width), np.float32)
+    padded = np.zeros((k, _panelled_size(1, n, width)), np.float32)
     padded[:, :n] = w
     return np.ascontiguousarray(padded.reshape(k, -1, width).transpose(1, 0, 2)).ravel()
 
@@ -210,8 +218,8 @@ class FastTimeSeries:
                      for w, b, wf, wb in layers]
             body = np.concatenate(parts)
             size = spec.nodes * spec.dim
-            head_size = _panelled(np.zeros((spec.history * 2 * lstm.hidden_size, size), np.float32)).size + size
-            self._packed = np.concatenate([body, np.zeros(head_size, np.float32)]).astype(np.float32)
+            head_size = _panelled_size(spec.history * 2 * lstm.hidden_size, size) + size
+            self._packed = np.concatenate([body, np.zeros(head_size, np.float32)])
             self._head_offset = body.size
             self._packed_ptr = self._packed.ctypes.data
             self._hidden, self._num_layers = lstm.hidden_size, lstm.num_layers
