@@ -22,7 +22,7 @@ import numpy as np
 from dloshape.errors import ConfigError, DataError
 from dloshape.perception.stereo import _cv2
 
-__all__ = ["BaslerCameraPair", "CameraPair", "OpenCVCameraPair", "open_camera_pair"]
+__all__ = ["BaslerCameraPair", "CameraPair", "OpenCVCameraPair", "camera_spec", "open_camera_pair"]
 
 
 class CameraPair(Protocol):
@@ -147,18 +147,27 @@ class BaslerCameraPair:
         self._cams = []
 
 
-def open_camera_pair(spec: Any) -> CameraPair:
-    """The camera pair that ``real_cell.json``'s ``cameras`` entry describes."""
+def camera_spec(spec: Any) -> dict[str, Any] | tuple[Any, Any]:
+    """``real_cell.json``'s ``cameras`` entry, checked: a ``{"type": "basler" | "opencv", ...}`` dict,
+    or a pair of OpenCV devices (returned as a tuple)."""
     if isinstance(spec, dict):
         kind = spec.get("type")
-        if kind == "basler":
-            unknown = set(spec) - {"type", "serials", "exposure_us", "timeout_ms"}
-            if unknown:
-                raise ConfigError(f"cameras: unknown Basler setting(s) {', '.join(sorted(unknown))}")
-            return BaslerCameraPair(spec.get("serials"), spec.get("exposure_us"), spec.get("timeout_ms", 1000))
-        if kind == "opencv":
-            return OpenCVCameraPair(*spec.get("devices", (0, 1)))
-        raise ConfigError(f"cameras: type must be 'basler' or 'opencv', got {kind!r}")
+        if kind not in ("basler", "opencv"):
+            raise ConfigError(f"cameras: type must be 'basler' or 'opencv', got {kind!r}")
+        unknown = set(spec) - {"type", "serials", "exposure_us", "timeout_ms"}
+        if kind == "basler" and unknown:
+            raise ConfigError(f"cameras: unknown Basler setting(s) {', '.join(sorted(unknown))}")
+        return dict(spec)
     if isinstance(spec, (list, tuple)) and len(spec) == 2:
-        return OpenCVCameraPair(spec[0], spec[1])
+        return (spec[0], spec[1])
     raise ConfigError(f"cameras must be two OpenCV devices or a {{'type': 'basler', ...}} entry, got {spec!r}")
+
+
+def open_camera_pair(spec: Any) -> CameraPair:
+    """The camera pair that ``real_cell.json``'s ``cameras`` entry describes."""
+    spec = camera_spec(spec)
+    if isinstance(spec, tuple):
+        return OpenCVCameraPair(*spec)
+    if spec["type"] == "basler":
+        return BaslerCameraPair(spec.get("serials"), spec.get("exposure_us"), spec.get("timeout_ms", 1000))
+    return OpenCVCameraPair(*spec.get("devices", (0, 1)))

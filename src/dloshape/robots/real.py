@@ -25,7 +25,7 @@ import numpy as np
 from dloshape.errors import ConfigError, DataError
 from dloshape.perception.camera import StereoRig
 from dloshape.perception.stereo import StereoPerception
-from dloshape.robots.cameras import CameraPair, OpenCVCameraPair, open_camera_pair
+from dloshape.robots.cameras import CameraPair, OpenCVCameraPair, camera_spec, open_camera_pair
 from dloshape.robots.cell import RealCell
 from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
 from dloshape.robots.safety import SafeArm, SafetyConfig
@@ -64,11 +64,10 @@ def load_real_config(path: str | Path) -> RealCellConfig:
 
 
 def _cameras(spec: Any, path: Path) -> Any:
-    if isinstance(spec, dict):
-        return dict(spec)
-    if isinstance(spec, list) and len(spec) == 2:
-        return tuple(spec)
-    raise ConfigError(f"{path}: cameras must be two OpenCV devices or a {{\"type\": \"basler\", ...}} entry")
+    try:
+        return camera_spec(spec)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 class _LeftGripper:
