@@ -150,14 +150,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     out = args.out or f"runs/{args.table}-{args.preset}"
     if args.table == "online":
         from dloshape.experiments.online import online_ablation, write_online_ablation
-        from dloshape.models import load_model
         from dloshape.pretrained import default_checkpoint
 
         ckpt = args.checkpoint or default_checkpoint()
         steps, episodes = (200, 3) if args.preset == "quick" else (1400, 10)  # paper: T = 70 s at 20 fps
-        fps = float(getattr(load_model(ckpt), "meta", {}).get("fps", 20.0))
         result = online_ablation(ckpt, args.cable, steps=steps, episodes=episodes, quiet=args.quiet)
-        md = write_online_ablation(result, out, fps=fps)
+        md = write_online_ablation(result, out)
     elif args.table in ("table3", "table4", "interpolation"):
         from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
 
@@ -201,29 +199,25 @@ def _cmd_control(args: argparse.Namespace) -> None:
 
     import numpy as np
 
-    from dloshape.cell import Cell
     from dloshape.control.loop import TrialConfig, run_trial
     from dloshape.control.mpc import MPCConfig
     from dloshape.experiments.plots import plot_trial
-    from dloshape.experiments.targets import start_trial
+    from dloshape.experiments.targets import trial_cell
     from dloshape.models import load_model
+    from dloshape.models.checkpoint import model_fps
+    from dloshape.models.fast import default_threads
     from dloshape.pretrained import default_checkpoint
-    from dloshape.sim import DualArmCableEnv, EnvConfig, SceneConfig
 
     cable = _cable_from_args(args)
     model = load_model(args.checkpoint or default_checkpoint())
     target = _load_target(args.target, cable, args.seed)
     mpc = dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon)
-    from dloshape.models.fast import default_threads
-
     config = TrialConfig(method=args.method, time_limit=args.time_limit, tolerance=args.tolerance,
                          interpolation=args.interpolation, mpc=mpc, fast_threads=args.threads or default_threads())
-    fps = float(getattr(model, "meta", {}).get("fps", 20.0))
+    fps = model_fps(model)
     # The cell runs at the rate the model was trained at (the paper's real system: 5 Hz).
-    scene = SceneConfig(markers=cable.n_nodes if args.perception == "stereo" else 0)
-    env = DualArmCableEnv(cable, config=EnvConfig(control_period=1.0 / fps, scene=scene))
-    start = start_trial(env, args.seed)
-    cell: Cell = env
+    perception = args.perception == "stereo" and not args.real
+    env, cell, start = trial_cell(cable, fps, args.seed, perception=perception)
     if args.real:
         from dloshape.robots.real import build_real_cell, load_real_config
 
@@ -234,15 +228,10 @@ def _cmd_control(args: argparse.Namespace) -> None:
         cell, start = real, real.observe()
         if start.status.perception_lost:
             raise DloShapeError("the cameras do not see all markers at the start; check lighting and markers")
-    elif args.perception == "stereo":
-        from dloshape.perception.cell import PerceivedCell
-
-        perceived = PerceivedCell(env)
-        start = perceived.perceive(start)
-        if start.status.perception_lost:
-            raise DloShapeError(f"the cameras do not see all {cable.n_nodes} markers at the start "
-                                f"({perceived.last_result.status if perceived.last_result else 'no result'})")
-        cell = perceived
+    elif perception and start.status.perception_lost:
+        result = getattr(cell, "last_result", None)
+        raise DloShapeError(f"the cameras do not see all {cable.n_nodes} markers at the start "
+                            f"({result.status if result else 'no result'})")
     frames: list[np.ndarray] = []
     renderer = None
     if args.video:

@@ -12,7 +12,7 @@ def test_online_ablation_tests_before_it_trains(tmp_path) -> None:  # type: igno
     save_checkpoint(ckpt, build_model(ModelSpec("timeseries", "pos", 2, 24, hidden=8, layers=1)).eval(), fps=20.0)
     result = online_ablation(ckpt, "shorter", lrs=(0.0, 1e-2), steps=12, episodes=1)
     none, fast = result.rmse_cm[0.0], result.rmse_cm[1e-2]
-    assert none.shape == fast.shape == (1, 11)
+    assert none.shape == fast.shape == (1, 10)
     # The first prediction comes before any update, so it is the same with and without OL ...
     assert none[0, 0] == fast[0, 0]
     # ... and later ones differ only where OL changed the head.

@@ -35,34 +35,23 @@ def trial_key(cable: str, method: str, target: int, trial: int) -> str:
 def _run_one(task: dict[str, Any]) -> dict[str, Any]:
     import torch
 
-    from dloshape.cell import Cell
     from dloshape.control.loop import TrialConfig, run_trial
-    from dloshape.experiments.targets import make_target, start_trial
+    from dloshape.experiments.targets import make_target, trial_cell
     from dloshape.models import load_model
-    from dloshape.sim import CABLES, DualArmCableEnv, EnvConfig, SceneConfig
+    from dloshape.models.checkpoint import model_fps
+    from dloshape.sim import CABLES
 
     torch.set_num_threads(1)
     cable = CABLES[task["cable"]]
     model = load_model(task["checkpoint"])
     target = make_target(cable, task["target"], motion_seconds=tuple(task.get("target_motion", (2.0, 5.0)))).positions
-    perception = bool(task.get("perception"))
     # The cell runs at the rate the model was trained at (a 5 fps model: the paper's 5 Hz loop).
-    fps = float(getattr(model, "meta", {}).get("fps", 20.0))
-    env = DualArmCableEnv(cable, config=EnvConfig(control_period=1.0 / fps,
-                                                  scene=SceneConfig(markers=cable.n_nodes if perception else 0)))
-    start = start_trial(env, task["trial"])
+    _, cell, start = trial_cell(cable, model_fps(model), task["trial"], perception=bool(task.get("perception")))
     keys = ("key", "cable", "method", "target", "trial", "interpolation")
     head = {k: task[k] for k in keys if k in task}
-    cell: Cell = env
-    if perception:
-        from dloshape.perception.cell import PerceivedCell
-
-        perceived = PerceivedCell(env)
-        start = perceived.perceive(start)
-        cell = perceived
-        if start.status.perception_lost:
-            return {**head, "success": False, "failure": "perception_lost", "final_error_m": float("nan"),
-                    "time_s": 0.0, "steps": 0, "mpc_step_ms_mean": 0.0, "online_restorations": 0}
+    if start.status.perception_lost:
+        return {**head, "success": False, "failure": "perception_lost", "final_error_m": float("nan"),
+                "time_s": 0.0, "steps": 0, "mpc_step_ms_mean": 0.0, "online_restorations": 0}
     config = TrialConfig(method=task["method"], time_limit=task["time_limit"], tolerance=task["tolerance"],
                          interpolation=task.get("interpolation", "index"))
     result = run_trial(cell, model, target, config, start=start)

@@ -30,44 +30,37 @@ class OnlineAblation:
     cable: str
     steps: int
     episodes: int
+    fps: float  # the model's rate, the replay's
     lrs: list[float]  # 0 = no online learning
     rmse_cm: dict[float, np.ndarray]  # lr -> (episodes, steps) one-step error before each update
     head_change: dict[float, float]  # lr -> relative change of the head's weights at the end, mean over episodes
 
 
-def _motion(cable: Any, steps: int, seed: int, control_period: float) -> tuple[np.ndarray, np.ndarray]:
-    """(steps + 1, n, 3) positions and (steps, 12) commands of one random-waypoint episode."""
-    from dloshape.data.motion import WaypointMotion
-    from dloshape.sim import DualArmCableEnv, EnvConfig
+def _motion(cable: Any, steps: int, seed: int, index: int, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, n, 3) positions and (steps, 12) commands of the collector's episode ``index`` (seed
+    ``seed``, starts spread as the trials' are), made as `dloshape collect` makes it."""
+    from dloshape.data.collect import CollectConfig, run_episode
 
-    env = DualArmCableEnv(cable, config=EnvConfig(control_period=control_period))
-    for attempt in range(20):
-        rng = np.random.default_rng([seed, attempt, 23])
-        obs = env.reset(seed=int(rng.integers(2**31)), perturb=0.5)
-        motion = WaypointMotion(env, rng)
-        positions, commands = [obs.positions], []
-        for _ in range(steps):
-            u = motion.command()
-            obs = env.step(u)
-            if not obs.status.ok:
-                break
-            positions.append(obs.positions)
-            commands.append(u)
-        if len(commands) == steps:
-            return np.asarray(positions), np.asarray(commands)
-    raise ConfigError(f"could not move the {cable.name!r} cable for {steps} steps without a failure")
+    config = CollectConfig(cable=cable, episodes=index + 1, duration=steps / fps, fps=fps, seed=seed, perturb=0.5)
+    episode = run_episode(config, index)
+    if episode.get("failed"):
+        raise ConfigError(f"could not move the {cable.name!r} cable for {steps} steps: {episode['dropped']}")
+    return episode["positions"], episode["commands"]
 
 
 def online_ablation(checkpoint: str | Path, cable: str, lrs: tuple[float, ...] = (0.0, 5e-7, 1e-5, 1e-4, 1e-3),
-                    steps: int = 200, episodes: int = 3, seed: int = 0, interpolation: str = "index",
+                    steps: int = 200, episodes: int = 3, seed: int = 1, interpolation: str = "index",
                     quiet: bool = True) -> OnlineAblation:
-    """Replay ``episodes`` random motions of ``steps`` steps with OL at each learning rate."""
+    """Replay ``episodes`` random motions of ``steps`` steps with OL at each learning rate. The
+    default seed 1 keeps the motions apart from a dataset collected with seed 0 (the bundled
+    model's training data)."""
     import torch
     from tqdm import tqdm
 
     from dloshape.control.interpolate import resample_nodes
     from dloshape.control.online import OnlineConfig, OnlineLearner
     from dloshape.models import load_model
+    from dloshape.models.checkpoint import model_fps
     from dloshape.sim import CABLES
 
     if cable not in CABLES:
@@ -77,19 +70,19 @@ def online_ablation(checkpoint: str | Path, cable: str, lrs: tuple[float, ...] =
     if base.spec.state != "pos":
         raise ConfigError("the online ablation replays positions only: use a Type 2 (pos) model")
     m = base.spec.history
-    fps = float(getattr(base, "meta", {}).get("fps", 20.0))
-    rmse: dict[float, np.ndarray] = {lr: np.zeros((episodes, steps - m + 1)) for lr in lrs}
+    fps = model_fps(base)
+    rmse: dict[float, np.ndarray] = {lr: np.zeros((episodes, steps - m)) for lr in lrs}
     change: dict[float, list[float]] = {lr: [] for lr in lrs}
     bar = tqdm(total=episodes * len(lrs), desc="online", unit="replay", disable=quiet)
     for e in range(episodes):
-        positions, commands = _motion(spec_cable, steps, seed + e, 1.0 / fps)
+        positions, commands = _motion(spec_cable, steps, seed, e, fps)
         model_x = np.stack([resample_nodes(p, base.spec.nodes, interpolation) if len(p) != base.spec.nodes else p
                             for p in positions])
         for lr in lrs:
             model = copy.deepcopy(base)
             head0 = torch.cat([p.detach().flatten() for p in model.head.parameters()])
             learner = OnlineLearner(model, OnlineConfig(lr=lr)) if lr > 0 else None
-            for k in range(m, steps + 1):  # predict X_k from the m states and commands before it
+            for k in range(m, steps):  # predict X_k from the m states and commands before it
                 s, u = model_x[k - m:k], commands[k - m:k]
                 with torch.no_grad():
                     pred = model(torch.as_tensor(s[None], dtype=torch.float32),
@@ -102,10 +95,11 @@ def online_ablation(checkpoint: str | Path, cable: str, lrs: tuple[float, ...] =
             change[lr].append(float((head1 - head0).norm() / head0.norm()))
             bar.update(1)
     bar.close()
-    return OnlineAblation(cable, steps, episodes, list(lrs), rmse, {lr: float(np.mean(v)) for lr, v in change.items()})
+    return OnlineAblation(cable, steps, episodes, fps, list(lrs), rmse,
+                          {lr: float(np.mean(v)) for lr, v in change.items()})
 
 
-def write_online_ablation(result: OnlineAblation, out: str | Path, fps: float = 20.0) -> Path:
+def write_online_ablation(result: OnlineAblation, out: str | Path) -> Path:
     """``online.md`` (a table) and ``online.png`` (error against time per learning rate)."""
     import matplotlib
 
@@ -127,11 +121,11 @@ def write_online_ablation(result: OnlineAblation, out: str | Path, fps: float = 
         lines.append(f"| {name} | {r.mean():.3f} | {last:.3f} | {rel} | {result.head_change[lr]:.2e} |")
     md = out / "online.md"
     md.write_text(f"# Online learning within a trial: {result.cable} cable, {result.episodes} replays of "
-                  f"{result.steps} steps ({result.steps / fps:g} s)\n\nTest-then-train: each step's prediction "
+                  f"{result.steps} steps ({result.steps / result.fps:g} s)\n\nTest-then-train: each step's prediction "
                   "error is measured before that step's update. Head change: ||W - W_offline|| / ||W_offline|| "
                   "at the end of a replay.\n\n" + "\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(7, 4))
-    t = np.arange(base.shape[1]) / fps
+    t = np.arange(base.shape[1]) / result.fps
     for lr in result.lrs:
         ax.plot(t, result.rmse_cm[lr].mean(0), label="no OL" if lr == 0 else f"lr {lr:g}", lw=1.2)
     ax.set_xlabel("time in the replay [s]")

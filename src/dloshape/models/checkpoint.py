@@ -18,7 +18,7 @@ from dloshape.errors import DataError
 from dloshape.models.base import DynamicsModel, ModelSpec
 from dloshape.models.registry import build_model
 
-__all__ = ["CHECKPOINT_KIND", "load_checkpoint", "load_model", "save_checkpoint"]
+__all__ = ["CHECKPOINT_KIND", "load_checkpoint", "load_model", "model_fps", "save_checkpoint"]
 
 CHECKPOINT_KIND = "dloshape-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -75,3 +75,9 @@ def load_model(path: str | Path, nodes: int | None = None, state: str | None = N
         raise DataError(f"{path}: weights do not fit the {spec.model} model ({str(exc).splitlines()[0]})") from None
     model.meta = {k: v for k, v in payload.items() if k not in ("weights", "optimizer")}  # type: ignore[assignment]
     return model.to(device).eval()
+
+
+def model_fps(model: DynamicsModel) -> float:
+    """The rate the model was trained at: its checkpoint's fps (20, the dataset default, for a model
+    that did not come from a checkpoint). A control loop for the model runs at this rate."""
+    return float(getattr(model, "meta", {}).get("fps", 20.0))
