@@ -19,10 +19,26 @@ __all__ = ["main"]
 def _cmd_cables(args: argparse.Namespace) -> None:
     from dloshape.sim import CABLES, cable_table
 
+    dynamics = None
+    if not args.no_pluck:
+        from tqdm import tqdm
+
+        from dloshape.sim.modal import pluck
+
+        dynamics = {}
+        for name in tqdm(CABLES, desc="pluck", unit="cable", disable=args.json or not sys.stderr.isatty()):
+            result = pluck(name)
+            dynamics[name] = (result.f1, result.zeta1, result.rings)
     if args.json:
-        print(json.dumps({name: spec.to_dict() for name, spec in CABLES.items()}, indent=2))
+        table = {name: spec.to_dict() for name, spec in CABLES.items()}
+        for name, (f1, zeta1, rings) in (dynamics or {}).items():
+            table[name].update(f1_hz=f1, zeta1=zeta1, rings=rings)
+        print(json.dumps(table, indent=2))
     else:
-        print(cable_table())
+        print(cable_table(dynamics=dynamics))
+        if dynamics is not None:
+            print("f1, zeta1: first out-of-plane mode, measured by a pluck at the nominal start "
+                  "(dloshape.sim.modal.pluck); rings: the middle node swings past rest at least twice")
 
 
 def _cable_from_args(args: argparse.Namespace) -> CableSpec:
@@ -366,8 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"dloshape {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("cables", help="print the cable presets (Tables III and IV) as a table")
+    p = sub.add_parser("cables", help="print the cable presets (Tables III and IV) with their measured first mode")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--no-pluck", action="store_true", help="skip the pluck that measures f1 and zeta1 (a few seconds)")
     p.set_defaults(func=_cmd_cables)
 
     p = sub.add_parser("demo", help="run the main job on built-in defaults and write results to ./dloshape-demo/")

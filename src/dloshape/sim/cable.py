@@ -131,15 +131,30 @@ CABLES: dict[str, CableSpec] = {
 }
 
 
-def cable_table(cables: dict[str, CableSpec] | None = None) -> str:
-    """Render cable specs as a fixed-width text table (what ``dloshape cables`` prints)."""
+def cable_table(cables: dict[str, CableSpec] | None = None,
+                dynamics: dict[str, tuple[float, float, bool]] | None = None) -> str:
+    """Render cable specs as a fixed-width text table (what ``dloshape cables`` prints).
+
+    Args:
+        cables: The specs to list (default: the presets).
+        dynamics: Optional per-name (f1 Hz, zeta1, rings) measured by :func:`dloshape.sim.modal.pluck`,
+            shown as extra columns.
+    """
     cables = CABLES if cables is None else cables
-    header = ("name", "table", "diam[cm]", "len[cm]", "mass[kg]", "n", "segments", "EI[Nm2]", "damp[Nm2s]")
+    header: tuple[str, ...] = ("name", "table", "diam[cm]", "len[cm]", "mass[kg]", "n", "segments", "EI[Nm2]",
+                               "damp[Nm2s]")
+    if dynamics is not None:
+        header += ("f1[Hz]", "zeta1", "rings")
     rows = [header]
     for spec in cables.values():
-        rows.append((spec.name, {"sim": "III", "real": "IV"}.get(spec.source, "-"), f"{spec.diameter * 100:.2f}",
-                     f"{spec.length * 100:.1f}", f"{spec.mass:.3f}", str(spec.n_nodes), str(spec.segments),
-                     f"{spec.bend_stiffness:.3g}", f"{spec.bend_damping:.3g}"))
+        row: tuple[str, ...] = (spec.name, {"sim": "III", "real": "IV"}.get(spec.source, "-"),
+                                f"{spec.diameter * 100:.2f}", f"{spec.length * 100:.1f}", f"{spec.mass:.3f}",
+                                str(spec.n_nodes), str(spec.segments), f"{spec.bend_stiffness:.3g}",
+                                f"{spec.bend_damping:.3g}")
+        if dynamics is not None:
+            f1, zeta1, rings = dynamics[spec.name]
+            row += (f"{f1:.2f}", f"{zeta1:.2f}", "yes" if rings else "no")
+        rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

@@ -49,6 +49,8 @@ class SceneConfig:
     gripper_length: float = 0.07
     timestep: float = 0.005
     weld_timeconst: float = 0.01
+    weld_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    integrator: str = "implicitfast"
     servo_kp: tuple[float, float] = (5000.0, 1000.0)
     servo_kv: tuple[float, float] = (200.0, 20.0)
     cable_armature: float = 2e-5
@@ -153,7 +155,7 @@ def build_xml(cable: CableSpec, config: SceneConfig | None = None) -> str:
     ])
     return f"""<mujoco model="dloshape_cell">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{cfg.timestep:g}" integrator="implicitfast"/>
+  <option timestep="{cfg.timestep:g}" integrator="{cfg.integrator}"/>
   <visual><global offwidth="1280" offheight="960"/><quality shadowsize="2048"/></visual>
   <default>
     <joint damping="0"/>
@@ -183,7 +185,8 @@ def build_xml(cable: CableSpec, config: SceneConfig | None = None) -> str:
   </worldbody>
   <contact>{''.join(excludes)}</contact>
   <equality>
-    <weld name="right_hold" site1="cable/tip" site2="right/grip_site" solref="{cfg.weld_timeconst:g} 1"/>
+    <weld name="right_hold" site1="cable/tip" site2="right/grip_site" solref="{cfg.weld_timeconst:g} 1"
+      solimp="{' '.join(f'{v:g}' for v in cfg.weld_solimp)}"/>
   </equality>
   <actuator>
     {chr(10).join(actuators + feedforward)}
