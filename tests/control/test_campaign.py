@@ -97,3 +97,57 @@ def test_a_trial_on_two_fast_threads_gives_torch_its_threads_back() -> None:
                          start=start_trial(env, 0)).errors for t in (1, 2)]
     assert torch.get_num_threads() == before
     np.testing.assert_allclose(results[0], results[1], atol=1e-6)  # same decisions on one or two threads
+
+
+def test_a_resumed_campaign_with_other_settings_never_reuses_their_trials(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    # Issue 15: the journal was keyed by cable/method/target/trial only, so another checkpoint or
+    # time limit in the same --out silently reused the first run's trials.
+    import json
+    import shutil
+
+    from dloshape.experiments import campaign
+    from dloshape.pretrained import default_checkpoint
+
+    tiny = Table3Preset(rows=(("original", "mpc"),), targets=1, trials=1, time_limit=0.1)
+    monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
+    out = tmp_path / "t3"
+    campaign.run_table3("quick", out, checkpoint=default_checkpoint(), workers=1, quiet=True)
+    first = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    assert len(first) == 1
+    # Another model file (same weights, different bytes on disk: a copy with one byte appended).
+    other = tmp_path / "other.pt"
+    shutil.copy(default_checkpoint(), other)
+    with other.open("ab") as f:
+        f.write(b"\0")
+    calls: list[str] = []
+    real = campaign._run_one
+    monkeypatch.setattr(campaign, "_run_one", lambda task: calls.append(task["key"]) or real(task))
+    # (workers=1 runs in-process, so the patched _run_one is what runs)
+    campaign.run_table3("quick", out, checkpoint=default_checkpoint(), workers=1, quiet=True)
+    assert calls == []  # same settings: resumed, nothing rerun
+    campaign.run_table3("quick", out, checkpoint=other, workers=1, quiet=True)
+    assert len(calls) == 1  # another model file: run again, kept apart
+    monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", Table3Preset(rows=tiny.rows, targets=1, trials=1,
+                                                                        time_limit=0.15))
+    campaign.run_table3("quick", out, checkpoint=default_checkpoint(), workers=1, quiet=True)
+    assert len(calls) == 2  # another time limit: run again, kept apart
+    keys = [json.loads(x)["key"] for x in (out / "results.jsonl").read_text().splitlines()]
+    assert len(keys) == 3 and len(set(keys)) == 3
+    assert all(k.startswith("original|mpc|t0|s0|") for k in keys)
+
+
+def test_a_torn_last_journal_line_is_dropped_and_redone(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import pytest as _pytest
+
+    from dloshape import DataError
+    from dloshape.experiments.campaign import _load_results
+
+    path = tmp_path / "results.jsonl"
+    path.write_text('{"key": "a", "success": true}\n{"key": "b", "succ')
+    with _pytest.warns(UserWarning, match="torn last entry"):
+        rows = _load_results(path)
+    assert list(rows) == ["a"]
+    assert path.read_text() == '{"key": "a", "success": true}\n'
+    path.write_text('{"key": "a"\n{"key": "b", "success": true}\n')
+    with _pytest.raises(DataError, match="line 1 is not a journal entry"):
+        _load_results(path)

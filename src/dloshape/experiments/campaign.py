@@ -32,6 +32,35 @@ def trial_key(cable: str, method: str, target: int, trial: int) -> str:
     return f"{cable}|{method}|t{target}|s{trial}"
 
 
+def _file_digest(path: str | Path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def _with_settings_keys(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Append to every task's key a digest of everything that changes its result besides the key's own
+    fields: the model file's contents, the time limit, the tolerance, the target motion, perception,
+    interpolation. A journal resumed with other settings then never mixes in their trials."""
+    import hashlib
+
+    hashes: dict[str, str] = {}
+    keyed = []
+    for task in tasks:
+        ckpt = str(task["checkpoint"])
+        if ckpt not in hashes:
+            hashes[ckpt] = _file_digest(ckpt)
+        settings = {k: v for k, v in task.items() if k not in ("key", "checkpoint")}
+        settings["model_sha256"] = hashes[ckpt]
+        digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
+        keyed.append({**task, "key": f"{task['key']}|{digest}"})
+    return keyed
+
+
 def _run_one(task: dict[str, Any]) -> dict[str, Any]:
     import torch
 
@@ -72,6 +101,7 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     tasks = [{"key": trial_key(c, m, t, j), "cable": c, "method": m, "target": t, "trial": j, "checkpoint": ckpt,
               "time_limit": p.time_limit, "tolerance": p.tolerance, "target_motion": p.target_motion}
              for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
+    tasks = _with_settings_keys(tasks)
     _run_tasks(tasks, done, results_path, workers, backend, quiet, "table3")
     md = out / "table3.md"
     md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset))
@@ -102,6 +132,7 @@ def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = Non
               "checkpoint": str(checkpoint), "time_limit": p.time_limit, "tolerance": p.tolerance,
               "target_motion": p.target_motion, "perception": True}
              for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
+    tasks = _with_settings_keys(tasks)
     _run_tasks(tasks, done, results_path, workers, backend, quiet, "table4")
     md = out / "table4.md"
     md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset, table=4))
@@ -109,9 +140,28 @@ def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = Non
 
 
 def _load_results(path: Path) -> dict[str, dict[str, Any]]:
+    """The journal's finished trials by key. A torn last line (an interrupted write) is dropped with a
+    warning, and that trial is redone; a corrupt line elsewhere is an error."""
+    import warnings
+
+    from dloshape.errors import DataError
+
     if not path.exists():
         return {}
-    return {r["key"]: r for r in (json.loads(x) for x in path.read_text().splitlines() if x.strip())}
+    lines = [x for x in path.read_text().splitlines() if x.strip()]
+    rows: dict[str, dict[str, Any]] = {}
+    for i, line in enumerate(lines):
+        try:
+            row = json.loads(line)
+            rows[row["key"]] = row
+        except (json.JSONDecodeError, KeyError, TypeError):
+            if i < len(lines) - 1:
+                raise DataError(f"{path}: line {i + 1} is not a journal entry; move the file away to start "
+                                "afresh") from None
+            warnings.warn(f"{path}: dropped a torn last entry (an interrupted write); that trial is redone",
+                          stacklevel=2)
+            path.write_text("".join(x + "\n" for x in lines[:-1]))
+    return rows
 
 
 def _run_tasks(tasks: list[dict[str, Any]], done: dict[str, dict[str, Any]], results_path: Path, workers: int,
@@ -212,6 +262,7 @@ def run_interpolation_comparison(preset: str, out: str | Path, checkpoint: str |
               "trial": j, "interpolation": method, "checkpoint": ckpt, "time_limit": p.time_limit,
               "tolerance": p.tolerance}
              for c in cables for method in methods for t in range(p.targets) for j in range(p.trials)]
+    tasks = _with_settings_keys(tasks)
     _run_tasks(tasks, done, results_path, workers, backend, quiet, "interpolation")
     lines += ["", "| cable | interpolation | success rate | error [m] | time [s] |", "|---|---|---|---|---|"]
     for c in cables:
