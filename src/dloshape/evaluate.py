@@ -47,7 +47,12 @@ class EvalResult:
 
 def rollout_rmse_cm(model: DynamicsModel, data: WindowDataset, horizons: list[int], batch_size: int = 2048,
                     device: torch.device | str = "cpu") -> dict[int, float]:
-    """Position RMSE (cm) at each horizon by recursive rollout over every window of ``data``."""
+    """Position RMSE (cm) at each horizon by recursive rollout over every window of ``data``.
+
+    Raises:
+        ConfigError: An empty list of horizons, or a horizon that is not an integer >= 1.
+    """
+    check_horizons(horizons)
     h_max = max(horizons)
     if data.horizon < h_max:
         raise ValueError(f"the windows have horizon {data.horizon}, need {h_max}")
@@ -85,11 +90,25 @@ def latency_ms(model: DynamicsModel, device: torch.device | str = "cpu", repeats
     return 1000 * statistics.median(times)
 
 
+def check_horizons(horizons: list[int]) -> None:
+    """Refuse an empty list or a horizon below 1 (h = 0 or -1 would index the rollout from its end)."""
+    from dloshape.errors import ConfigError
+
+    if not horizons:
+        raise ConfigError("horizons must not be empty")
+    bad = [h for h in horizons if isinstance(h, bool) or not isinstance(h, int) or h < 1]
+    if bad:
+        raise ConfigError(f"horizons must be integers >= 1, got {', '.join(map(repr, bad))}")
+    if max(horizons) > 1000:
+        raise ConfigError(f"horizons must be <= 1000 steps, got {max(horizons)}")
+
+
 def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], device: str = "cpu",
              split: str = "val", val_fraction: float | None = None, split_seed: int | None = None) -> EvalResult:
     """Evaluate a checkpoint on the validation episodes of ``data`` (the same split it trained with)."""
     from dloshape.data.store import read_info
 
+    check_horizons(horizons)
     info = read_info(data)
     # Refuses data with another node count, naming the mismatch; both state types are in every file.
     model = load_model(checkpoint, nodes=info.nodes, device=device)

@@ -123,3 +123,14 @@ def test_every_model_trains_through_the_same_loop(tiny_data: Path, tmp_path: Pat
     spec = ModelSpec(name, "pos", 1, hidden=16, layers=1)
     train(tiny_data, spec, dataclasses.replace(CFG, epochs=1), out, progress=False)
     assert evaluate(tiny_data, out, [1, 2]).rmse_cm[2] > 0
+
+
+@pytest.mark.parametrize("horizons", [[0, 5], [-1, 5], [], [2, 1001]])
+def test_evaluate_refuses_horizons_that_would_index_from_the_end(horizons: list[int], tiny_data) -> None:  # type: ignore[no-untyped-def]
+    # Issue 15: h = 0 returned the h = 5 value and h = -1 the h = 4 value (negative indexing), status 0.
+    from dloshape import ConfigError
+    from dloshape.evaluate import evaluate
+    from dloshape.pretrained import default_checkpoint
+
+    with pytest.raises(ConfigError, match="horizons"):
+        evaluate(tiny_data, default_checkpoint(), horizons)

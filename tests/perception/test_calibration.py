@@ -93,3 +93,15 @@ def test_too_few_boards_is_a_clear_error(true_rig: StereoRig) -> None:
 def test_board_points_layout() -> None:
     pts = board_points((3, 2), 0.1)
     assert pts.shape == (6, 3) and np.allclose(pts[1], [0.1, 0, 0]) and np.allclose(pts[3], [0, 0.1, 0])
+
+
+@pytest.mark.parametrize(("board", "square", "message"), [((9, 6), -1.0, "square side"), ((9, 6), 0.0, "square side"),
+                                                          ((9, 6), float("nan"), "square side"),
+                                                          ((0, 0), 0.025, "2x2 inner corners")])
+def test_calibration_refuses_a_bad_board_before_any_work(board: tuple[int, int], square: float, message: str) -> None:
+    # Issue 15: --square -1 succeeded and wrote a calibration scaled 25x (an 11.6 m baseline).
+    from dloshape import ConfigError
+    from dloshape.perception.calibration import stereo_calibrate
+
+    with pytest.raises(ConfigError, match=message):
+        stereo_calibrate([], [], board, square)

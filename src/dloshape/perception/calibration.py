@@ -55,6 +55,12 @@ def stereo_calibrate(first: Sequence[np.ndarray], second: Sequence[np.ndarray], 
     Returns:
         The rig and the stereo RMS reprojection error in pixels.
     """
+    import math
+
+    if not (isinstance(square, (int, float)) and math.isfinite(square) and 0 < square <= 1.0):
+        raise ConfigError(f"the board's square side must be a length in (0, 1] m, got {square!r}")
+    if len(board) != 2 or min(board) < 2:
+        raise ConfigError(f"the board needs at least 2x2 inner corners, got {board[0]}x{board[1]}")
     cv2 = _cv2()
     if len(first) != len(second):
         raise ConfigError(f"got {len(first)} images from the first camera and {len(second)} from the second")
