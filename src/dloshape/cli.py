@@ -65,7 +65,7 @@ def _add_cable_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--mass", type=float, help="mass, kg")
     g.add_argument("--segments", type=int, help="simulated segments")
     g.add_argument("--bend-stiffness", type=float, help="E*I, N*m^2")
-    g.add_argument("--nodes", type=int, help="observed nodes (default: one per segment)")
+    g.add_argument("--nodes", type=int, help="observed nodes (default: the preset's)")
 
 
 def _cmd_collect(args: argparse.Namespace) -> None:
@@ -85,11 +85,13 @@ def _cmd_collect(args: argparse.Namespace) -> None:
 
 
 def _cmd_info(args: argparse.Namespace) -> None:
-    from dloshape.data.store import read_info
+    from dloshape.data.store import node_speed_stats, read_info
 
     info = read_info(args.file)
+    speeds = node_speed_stats(args.file)
+    bound = info.generator.get("motion", {}).get("command_bound")
     if args.json:
-        print(json.dumps(info.to_dict()))
+        print(json.dumps({**info.to_dict(), "node_speed_m_s": speeds, "command_bound": bound}))
         return
     cable = info.cable
     print(f"{info.path}: dloshape dataset, format {info.format_version}")
@@ -97,6 +99,8 @@ def _cmd_info(args: argparse.Namespace) -> None:
           f"{cable['mass']:.3f} kg, n = {info.nodes}")
     print(f"  episodes  {info.episodes} x {info.duration_s:g} s at {info.fps:g} fps = {info.frames} frames")
     print(f"  seed      {info.seed}; dropped attempts {info.dropped or 'none'}")
+    print(f"  motion    joint speeds within {bound} rad/s; node speed median {100 * speeds['median']:.1f} cm/s, "
+          f"95th percentile {100 * speeds['p95']:.1f} cm/s, max {100 * speeds['max']:.1f} cm/s")
     print(f"  made by   dloshape {info.package_version} on {info.created}")
 
 

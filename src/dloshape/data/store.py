@@ -212,6 +212,20 @@ def read_info(path: str | Path) -> DatasetInfo:
                            generator=json.loads(a["generator"]))
 
 
+def node_speed_stats(path: str | Path) -> dict[str, float]:
+    """Median, 95th percentile and largest node speed over every node and frame of ``path``, m/s.
+
+    The regime of a dataset: the paper ties the command bound to quasi-static (small) or dynamic
+    (larger) motion, and the node speeds say which one the data shows.
+    """
+    with open_dataset(path) as f:
+        group = f["episodes"]
+        speeds = np.concatenate([np.linalg.norm(group[key]["velocities"][()], axis=-1).ravel()
+                                 for key in sorted(group.keys())])
+    median, p95 = np.percentile(speeds, [50, 95])
+    return {"median": float(median), "p95": float(p95), "max": float(speeds.max())}
+
+
 def load_episodes(path: str | Path, fields: tuple[str, ...] = EPISODE_FIELDS) -> list[dict[str, np.ndarray]]:
     """All episodes of a validated file, as a list of dicts of arrays (in file order)."""
     with open_dataset(path) as f:
