@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import pytest
 
@@ -50,9 +51,16 @@ def test_bad_fields_name_the_field(field: str, value: float) -> None:
         dataclasses.replace(CABLES["original"], **{field: value})
 
 
-def test_joint_stiffness_follows_ei_over_segment_length() -> None:
-    spec = CableSpec(length=0.5, segments=25, bend_stiffness=0.1)
-    assert spec.joint_stiffness == pytest.approx(0.1 / 0.02)
+def test_segments_sum_to_the_length_and_joints_follow_ei_over_their_spacing() -> None:
+    spec = CableSpec(length=0.5, segments=12, bend_stiffness=0.1, bend_damping=0.002)
+    lengths = spec.segment_lengths
+    assert len(lengths) == 12 and sum(lengths) == pytest.approx(0.5)
+    assert lengths[0] == lengths[-1] == pytest.approx(0.2 * lengths[1])  # the clamped end stubs
+    spacing = [0.5 * (a + b) for a, b in itertools.pairwise(lengths)]
+    assert spec.joint_stiffnesses == pytest.approx([0.1 / s for s in spacing])
+    # Kelvin-Voigt: every joint's damping is the same retardation time (0.02 s) times its stiffness.
+    ratios = [c / k for c, k in zip(spec.joint_dampings, spec.joint_stiffnesses, strict=True)]
+    assert ratios == pytest.approx([0.02] * 11)
 
 
 def test_dict_round_trip_and_unknown_keys() -> None:

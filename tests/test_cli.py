@@ -17,9 +17,10 @@ def test_cables_table(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_cables_json(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["cables", "--json"]) == 0
+    assert main(["cables", "--json", "--no-pluck"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["original"]["segments"] == 24
+    assert data["original"]["segments"] == 12 and data["original"]["nodes"] == 24
+    assert "f1_hz" not in data["original"]
 
 
 def test_bench_sim_json(capsys: pytest.CaptureFixture[str]) -> None:

@@ -59,8 +59,13 @@ def test_heavier_cable_sags_more() -> None:
     cfg = EnvConfig(start_chord=0.9)
     light = DualArmCableEnv(CABLES["original"], config=cfg).reset()
     heavy = DualArmCableEnv(dataclasses.replace(CABLES["original"], mass=0.06), config=cfg).reset()
-    # Same gripper poses; the heavier cable's nodes hang lower on average.
-    assert heavy.positions[:, 2].mean() < light.positions[:, 2].mean() - 2e-4
+    heaviest = DualArmCableEnv(dataclasses.replace(CABLES["original"], mass=0.3), config=cfg).reset()
+    # Same gripper poses; the heavier cable's nodes hang lower on average. Nearly taut, with clamped
+    # ends and this stiff (w L^3 / EI ~ 4), the shape is mostly geometry: doubling the weight lowers
+    # it by about 0.1 mm, ten times the weight by about 1 mm.
+    z = [obs.positions[:, 2].mean() for obs in (light, heavy, heaviest)]
+    assert z[0] > z[1] > z[2]
+    assert z[0] - z[2] > 5 * (z[0] - z[1]) > 0
 
 
 def test_same_seed_same_commands_bit_identical() -> None:
@@ -81,18 +86,32 @@ def test_perturbed_starts_differ_by_seed() -> None:
     assert np.abs(a - b).max() > 0.01
 
 
-def test_nodes_are_segment_centres(env: DualArmCableEnv) -> None:
+def _node_points_on_segments(env: DualArmCableEnv) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) segment of each node and (N, 3) its offset from that segment's centre, world frame,
+    from the geoms' own poses: node j sits at arc length (j + 0.5) L / N on the segment's axis."""
+    n, lengths = env.cable.n_nodes, np.asarray(env.cable.segment_lengths)
+    ends = np.concatenate([[0.0], np.cumsum(lengths)])
+    arc = (np.arange(n) + 0.5) * env.cable.length / n
+    k = np.array([int(np.flatnonzero(ends[1:] > a)[0]) for a in arc])
+    axis = env.data.xmat[env.index.cable_bodies[k]].reshape(-1, 3, 3)[:, :, 0]  # segment k runs along its body's x
+    along = (arc - 0.5 * (ends[k] + ends[k + 1]))[:, None]
+    return k, along * axis
+
+
+def test_nodes_lie_on_the_segment_axes_by_arc_length(env: DualArmCableEnv) -> None:
     obs = env.step(np.zeros(12))
-    centres = env.data.geom_xpos[env.index.cable_geoms]
-    np.testing.assert_allclose(obs.positions, centres, atol=1e-9)
+    k, offset = _node_points_on_segments(env)
+    centres = env.data.geom_xpos[env.index.cable_geoms[k]]
+    np.testing.assert_allclose(obs.positions, centres + offset, atol=1e-7)
 
 
 def test_node_velocities_match_mujoco(env: DualArmCableEnv) -> None:
     obs = list(_run_path(env, wave_path(0.1, 0.5), 5))[-1]
+    k, offset = _node_points_on_segments(env)
     res = np.zeros(6)
-    for j, geom in enumerate(env.index.cable_geoms):
-        mujoco.mj_objectVelocity(env.model, env.data, mujoco.mjtObj.mjOBJ_GEOM, geom, res, 0)
-        np.testing.assert_allclose(obs.velocities[j], res[3:], atol=1e-9)
+    for j in range(env.n_nodes):
+        mujoco.mj_objectVelocity(env.model, env.data, mujoco.mjtObj.mjOBJ_GEOM, env.index.cable_geoms[k[j]], res, 0)
+        np.testing.assert_allclose(obs.velocities[j], res[3:] + np.cross(res[:3], offset[j]), atol=1e-7)
     assert np.abs(obs.velocities).max() > 0.01
 
 
@@ -207,6 +226,25 @@ def test_env_config_validation() -> None:
         EnvConfig(max_joint_speed=4.0)
     with pytest.raises(ConfigError, match="multiple"):
         EnvConfig(control_period=0.0512)
+
+
+@pytest.mark.parametrize("name", ["original", "shorter", "real_original", "real_longer"])
+def test_held_ends_stay_in_their_grippers_in_fast_motion(name: str) -> None:
+    # Random joint velocities up to the 180 deg/s limit, re-drawn every 2 steps, until a failure.
+    env = DualArmCableEnv(name)
+    gaps = []
+    for episode in range(3):
+        env.reset(seed=episode, perturb=1.0)
+        rng = np.random.default_rng(episode)
+        for k in range(60):
+            if k % 2 == 0:
+                u = rng.uniform(-np.pi, np.pi, 12)
+            obs = env.step(u)
+            gaps.append(obs.end_gap)
+            if not obs.status.ok:
+                break
+    assert len(gaps) >= 6  # at least two control periods of motion per episode on average
+    assert max(gaps) < 0.005
 
 
 @pytest.mark.parametrize("name", sorted(CABLES))

@@ -130,9 +130,10 @@ def test_existing_file_with_other_settings_is_kept(reference: Path) -> None:
 def test_custom_cable(tmp_path: Path) -> None:
     out = tmp_path / "custom.h5"
     assert main(["collect", "--episodes", "1", "--duration", "0.5", "--length", "0.4", "--segments", "10",
-                 "--workers", "1", "--quiet", "--out", str(out)]) == 0
+                 "--nodes", "16", "--workers", "1", "--quiet", "--out", str(out)]) == 0
     info = read_info(out)
-    assert info.nodes == 10 and info.cable["length"] == 0.4 and info.cable["source"] == "custom"
+    assert info.nodes == 16 and info.cable["segments"] == 10
+    assert info.cable["length"] == 0.4 and info.cable["source"] == "custom"
 
 
 def test_bad_settings_are_one_line_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 from pathlib import Path
 
@@ -38,9 +39,11 @@ def test_training_writes_checkpoint_and_metrics(trained: Path) -> None:
 
 def test_training_learns(tiny_data: Path, tmp_path: Path) -> None:
     spec = ModelSpec("timeseries", "pos", 2, hidden=32, layers=1)
-    train(tiny_data, spec, dataclasses.replace(CFG, epochs=6), tmp_path / "a.pt", progress=False)
+    train(tiny_data, spec, dataclasses.replace(CFG, epochs=12), tmp_path / "a.pt", progress=False)
     rows = [json.loads(x) for x in (tmp_path / "a.pt.metrics.jsonl").read_text().splitlines()]
-    assert rows[-1]["train_loss"] < 0.8 * rows[0]["train_loss"]
+    losses = [r["train_loss"] for r in rows]
+    assert all(b < a for a, b in itertools.pairwise(losses))
+    assert losses[-1] < 0.8 * losses[0]
 
 
 def test_resume_gives_the_same_weights(tiny_data: Path, trained: Path, tmp_path: Path) -> None:

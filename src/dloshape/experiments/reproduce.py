@@ -124,7 +124,8 @@ def reproduce_table2(preset: str, out: str | Path, workers: int = 2, quiet: bool
         name = f"n{n}"
         if name in done:
             continue
-        cable = dataclasses.replace(CABLES["original"], name=f"original-n{n}", segments=n, source="custom")
+        # The same simulated cable (its 12 segments) observed at n nodes: n is the representation.
+        cable = dataclasses.replace(CABLES["original"], name=f"original-n{n}", nodes=n, source="custom")
         data = out / "data" / f"original_n{n}.h5"
         _log(f"table2: n = {n}: data {data} ({p.episodes} episodes)", quiet)
         collect(CollectConfig(cable=cable, episodes=p.episodes), data, workers=workers, progress=not quiet)

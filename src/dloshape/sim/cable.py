@@ -4,20 +4,27 @@ The cable is modelled as a chain of ``segments`` rigid capsules joined by ball j
 stiffness and damping (the reference sheet found this the most accurate and fastest choice in
 MuJoCo 4.x, which has no ``composite`` cable). Length is exactly preserved by the kinematic tree.
 
+Segments: the two end segments are stubs ``END_FRACTION`` as long as the others. The held ends are
+clamps, and a chain clamps its whole end segment: with full-length end segments the cable would be
+clamped a whole segment deep (about 4 cm at 12 segments) and its free length too short. Each ball
+joint's stiffness is E*I over the distance between the centres of the two segments it joins.
+
 Nodes: the observed state has ``nodes`` points. Node ``j`` (0-based) is the point of the cable's
-centre line at arc length ``(j + 0.5) * length / nodes`` from the left (UR5e) gripper. When
-``nodes == segments`` (the simulated cables) node ``j`` is exactly the centre of segment ``j``.
+centre line at arc length ``(j + 0.5) * length / nodes`` from the left (UR5e) gripper.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
 from dloshape.errors import ConfigError
 
-__all__ = ["CABLES", "CableSpec", "cable_table"]
+__all__ = ["CABLES", "END_FRACTION", "CableSpec", "cable_table"]
+
+END_FRACTION = 0.2
 
 
 @dataclass(frozen=True)
@@ -29,10 +36,12 @@ class CableSpec:
         length: Total length in metres.
         diameter: Outer diameter in metres (the capsule diameter).
         mass: Total mass in kilograms, spread evenly over the segments.
-        segments: Number of rigid segments of the simulated rod (physical discretisation).
-        bend_stiffness: Bending stiffness E*I in N*m^2. Each ball joint gets ``E*I / l_seg`` N*m/rad.
-            A ball joint is isotropic, so the twist stiffness equals the bending one.
-        bend_damping: Bending viscosity in N*m^2*s; each joint gets ``bend_damping / l_seg`` N*m*s/rad.
+        segments: Number of rigid segments of the simulated rod (physical discretisation), the two
+            end stubs included.
+        bend_stiffness: Bending stiffness E*I in N*m^2 (see ``joint_stiffnesses``). A ball joint is
+            isotropic, so the twist stiffness G*J equals E*I.
+        bend_damping: Bending viscosity in N*m^2*s (Kelvin-Voigt: ``bend_damping / bend_stiffness``
+            is the retardation time); each joint gets it over the same length as its stiffness.
         nodes: Number of observed nodes (markers); ``None`` means one per segment.
         source: Which table of the paper the preset comes from ("sim", "real" or "custom").
     """
@@ -55,8 +64,8 @@ class CableSpec:
         if not (isinstance(self.bend_damping, (int, float)) and math.isfinite(self.bend_damping)
                 and self.bend_damping >= 0):
             raise ConfigError(f"CableSpec.bend_damping must be >= 0, got {self.bend_damping!r}")
-        if not isinstance(self.segments, int) or isinstance(self.segments, bool) or self.segments < 2:
-            raise ConfigError(f"CableSpec.segments must be an integer >= 2, got {self.segments!r}")
+        if not isinstance(self.segments, int) or isinstance(self.segments, bool) or self.segments < 3:
+            raise ConfigError(f"CableSpec.segments must be an integer >= 3, got {self.segments!r}")
         if self.segments > 200:
             raise ConfigError(f"CableSpec.segments must be <= 200, got {self.segments}")
         if self.nodes is not None and (not isinstance(self.nodes, int) or isinstance(self.nodes, bool)
@@ -72,18 +81,25 @@ class CableSpec:
 
     @property
     def segment_length(self) -> float:
-        """Length of one rigid segment in metres."""
-        return self.length / self.segments
+        """Length of one interior segment in metres (the two end stubs are ``END_FRACTION`` of it)."""
+        return self.length / (self.segments - 2 + 2 * END_FRACTION)
 
     @property
-    def joint_stiffness(self) -> float:
-        """Ball-joint stiffness in N*m/rad (E*I / l_seg)."""
-        return self.bend_stiffness / self.segment_length
+    def segment_lengths(self) -> tuple[float, ...]:
+        """(S,) lengths of the segments from the left gripper to the right, metres; they sum to ``length``."""
+        inner = self.segment_length
+        return (END_FRACTION * inner, *([inner] * (self.segments - 2)), END_FRACTION * inner)
 
     @property
-    def joint_damping(self) -> float:
-        """Ball-joint damping in N*m*s/rad."""
-        return self.bend_damping / self.segment_length
+    def joint_stiffnesses(self) -> tuple[float, ...]:
+        """(S - 1,) ball-joint stiffnesses, N*m/rad: E*I over the distance between the joined segments' centres."""
+        lengths = self.segment_lengths
+        return tuple(self.bend_stiffness / (0.5 * (a + b)) for a, b in itertools.pairwise(lengths))
+
+    @property
+    def joint_dampings(self) -> tuple[float, ...]:
+        """(S - 1,) ball-joint dampings, N*m*s/rad (``bend_damping`` over the same distances)."""
+        return tuple(k * self.bend_damping / self.bend_stiffness for k in self.joint_stiffnesses)
 
     def to_dict(self) -> dict[str, object]:
         """Plain-dict form, for file attributes and JSON."""
@@ -99,15 +115,16 @@ class CableSpec:
         return cls(**data)  # type: ignore[arg-type]
 
 
-def _sim(name: str, diameter_cm: float, length_cm: float, mass: float, n: int, ei: float) -> CableSpec:
-    return CableSpec(name=name, length=length_cm / 100, diameter=diameter_cm / 100, mass=mass, segments=n,
-                     bend_stiffness=ei, bend_damping=ei / 15, source="sim")
+def _sim(name: str, diameter_cm: float, length_cm: float, mass: float, n: int, ei: float,
+         retardation: float) -> CableSpec:
+    return CableSpec(name=name, length=length_cm / 100, diameter=diameter_cm / 100, mass=mass, segments=12,
+                     bend_stiffness=ei, bend_damping=ei * retardation, nodes=n, source="sim")
 
 
 def _real(name: str, diameter_cm: float, length_cm: float, mass: float, n: int, ei: float,
-          segments: int) -> CableSpec:
-    return CableSpec(name=name, length=length_cm / 100, diameter=diameter_cm / 100, mass=mass, segments=segments,
-                     bend_stiffness=ei, bend_damping=ei / 15, nodes=n, source="real")
+          retardation: float) -> CableSpec:
+    return CableSpec(name=name, length=length_cm / 100, diameter=diameter_cm / 100, mass=mass, segments=12,
+                     bend_stiffness=ei, bend_damping=ei * retardation, nodes=n, source="real")
 
 
 # Table III (simulation) and Table IV (real world) of the paper. The paper gives no stiffness; the
@@ -117,17 +134,37 @@ def _real(name: str, diameter_cm: float, length_cm: float, mass: float, n: int, 
 # by the geometry: doubling the weight lowers the cable by about a millimetre, as a real one would. The 2.75 cm
 # hydraulic hoses are stiff (0.8), the 1 cm coated steel cable less so (0.15) and the 1 cm
 # multi-core cable soft (0.05). Damping is E*I / 15 s (bending modes die out in well under 1 s).
+# Bending damping is Kelvin-Voigt: each joint's damping is beta * its stiffness (beta, the material's
+# retardation time, in seconds). We have no damping data for these cables, so beta is our choice: for
+# every preset, the beta at which its first out-of-plane mode (the pluck of dloshape.sim.modal at the
+# nominal start) has a damping ratio zeta1 = 0.1, computed by scripts/calibrate_damping.py. A
+# stiffness-proportional beta damps the slack cable's gravity-driven first mode much more than
+# beta * omega1 / 2 would suggest (bending resists it, gravity undoes most of that), which is why the
+# old per-joint E*I / 15 s made every cable creep; the higher, mesh-scale modes get more damping, as
+# they should.
+_RETARDATION = {
+    "original": 0.000588,  # zeta1 = 0.099
+    "heavier": 0.00118,  # zeta1 = 0.098
+    "longer": 0.000875,  # zeta1 = 0.098
+    "more_nodes": 0.000588,  # zeta1 = 0.099
+    "shorter": 0.000107,  # zeta1 = 0.100
+    "less_nodes": 0.000875,  # zeta1 = 0.098
+    "real_original": 0.000677,  # zeta1 = 0.100
+    "real_lighter": 0.00309,  # zeta1 = 0.100
+    "real_longer": 0.00873,  # zeta1 = 0.100
+    "real_less_nodes": 0.000161,  # zeta1 = 0.100
+}
 CABLES: dict[str, CableSpec] = {
-    "original": _sim("original", 4.35, 50, 0.03, 24, 0.02),
-    "heavier": _sim("heavier", 4.35, 50, 0.06, 24, 0.02),
-    "longer": _sim("longer", 5.00, 60, 0.05, 24, 0.035),
-    "more_nodes": _sim("more_nodes", 4.35, 50, 0.03, 28, 0.02),
-    "shorter": _sim("shorter", 4.35, 25, 0.03, 24, 0.02),
-    "less_nodes": _sim("less_nodes", 5.00, 60, 0.05, 12, 0.035),
-    "real_original": _real("real_original", 2.75, 98, 0.435, 7, 0.8, 28),
-    "real_lighter": _real("real_lighter", 1.00, 98, 0.298, 7, 0.15, 28),
-    "real_longer": _real("real_longer", 1.00, 114, 0.205, 7, 0.05, 32),
-    "real_less_nodes": _real("real_less_nodes", 2.75, 69, 0.310, 5, 0.8, 20),
+    "original": _sim("original", 4.35, 50, 0.03, 24, 0.02, _RETARDATION["original"]),
+    "heavier": _sim("heavier", 4.35, 50, 0.06, 24, 0.02, _RETARDATION["heavier"]),
+    "longer": _sim("longer", 5.00, 60, 0.05, 24, 0.035, _RETARDATION["longer"]),
+    "more_nodes": _sim("more_nodes", 4.35, 50, 0.03, 28, 0.02, _RETARDATION["more_nodes"]),
+    "shorter": _sim("shorter", 4.35, 25, 0.03, 24, 0.02, _RETARDATION["shorter"]),
+    "less_nodes": _sim("less_nodes", 5.00, 60, 0.05, 12, 0.035, _RETARDATION["less_nodes"]),
+    "real_original": _real("real_original", 2.75, 98, 0.435, 7, 0.8, _RETARDATION["real_original"]),
+    "real_lighter": _real("real_lighter", 1.00, 98, 0.298, 7, 0.15, _RETARDATION["real_lighter"]),
+    "real_longer": _real("real_longer", 1.00, 114, 0.205, 7, 0.05, _RETARDATION["real_longer"]),
+    "real_less_nodes": _real("real_less_nodes", 2.75, 69, 0.310, 5, 0.8, _RETARDATION["real_less_nodes"]),
 }
 
 

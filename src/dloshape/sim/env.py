@@ -41,6 +41,10 @@ class EnvConfig:
             has been pulled more than ``max_end_gap`` out of its gripper.
         max_end_gap: Largest tolerated distance between the right end and its gripper, metres.
         settle_time: Seconds the cell runs with still arms in ``reset`` before the first observation.
+        settle_damping: Factor on the cable's damping while it settles in ``reset`` (the physical
+            damping is restored before the first observation). The presets' first modes have
+            zeta1 = 0.1, so at the physical damping a start would still ring after 1.5 s; ten times
+            that damps them near critically and the start is at rest.
         start_chord: Gripper-to-gripper distance at reset as a fraction of the cable length.
         start_chord_max: Upper bound of that distance, metres (keeps long cables inside the workspace).
         start_height: Height of the grippers at reset, metres (raised when the cable would touch the table).
@@ -55,6 +59,7 @@ class EnvConfig:
     overextension_ratio: float = 0.97
     max_end_gap: float = 0.02
     settle_time: float = 1.5
+    settle_damping: float = 10.0
     start_chord: float = 0.8
     start_chord_max: float = 0.6
     start_height: float = 0.40
@@ -74,6 +79,8 @@ class EnvConfig:
             raise ConfigError(f"EnvConfig.start_chord must be in (0, 1), got {self.start_chord}")
         if self.settle_time < 0 or self.joint_limit_margin < 0:
             raise ConfigError("EnvConfig.settle_time and joint_limit_margin must be >= 0")
+        if not (math.isfinite(self.settle_damping) and self.settle_damping >= 1):
+            raise ConfigError(f"EnvConfig.settle_damping must be >= 1, got {self.settle_damping!r}")
         substeps = self.control_period / self.scene.timestep
         if abs(substeps - round(substeps)) > 1e-6:
             raise ConfigError(f"EnvConfig.control_period ({self.control_period}) must be a multiple of the "
@@ -159,6 +166,7 @@ class DualArmCableEnv:
         self.model, self.index = build_scene(cable, self.config.scene)
         self.data = mujoco.MjData(self.model)
         self.substeps = round(self.config.control_period / self.model.opt.timestep)
+        self._chunk = max(1, round(0.005 / self.model.opt.timestep))  # steps between taut checks (~5 ms)
         self._seed = seed
         self.rng = np.random.default_rng(seed)
         self._node_weights = _node_weights(cable)
@@ -234,8 +242,13 @@ class DualArmCableEnv:
         d.qpos[idx.cable_qpos] = joint_quats.ravel()
         d.act[:] = q
         mujoco.mj_forward(m, d)
-        for _ in range(round(cfg.settle_time / cfg.control_period)):
-            mujoco.mj_step(m, d, nstep=self.substeps)
+        physical = m.dof_damping[idx.cable_dof].copy()
+        m.dof_damping[idx.cable_dof] = physical * cfg.settle_damping
+        try:
+            for _ in range(round(cfg.settle_time / cfg.control_period)):
+                mujoco.mj_step(m, d, nstep=self.substeps)
+        finally:
+            m.dof_damping[idx.cable_dof] = physical
         self._check_finite()
         self._time0 = float(d.time)
         self._last = self._observe(np.zeros(N_JOINTS), Status())
@@ -246,8 +259,10 @@ class DualArmCableEnv:
         cfg, cable, m, d, idx = self.config, self.cable, self.model, self.data, self.index
         chord = min(cfg.start_chord * (1 + 0.15 * r[0]), 0.97) * cable.length
         chord = min(chord, cfg.start_chord_max * (1 + 0.1 * r[0]))
-        pitches = sag_shape(cable.segments, cable.length, chord)
-        sag = cable.segment_length * np.sin(pitches[: cable.segments // 2]).sum()
+        lengths = np.asarray(cable.segment_lengths)
+        pitches = sag_shape(lengths, chord)
+        half_chain = cable.segments // 2
+        sag = float((lengths[:half_chain] * np.sin(pitches[:half_chain])).sum())
         height = max(cfg.start_height, sag + cable.diameter + 0.15) + 0.08 * r[1]
         centre = np.array([0.0, cfg.start_offset_y + 0.12 * r[2], height])
         yaw = 0.3 * r[3]  # rotate the cable's plane about z
@@ -295,7 +310,7 @@ class DualArmCableEnv:
         u = limited
         self.data.ctrl[:N_JOINTS] = u  # integrated-position servo
         self.data.ctrl[N_JOINTS:] = u  # its velocity feed-forward
-        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        self._advance()
         new_setpoint = self.data.act
         at_limit = bool(((new_setpoint <= self._setpoint_lo + 1e-6) | (new_setpoint >= self._setpoint_hi - 1e-6)).any())
         diverged = not self._finite()
@@ -314,6 +329,36 @@ class DualArmCableEnv:
             obs = dataclasses.replace(obs, status=dataclasses.replace(status, overextended=True))
         self._last = obs
         return obs
+
+    def _advance(self) -> None:
+        """Run one control period of physics, in chunks of about 5 ms.
+
+        A chunk that starts with a cable joint turning faster than ``scene.taut_joint_speed`` runs
+        at ``scene.taut_timestep``. That happens when the arms snap the inextensible chain straight:
+        the closed loop nears a kinematic singularity, the joint rates needed to follow the ends
+        grow without bound, and the coarse step diverges; ordinary motion never gets there. Once
+        the grippers are d_L apart the period ends early: the trial has failed by overextension,
+        and the physics past that point is not a cable's.
+        """
+        m, d, scene = self.model, self.data, self.config.scene
+        coarse = scene.timestep
+        end = float(d.time) + self.config.control_period
+        fine_per_coarse = max(1, round(coarse / scene.taut_timestep))
+        sites = list(self.index.grip_sites)
+        try:
+            while float(d.time) < end - 0.5 * coarse:
+                grips = d.site_xpos[sites]
+                if float(np.linalg.norm(grips[1] - grips[0])) >= self.d_L:
+                    return
+                chunk = min(self._chunk, round((end - float(d.time)) / coarse))
+                if float(np.abs(d.qvel[self.index.cable_dof]).max()) >= scene.taut_joint_speed:
+                    m.opt.timestep = coarse / fine_per_coarse
+                    mujoco.mj_step(m, d, nstep=chunk * fine_per_coarse)
+                    m.opt.timestep = coarse
+                else:
+                    mujoco.mj_step(m, d, nstep=chunk)
+        finally:
+            m.opt.timestep = coarse
 
     # ----------------------------------------------------------------------------------------
     def cable_vertices(self) -> np.ndarray:
@@ -391,11 +436,12 @@ class DualArmCableEnv:
 
 
 def _node_weights(cable: CableSpec) -> np.ndarray:
-    """(N, S + 1) linear weights that turn segment end points into node positions."""
+    """(N, S + 1) linear weights that turn segment end points into node positions (by arc length)."""
     n, s = cable.n_nodes, cable.segments
-    arc = (np.arange(n) + 0.5) * s / n  # in segment units
-    k = np.minimum(np.floor(arc).astype(int), s - 1)
-    frac = arc - k
+    ends = np.concatenate([[0.0], np.cumsum(cable.segment_lengths)])
+    arc = (np.arange(n) + 0.5) * cable.length / n
+    k = np.clip(np.searchsorted(ends, arc, side="right") - 1, 0, s - 1)
+    frac = (arc - ends[k]) / (ends[k + 1] - ends[k])
     w = np.zeros((n, s + 1))
     w[np.arange(n), k] = 1 - frac
     w[np.arange(n), k + 1] += frac

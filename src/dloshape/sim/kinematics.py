@@ -20,24 +20,31 @@ def rot_y(theta: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def sag_shape(segments: int, length: float, chord: float) -> np.ndarray:
+def sag_shape(lengths: np.ndarray | list[float] | tuple[float, ...], chord: float) -> np.ndarray:
     """Pitch of each segment of a symmetric sagging chain whose ends are ``chord`` apart.
 
-    Segment ``i`` points along pitch ``A * sin(2 * pi * i / (segments - 1))`` about +y (positive
-    pitch goes down), so both end segments are horizontal, the chain dips in the middle, and the
+    The segment whose centre is at arc fraction ``s`` points along pitch ``A * sin(2 * pi * s')``
+    about +y (positive pitch goes down), with ``s'`` running from 0 at the first segment's centre
+    to 1 at the last's, so both end segments are horizontal, the chain dips in the middle, and the
     amplitude ``A`` is chosen so the end points are ``chord`` apart.
 
+    Args:
+        lengths: (S,) segment lengths, metres.
+        chord: End-to-end distance, metres.
+
     Returns:
-        (segments,) pitches in radians.
+        (S,) pitches in radians.
     """
+    seg = np.asarray(lengths, dtype=float)
+    length = float(seg.sum())
     if not 0 < chord <= length:
         raise ConfigError(f"chord must be in (0, length], got chord={chord}, length={length}")
-    seg = length / segments
-    profile = np.sin(2 * np.pi * np.arange(segments) / (segments - 1))
+    centres = np.cumsum(seg) - 0.5 * seg
+    profile = np.sin(2 * np.pi * (centres - centres[0]) / (centres[-1] - centres[0]))
     lo, hi = 0.0, 2.4  # the chord shrinks monotonically with A on [0, 2.4]
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if seg * np.cos(mid * profile).sum() > chord:
+        if (seg * np.cos(mid * profile)).sum() > chord:
             lo = mid
         else:
             hi = mid

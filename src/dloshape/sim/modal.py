@@ -38,6 +38,8 @@ class PluckResult:
         grip_times: (G,) seconds since the start of the motion, at every physics step of the motion
             and the recording.
         grip_paths: (G, 2, 3) gripper positions (left, right) at those times.
+        motion_end: Seconds from the start of the motion to the arms' stop (the recording's t = 0).
+        normal: (3,) the out-of-plane direction the offsets are measured along.
         start_vertices: (S + 1, 3) segment end points of the settled cable before the motion.
         end_gap_rest: Distance of the held right end from its gripper at rest, metres.
     """
@@ -49,6 +51,8 @@ class PluckResult:
     offsets: np.ndarray
     grip_times: np.ndarray
     grip_paths: np.ndarray
+    motion_end: float
+    normal: np.ndarray
     start_vertices: np.ndarray
     end_gap_rest: float
 
@@ -132,6 +136,7 @@ def pluck(cable: CableSpec | str, config: EnvConfig | None = None, *, settle: fl
             grip_times.append(grip_times[-1] + m.opt.timestep)
             grip_paths.append(env.grip_positions())
     env.stop()
+    motion_end = grip_times[-1]
     n = round(record / m.opt.timestep)
     offsets = np.empty(n)
     for i in range(n):
@@ -149,4 +154,5 @@ def pluck(cable: CableSpec | str, config: EnvConfig | None = None, *, settle: fl
     rings = bool(np.count_nonzero(signs[1:] != signs[:-1]) >= 2)
     return PluckResult(f1=f1, zeta1=zeta1, rings=rings, times=times, offsets=offsets,
                        grip_times=np.asarray(grip_times), grip_paths=np.asarray(grip_paths),
+                       motion_end=motion_end, normal=normal,
                        start_vertices=start_vertices, end_gap_rest=obs.end_gap)

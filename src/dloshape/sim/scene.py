@@ -35,9 +35,21 @@ class SceneConfig:
         gripper_length: Flange-to-cable-end distance of the simple grippers, metres.
         timestep: Physics step, seconds.
         weld_timeconst: Time constant of the weld that holds the cable's right end, seconds (>= 2 dt).
+        weld_solimp: The weld's impedance (MuJoCo ``solimp``). A cable segment weighs grams, so the
+            constraint's regularisation (proportional to 1 - d) would let the bending moment turn
+            the held end tens of degrees out of its gripper at MuJoCo's default d = 0.9-0.95; at
+            d = 0.999 the held end sits within 0.01 mm and 0.5 deg of its gripper.
+        taut_timestep: Physics step used while a cable joint turns faster than ``taut_joint_speed``
+            (a cable snapped straight; see ``DualArmCableEnv``), seconds.
+        taut_joint_speed: That joint speed, rad/s. Ordinary motion stays far below it.
         servo_kp: Position gain of the (shoulder/elbow, wrist) joint servos, N*m/rad.
         servo_kv: Damping gain of the servos, N*m*s/rad.
-        cable_armature: Rotor inertia added to each cable joint, kg*m^2 (keeps the stiff chain stable).
+        cable_armature: Rotor inertia added to each cable joint, kg*m^2; ``None``: ``4 k dt^2`` with
+            k the stiffest joint's stiffness, the least that keeps the chain's highest (zig-zag) mode,
+            omega^2 ~ 4 k / I, within omega * dt <= 1 under the explicit spring. It only weighs on
+            those mesh-scale modes: halving it changes f1 by under 5 % for every preset (``dloshape
+            cables`` and tests/sim/test_physics.py measure it).
+        integrator: MuJoCo integrator.
         markers: Number of coloured marker balls on the cable for the stereo cameras (0: none); ball
             j is centred at arc length (j + 0.5) * length / markers, i.e. on node j of an n = markers cable.
         marker_rgba: Colour of the markers.
@@ -47,16 +59,24 @@ class SceneConfig:
 
     base_separation: float = 1.3
     gripper_length: float = 0.07
-    timestep: float = 0.005
-    weld_timeconst: float = 0.01
-    weld_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
-    integrator: str = "implicitfast"
+    timestep: float = 0.001
+    weld_timeconst: float = 0.002
+    weld_solimp: tuple[float, float, float] = (0.999, 0.999, 0.001)
+    taut_timestep: float = 0.00025
+    taut_joint_speed: float = 40.0
     servo_kp: tuple[float, float] = (5000.0, 1000.0)
     servo_kv: tuple[float, float] = (200.0, 20.0)
-    cable_armature: float = 2e-5
+    cable_armature: float | None = None
+    integrator: str = "implicitfast"
     markers: int = 0
     marker_rgba: tuple[float, float, float, float] = (0.1, 0.85, 0.1, 1.0)
     marker_margin: float = 0.012
+
+    def armature_for(self, cable: CableSpec) -> float:
+        """The rotor inertia each cable joint gets, kg*m^2 (see ``cable_armature``)."""
+        if self.cable_armature is not None:
+            return self.cable_armature
+        return 4 * max(cable.joint_stiffnesses) * self.timestep**2
 
 
 def _lookat(eye: tuple[float, float, float], target: tuple[float, float, float]) -> str:
@@ -72,26 +92,26 @@ def _lookat(eye: tuple[float, float, float], target: tuple[float, float, float])
 def _cable_xml(cable: CableSpec, armature: float, markers: int = 0,
                marker_rgba: tuple[float, float, float, float] = (0.1, 0.85, 0.1, 1.0),
                marker_margin: float = 0.012) -> str:
-    seg = cable.segment_length
-    # Marker j at arc length (j + 0.5) L / markers: in segment k at offset s - k * seg along its x axis.
+    lengths = cable.segment_lengths
+    ends = np.concatenate([[0.0], np.cumsum(lengths)])
+    # Marker j at arc length (j + 0.5) L / markers: in segment k at offset s - ends[k] along its x axis.
     marks: dict[int, list[float]] = {}
     for j in range(markers):
         arc = (j + 0.5) * cable.length / markers
-        k = min(int(arc // seg), cable.segments - 1)
-        marks.setdefault(k, []).append(arc - k * seg)
+        k = int(np.clip(np.searchsorted(ends, arc, side="right") - 1, 0, cable.segments - 1))
+        marks.setdefault(k, []).append(arc - float(ends[k]))
     rgba = " ".join(f"{c:g}" for c in marker_rgba)
     radius = cable.diameter / 2
-    mass = cable.mass / cable.segments
-    joint = (f'<joint name="cable/J{{i}}" type="ball" stiffness="{cable.joint_stiffness:.6g}" '
-             f'damping="{cable.joint_damping:.6g}" armature="{armature:.6g}"/>')
+    stiffness, damping = cable.joint_stiffnesses, cable.joint_dampings
     parts = []
-    for i in range(cable.segments):
-        pos = "0 0 0" if i == 0 else f"{seg:.6g} 0 0"
+    for i, seg in enumerate(lengths):
+        pos = "0 0 0" if i == 0 else f"{lengths[i - 1]:.6g} 0 0"
         parts.append(f'<body name="cable/B{i}" pos="{pos}">')
         if i > 0:
-            parts.append(joint.format(i=i))
+            parts.append(f'<joint name="cable/J{i}" type="ball" stiffness="{stiffness[i - 1]:.6g}" '
+                         f'damping="{damping[i - 1]:.6g}" armature="{armature:.6g}"/>')
         parts.append(f'<geom name="cable/G{i}" class="cable" size="{radius:.6g}" '
-                     f'fromto="0 0 0 {seg:.6g} 0 0" mass="{mass:.6g}"/>')
+                     f'fromto="0 0 0 {seg:.6g} 0 0" mass="{cable.mass * seg / cable.length:.6g}"/>')
         for off in marks.get(i, []):
             parts.append(f'<geom class="marker" size="{radius + marker_margin:.6g}" pos="{off:.6g} 0 0" '
                          f'rgba="{rgba}"/>')
@@ -120,7 +140,7 @@ def build_xml(cable: CableSpec, config: SceneConfig | None = None) -> str:
     kv_big, kv_small = cfg.servo_kv
     left = arm_xml(UR5E, "left", (-half, 0, 0), (1, 0, 0, 0),
                    _gripper_xml("left", cfg.gripper_length,
-                                _cable_xml(cable, cfg.cable_armature, cfg.markers, cfg.marker_rgba,
+                                _cable_xml(cable, cfg.armature_for(cable), cfg.markers, cfg.marker_rgba,
                                            cfg.marker_margin)), "left_arm")
     right = arm_xml(RB5_850E, "right", (half, 0, 0), (0, 0, 0, 1),
                     _gripper_xml("right", cfg.gripper_length, ""), "right_arm")
