@@ -263,3 +263,32 @@ def test_full_speed_commands_never_diverge_before_a_failure(name: str) -> None:
             assert np.isfinite(obs.positions).all()
             if not obs.status.ok:
                 break
+        assert obs.status.failure in ("overextended", "table_contact", "arm_contact", "joint_limit")
+
+
+def test_a_fast_cable_joint_runs_a_finer_step_and_everything_is_restored() -> None:
+    from dloshape import SceneConfig
+
+    ends = []
+    for scene in (SceneConfig(), SceneConfig(taut_joint_speed=1e9)):  # the second never refines
+        env = DualArmCableEnv("original", config=EnvConfig(scene=scene))
+        env.reset()
+        # reset's settling ran at ten times the damping; the physical damping is back
+        assert env.model.dof_damping[env.index.cable_dof] == pytest.approx(np.repeat(env.cable.joint_dampings, 3))
+        start = env.data.time
+        env.data.qvel[env.index.cable_dof[3]] = 80.0  # a joint snapping round, above 40 rad/s
+        obs = env.step(np.zeros(12))
+        assert env.model.opt.timestep == scene.timestep
+        assert env.data.time - start == pytest.approx(env.control_period, abs=0.5 * scene.timestep)
+        assert np.isfinite(obs.positions).all()
+        ends.append(obs.positions)
+    assert np.abs(ends[0] - ends[1]).max() > 1e-9  # the finer step did run
+
+
+def test_taut_timestep_must_divide_the_timestep() -> None:
+    from dloshape import SceneConfig
+
+    with pytest.raises(ConfigError, match="taut_timestep"):
+        EnvConfig(scene=SceneConfig(taut_timestep=0.0003))
+    with pytest.raises(ConfigError, match="taut_timestep"):
+        EnvConfig(scene=SceneConfig(taut_timestep=0.0))

@@ -52,6 +52,9 @@ def _cable_from_args(args: argparse.Namespace) -> CableSpec:
     spec = CABLES[args.cable]
     overrides = {name: getattr(args, name) for name in ("length", "diameter", "mass", "segments", "bend_stiffness",
                                                           "nodes") if getattr(args, name, None) is not None}
+    if "bend_stiffness" in overrides:
+        # Damping is Kelvin-Voigt: keep the preset's retardation time (bend_damping / E*I).
+        overrides["bend_damping"] = spec.bend_damping * overrides["bend_stiffness"] / spec.bend_stiffness
     if overrides:
         spec = dataclasses.replace(spec, name=f"{spec.name}-custom", source="custom", **overrides)
     return spec
@@ -64,7 +67,7 @@ def _add_cable_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--diameter", type=float, help="diameter, m")
     g.add_argument("--mass", type=float, help="mass, kg")
     g.add_argument("--segments", type=int, help="simulated segments")
-    g.add_argument("--bend-stiffness", type=float, help="E*I, N*m^2")
+    g.add_argument("--bend-stiffness", type=float, help="E*I, N*m^2 (the damping follows: same retardation time)")
     g.add_argument("--nodes", type=int, help="observed nodes (default: the preset's)")
 
 
@@ -89,7 +92,7 @@ def _cmd_info(args: argparse.Namespace) -> None:
 
     info = read_info(args.file)
     speeds = node_speed_stats(args.file)
-    bound = info.generator.get("motion", {}).get("command_bound")
+    bound = info.generator.get("motion", {}).get("command_bound", "?")
     if args.json:
         print(json.dumps({**info.to_dict(), "node_speed_m_s": speeds, "command_bound": bound}))
         return
@@ -318,7 +321,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
     import numpy as np
 
     from dloshape.errors import ConfigError, DataError
-    from dloshape.perception.calibration import stereo_calibrate
+    from dloshape.perception.calibration import check_board, stereo_calibrate
     from dloshape.perception.stereo import _cv2
 
     cv2 = _cv2()
@@ -326,6 +329,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
         cols, rows = (int(v) for v in args.board.lower().split("x"))
     except ValueError:
         raise ConfigError(f"--board must look like 9x6 (inner corners), got {args.board!r}") from None
+    check_board((cols, rows), args.square)  # before any image is read
     files = [sorted(glob.glob(pattern)) for pattern in (args.first, args.second)]
     if not files[0] or len(files[0]) != len(files[1]):
         raise DataError(f"need the same, non-zero number of images for both cameras, got {len(files[0])} and "

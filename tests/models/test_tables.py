@@ -38,3 +38,21 @@ def test_reproduce_table2_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyP
     assert main(["reproduce", "table2", "--preset", "quick", "--out", str(tmp_path), "--quiet"]) == 0
     assert (tmp_path / "results.jsonl").read_text() == before
     capsys.readouterr()
+
+
+def test_reproduce_rows_of_other_settings_are_kept_apart(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # Issue 15: rows were keyed by name only, so a rerun with another preset or physics reused them.
+    import dataclasses
+
+    from dloshape.experiments.presets import TABLE1_PRESETS
+    from dloshape.experiments.reproduce import _append, _results, _stamp
+
+    quick, other = TABLE1_PRESETS["quick"], dataclasses.replace(TABLE1_PRESETS["quick"], episodes=7)
+    path = tmp_path / "results.jsonl"
+    _append(path, {"name": "a", "rmse_cm": {"1": 0.1}}, _stamp(quick))
+    _append(path, {"name": "a", "rmse_cm": {"1": 9.9}}, _stamp(other))
+    path.write_text(path.read_text() + '{"name": "b", "rmse_cm": {"1": 1.0}}\n')  # an older journal's row
+    assert _stamp(quick) != _stamp(other)
+    mine = _results(path, _stamp(quick))
+    assert list(mine) == ["a"] and mine["a"]["rmse_cm"]["1"] == 0.1
+    assert _results(path, _stamp(other))["a"]["rmse_cm"]["1"] == 9.9

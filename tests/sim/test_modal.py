@@ -57,11 +57,27 @@ def test_cable_chain_cantilever_matches_euler_bernoulli() -> None:
     assert zeta1 < 0.01
 
 
-def test_pluck_reports_a_finite_mode_and_the_gripper_paths() -> None:
+def test_pluck_moves_both_grippers_out_of_the_plane() -> None:
     result = pluck("real_longer", record=2.0)
-    assert 0.2 < result.f1 < 10.0 and 0.0 <= result.zeta1 <= 2.0
     assert result.grip_paths.shape == (result.grip_times.size, 2, 3)
     moved = result.grip_paths[-1] - result.grip_paths[0]
     # Both grippers moved together out of the plane by speed * duration (0.13 m/s for 0.5 s).
     np.testing.assert_allclose(np.linalg.norm(moved, axis=1), 0.065, atol=0.01)
-    assert abs(result.offsets[-1]) < 1e-12
+    np.testing.assert_allclose(moved @ result.normal, 0.065, atol=0.01)
+
+
+@pytest.mark.parametrize("name", list(CABLES))
+def test_every_preset_rings_with_its_stated_damping_and_the_armature_does_not_set_f1(name: str) -> None:
+    # Issue 10: zeta1 in 0.03-0.3 for every preset (the presets are calibrated to 0.1), a cable that
+    # swings past rest, and an armature that moves f1 by under 5 % when halved.
+    import dataclasses
+
+    from dloshape import EnvConfig, SceneConfig
+
+    result = pluck(name)
+    assert result.rings
+    assert 0.03 <= result.zeta1 <= 0.3
+    assert result.zeta1 == pytest.approx(0.1, abs=0.02)
+    scene = SceneConfig()
+    halved = dataclasses.replace(scene, cable_armature=scene.armature_for(CABLES[name]) / 2)
+    assert pluck(name, EnvConfig(scene=halved)).f1 == pytest.approx(result.f1, rel=0.05)

@@ -81,9 +81,13 @@ class CollectConfig:
 
     def settings(self) -> dict[str, Any]:
         """Everything that determines the data (stored in the file and checked on resume)."""
-        return {"cable": self.cable.to_dict(), "episodes": self.episodes, "duration": self.duration,
-                "fps": self.fps, "seed": self.seed, "perturb": self.perturb, "max_attempts": self.max_attempts,
-                "motion": dataclasses.asdict(self.motion)}
+        from dloshape.sim.scene import PHYSICS_VERSION
+
+        settings = {"cable": self.cable.to_dict(), "episodes": self.episodes, "duration": self.duration,
+                    "fps": self.fps, "seed": self.seed, "perturb": self.perturb, "max_attempts": self.max_attempts,
+                    "motion": dataclasses.asdict(self.motion), "physics_version": PHYSICS_VERSION,
+                    "env": dataclasses.asdict(self.env_config())}
+        return json.loads(json.dumps(settings))  # as stored in the file (tuples become lists)
 
 
 @dataclass

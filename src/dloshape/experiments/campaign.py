@@ -45,8 +45,12 @@ def _file_digest(path: str | Path) -> str:
 def _with_settings_keys(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Append to every task's key a digest of everything that changes its result besides the key's own
     fields: the model file's contents, the time limit, the tolerance, the target motion, perception,
-    interpolation. A journal resumed with other settings then never mixes in their trials."""
+    interpolation, the cable's spec and the physics version. A journal resumed with other settings
+    then never mixes in their trials."""
     import hashlib
+
+    from dloshape.sim.cable import CABLES
+    from dloshape.sim.scene import PHYSICS_VERSION
 
     hashes: dict[str, str] = {}
     keyed = []
@@ -56,6 +60,8 @@ def _with_settings_keys(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
             hashes[ckpt] = _file_digest(ckpt)
         settings = {k: v for k, v in task.items() if k not in ("key", "checkpoint")}
         settings["model_sha256"] = hashes[ckpt]
+        settings["cable_spec"] = CABLES[task["cable"]].to_dict()
+        settings["physics_version"] = PHYSICS_VERSION
         digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
         keyed.append({**task, "key": f"{task['key']}|{digest}"})
     return keyed
@@ -153,6 +159,8 @@ def _load_results(path: Path) -> dict[str, dict[str, Any]]:
     for i, line in enumerate(lines):
         try:
             row = json.loads(line)
+            if isinstance(row, dict) and "key" not in row:
+                continue  # a row of an older journal format: another run's settings, kept apart
             rows[row["key"]] = row
         except (json.JSONDecodeError, KeyError, TypeError):
             if i < len(lines) - 1:

@@ -20,16 +20,29 @@ from dloshape.train import PRESETS, train
 __all__ = ["reproduce_table1", "reproduce_table2", "table1_markdown", "table2_markdown"]
 
 
-def _results(path: Path) -> dict[str, dict[str, Any]]:
-    if not path.exists():
-        return {}
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return {row["name"]: row for row in rows}
+def _stamp(preset: object) -> str:
+    """Digest of what changes a row besides its name: the preset, the physics version, the training presets."""
+    import hashlib
+
+    from dloshape.sim.scene import PHYSICS_VERSION
+
+    settings = {"preset": dataclasses.asdict(preset), "physics_version": PHYSICS_VERSION,  # type: ignore[call-overload]
+                "training": {k: dataclasses.asdict(v) for k, v in PRESETS.items()}}
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
-def _append(path: Path, row: dict[str, Any]) -> None:
+def _results(path: Path, stamp: str) -> dict[str, dict[str, Any]]:
+    """Evaluated rows made with these settings (``stamp``); rows of other settings stay in the file,
+    apart. A torn last line is dropped and redone (the journal's rules: campaign._load_results)."""
+    from dloshape.experiments.campaign import _load_results
+
+    rows = _load_results(path)  # keyed by "key"
+    return {row["name"]: row for row in rows.values() if row.get("settings") == stamp}
+
+
+def _append(path: Path, row: dict[str, Any], stamp: str) -> None:
     with path.open("a") as f:
-        f.write(json.dumps(row) + "\n")
+        f.write(json.dumps({**row, "key": f"{row['name']}|{stamp}", "settings": stamp}) + "\n")
 
 
 def _log(message: str, quiet: bool) -> None:
@@ -46,7 +59,8 @@ def reproduce_table1(preset: str, out: str | Path, workers: int = 2, quiet: bool
     _log(f"table1 [{preset}]: data {data} ({p.episodes} episodes)", quiet)
     collect(CollectConfig(cable=CABLES["original"], episodes=p.episodes), data, workers=workers, progress=not quiet)
     results_path = out / "results.jsonl"
-    done = _results(results_path)
+    stamp = _stamp(p)
+    done = _results(results_path, stamp)
     for row in p.rows:
         if row.name in done:
             continue
@@ -58,7 +72,7 @@ def reproduce_table1(preset: str, out: str | Path, workers: int = 2, quiet: bool
         result = evaluate(data, ckpt, list(p.horizons))
         entry = {"name": row.name, "model": row.model, "state": row.state, "history": row.history, "epochs": epochs,
                  **result.to_dict()}
-        _append(results_path, entry)
+        _append(results_path, entry, stamp)
         done[row.name] = entry
     md = out / "table1.md"
     md.write_text(table1_markdown(done, p.rows, preset, p.episodes))
@@ -119,7 +133,8 @@ def reproduce_table2(preset: str, out: str | Path, workers: int = 2, quiet: bool
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
-    done = _results(results_path)
+    stamp = _stamp(p)
+    done = _results(results_path, stamp)
     for n in p.nodes:
         name = f"n{n}"
         if name in done:
@@ -134,7 +149,7 @@ def reproduce_table2(preset: str, out: str | Path, workers: int = 2, quiet: bool
               epochs=p.epochs), ckpt, progress=not quiet)
         result = evaluate(data, ckpt, [1])
         entry = {"name": name, "nodes": n, **result.to_dict()}
-        _append(results_path, entry)
+        _append(results_path, entry, stamp)
         done[name] = entry
     md = out / "table2.md"
     md.write_text(table2_markdown(done, p.nodes, preset, p.episodes))

@@ -16,7 +16,7 @@ from dloshape.errors import ConfigError, DataError
 from dloshape.perception.camera import CameraModel, StereoRig
 from dloshape.perception.stereo import _cv2
 
-__all__ = ["board_points", "find_corners", "stereo_calibrate"]
+__all__ = ["board_points", "check_board", "find_corners", "stereo_calibrate"]
 
 
 def board_points(board: tuple[int, int], square: float) -> np.ndarray:
@@ -39,6 +39,16 @@ def find_corners(image: np.ndarray, board: tuple[int, int]) -> np.ndarray | None
     return corners.reshape(-1, 2)
 
 
+def check_board(board: tuple[int, int], square: float) -> None:
+    """Refuse a square side outside (0, 1] m or a board of fewer than 2x2 inner corners."""
+    import math
+
+    if not (isinstance(square, (int, float)) and math.isfinite(square) and 0 < square <= 1.0):
+        raise ConfigError(f"the board's square side must be a length in (0, 1] m, got {square!r}")
+    if len(board) != 2 or min(board) < 2:
+        raise ConfigError(f"the board needs at least 2x2 inner corners, got {'x'.join(map(str, board))}")
+
+
 def stereo_calibrate(first: Sequence[np.ndarray], second: Sequence[np.ndarray], board: tuple[int, int],
                      square: float, world_from_board: np.ndarray | None = None,
                      min_pairs: int = 5) -> tuple[StereoRig, float]:
@@ -55,12 +65,7 @@ def stereo_calibrate(first: Sequence[np.ndarray], second: Sequence[np.ndarray], 
     Returns:
         The rig and the stereo RMS reprojection error in pixels.
     """
-    import math
-
-    if not (isinstance(square, (int, float)) and math.isfinite(square) and 0 < square <= 1.0):
-        raise ConfigError(f"the board's square side must be a length in (0, 1] m, got {square!r}")
-    if len(board) != 2 or min(board) < 2:
-        raise ConfigError(f"the board needs at least 2x2 inner corners, got {board[0]}x{board[1]}")
+    check_board(board, square)
     cv2 = _cv2()
     if len(first) != len(second):
         raise ConfigError(f"got {len(first)} images from the first camera and {len(second)} from the second")

@@ -35,7 +35,7 @@ class CableSpec:
         name: Short label used in file names and tables.
         length: Total length in metres.
         diameter: Outer diameter in metres (the capsule diameter).
-        mass: Total mass in kilograms, spread evenly over the segments.
+        mass: Total mass in kilograms, spread over the segments in proportion to their lengths.
         segments: Number of rigid segments of the simulated rod (physical discretisation), the two
             end stubs included.
         bend_stiffness: Bending stiffness E*I in N*m^2 (see ``joint_stiffnesses``). A ball joint is
@@ -50,9 +50,9 @@ class CableSpec:
     length: float = 0.50
     diameter: float = 0.0435
     mass: float = 0.03
-    segments: int = 24
+    segments: int = 12
     bend_stiffness: float = 0.02
-    bend_damping: float = 0.0013
+    bend_damping: float = 0.02 * 0.000588  # the original preset's retardation time (zeta1 = 0.1 for it)
     nodes: int | None = None
     source: str = "custom"
 
@@ -115,25 +115,19 @@ class CableSpec:
         return cls(**data)  # type: ignore[arg-type]
 
 
-def _sim(name: str, diameter_cm: float, length_cm: float, mass: float, n: int, ei: float,
-         retardation: float) -> CableSpec:
+def _preset(source: str, name: str, diameter_cm: float, length_cm: float, mass: float, n: int,
+            ei: float) -> CableSpec:
     return CableSpec(name=name, length=length_cm / 100, diameter=diameter_cm / 100, mass=mass, segments=12,
-                     bend_stiffness=ei, bend_damping=ei * retardation, nodes=n, source="sim")
-
-
-def _real(name: str, diameter_cm: float, length_cm: float, mass: float, n: int, ei: float,
-          retardation: float) -> CableSpec:
-    return CableSpec(name=name, length=length_cm / 100, diameter=diameter_cm / 100, mass=mass, segments=12,
-                     bend_stiffness=ei, bend_damping=ei * retardation, nodes=n, source="real")
+                     bend_stiffness=ei, bend_damping=ei * _RETARDATION[name], nodes=n, source=source)
 
 
 # Table III (simulation) and Table IV (real world) of the paper. The paper gives no stiffness; the
 # E*I values are our choice (documented in the README): the foam-like 4.35 cm cable of 30 g gets
 # E*I = 0.02 N*m^2, so gravity and bending matter about equally over 50 cm (w*L^3/(E*I) ~ 3.7);
 # the 5 cm cables scale with d^4 (0.035). With both ends clamped and slack, the shape is set mostly
-# by the geometry: doubling the weight lowers the cable by about a millimetre, as a real one would. The 2.75 cm
+# by the geometry: doubling the weight lowers the cable by a fraction of a millimetre. The 2.75 cm
 # hydraulic hoses are stiff (0.8), the 1 cm coated steel cable less so (0.15) and the 1 cm
-# multi-core cable soft (0.05). Damping is E*I / 15 s (bending modes die out in well under 1 s).
+# multi-core cable soft (0.05).
 # Bending damping is Kelvin-Voigt: each joint's damping is beta * its stiffness (beta, the material's
 # retardation time, in seconds). We have no damping data for these cables, so beta is our choice: for
 # every preset, the beta at which its first out-of-plane mode (the pluck of dloshape.sim.modal at the
@@ -155,16 +149,16 @@ _RETARDATION = {
     "real_less_nodes": 0.000161,  # zeta1 = 0.100
 }
 CABLES: dict[str, CableSpec] = {
-    "original": _sim("original", 4.35, 50, 0.03, 24, 0.02, _RETARDATION["original"]),
-    "heavier": _sim("heavier", 4.35, 50, 0.06, 24, 0.02, _RETARDATION["heavier"]),
-    "longer": _sim("longer", 5.00, 60, 0.05, 24, 0.035, _RETARDATION["longer"]),
-    "more_nodes": _sim("more_nodes", 4.35, 50, 0.03, 28, 0.02, _RETARDATION["more_nodes"]),
-    "shorter": _sim("shorter", 4.35, 25, 0.03, 24, 0.02, _RETARDATION["shorter"]),
-    "less_nodes": _sim("less_nodes", 5.00, 60, 0.05, 12, 0.035, _RETARDATION["less_nodes"]),
-    "real_original": _real("real_original", 2.75, 98, 0.435, 7, 0.8, _RETARDATION["real_original"]),
-    "real_lighter": _real("real_lighter", 1.00, 98, 0.298, 7, 0.15, _RETARDATION["real_lighter"]),
-    "real_longer": _real("real_longer", 1.00, 114, 0.205, 7, 0.05, _RETARDATION["real_longer"]),
-    "real_less_nodes": _real("real_less_nodes", 2.75, 69, 0.310, 5, 0.8, _RETARDATION["real_less_nodes"]),
+    "original": _preset("sim", "original", 4.35, 50, 0.03, 24, 0.02),
+    "heavier": _preset("sim", "heavier", 4.35, 50, 0.06, 24, 0.02),
+    "longer": _preset("sim", "longer", 5.00, 60, 0.05, 24, 0.035),
+    "more_nodes": _preset("sim", "more_nodes", 4.35, 50, 0.03, 28, 0.02),
+    "shorter": _preset("sim", "shorter", 4.35, 25, 0.03, 24, 0.02),
+    "less_nodes": _preset("sim", "less_nodes", 5.00, 60, 0.05, 12, 0.035),
+    "real_original": _preset("real", "real_original", 2.75, 98, 0.435, 7, 0.8),
+    "real_lighter": _preset("real", "real_lighter", 1.00, 98, 0.298, 7, 0.15),
+    "real_longer": _preset("real", "real_longer", 1.00, 114, 0.205, 7, 0.05),
+    "real_less_nodes": _preset("real", "real_less_nodes", 2.75, 69, 0.310, 5, 0.8),
 }
 
 

@@ -81,6 +81,10 @@ class EnvConfig:
             raise ConfigError("EnvConfig.settle_time and joint_limit_margin must be >= 0")
         if not (math.isfinite(self.settle_damping) and self.settle_damping >= 1):
             raise ConfigError(f"EnvConfig.settle_damping must be >= 1, got {self.settle_damping!r}")
+        fine = self.scene.timestep / self.scene.taut_timestep if self.scene.taut_timestep > 0 else 0.0
+        if not (fine >= 1 and abs(fine - round(fine)) < 1e-6):
+            raise ConfigError(f"SceneConfig.taut_timestep ({self.scene.taut_timestep}) must divide the physics "
+                              f"timestep ({self.scene.timestep})")
         substeps = self.control_period / self.scene.timestep
         if abs(substeps - round(substeps)) > 1e-6:
             raise ConfigError(f"EnvConfig.control_period ({self.control_period}) must be a multiple of the "

@@ -6,8 +6,8 @@ both grippers translate together out of the cable's plane (world +y at the nomin
 out-of-plane coordinate of the middle node is then recorded at every physics step for ``record``
 seconds, and a damped sinusoid ``A exp(-zeta w t) cos(w sqrt(1 - zeta^2) t + phi) + c`` is fitted
 to it. ``f1 = w / (2 pi)`` is the undamped natural frequency and ``zeta1`` the damping ratio of
-the dominant out-of-plane mode. A motion that never swings past its rest position is reported
-as ``rings = False``: a creeping, over-damped cable.
+the dominant out-of-plane mode. A motion that does not swing past its rest position at least
+twice is reported as ``rings = False``: a creeping, over-damped cable.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ class PluckResult:
     Attributes:
         f1: Undamped natural frequency of the fitted mode, Hz.
         zeta1: Its damping ratio (>= 1: over-damped).
-        rings: Whether the middle node swung past its rest position at least once.
+        rings: Whether the middle node swung past its rest position at least twice.
         times: (T,) seconds since the arms stopped.
         offsets: (T,) out-of-plane offset of the middle node from its final position, metres.
         grip_times: (G,) seconds since the start of the motion, at every physics step of the motion

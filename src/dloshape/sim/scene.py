@@ -19,7 +19,12 @@ import numpy as np
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.robots import RB5_850E, UR5E, ArmSpec, arm_xml
 
-__all__ = ["ARMS", "STEREO_CAMERAS", "CellIndex", "SceneConfig", "build_scene"]
+__all__ = ["ARMS", "PHYSICS_VERSION", "STEREO_CAMERAS", "CellIndex", "SceneConfig", "build_scene"]
+
+# Raised whenever the simulated physics changes in code (not only in config values), so that stored
+# datasets and campaign journals made on other physics are never resumed into: 1 the creeping chain
+# up to 2026-12-14; 2 the ringing cable of issue 10 (stub ends, stiff weld, Kelvin-Voigt damping).
+PHYSICS_VERSION = 2
 
 ARMS: tuple[tuple[str, ArmSpec], ...] = (("left", UR5E), ("right", RB5_850E))
 STEREO_CAMERAS = ("stereo_upper", "stereo_lower")
@@ -46,9 +51,9 @@ class SceneConfig:
         servo_kv: Damping gain of the servos, N*m*s/rad.
         cable_armature: Rotor inertia added to each cable joint, kg*m^2; ``None``: ``4 k dt^2`` with
             k the stiffest joint's stiffness, the least that keeps the chain's highest (zig-zag) mode,
-            omega^2 ~ 4 k / I, within omega * dt <= 1 under the explicit spring. It only weighs on
-            those mesh-scale modes: halving it changes f1 by under 5 % for every preset (``dloshape
-            cables`` and tests/sim/test_physics.py measure it).
+            omega^2 ~ 4 k / I, within omega * dt <= 1 under the explicit spring. It weighs mostly on
+            those mesh-scale modes: halving it changes f1 by under 5 % for every preset
+            (tests/sim/test_modal.py measures it).
         integrator: MuJoCo integrator.
         markers: Number of coloured marker balls on the cable for the stereo cameras (0: none); ball
             j is centred at arc length (j + 0.5) * length / markers, i.e. on node j of an n = markers cable.
