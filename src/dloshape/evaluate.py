@@ -108,7 +108,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], devi
     """Evaluate a checkpoint on the validation episodes of ``data`` (the same split it trained with)."""
     from dloshape.data.store import read_info
 
-    check_horizons(horizons)
+    check_horizons(horizons)  # before any loading (rollout_rmse_cm checks again for direct callers)
     info = read_info(data)
     # Refuses data with another node count, naming the mismatch; both state types are in every file.
     model = load_model(checkpoint, nodes=info.nodes, device=device)

@@ -218,10 +218,8 @@ def node_speed_stats(path: str | Path) -> dict[str, float]:
     The regime of a dataset: the paper ties the command bound to quasi-static (small) or dynamic
     (larger) motion, and the node speeds say which one the data shows.
     """
-    with open_dataset(path) as f:
-        group = f["episodes"]
-        speeds = np.concatenate([np.linalg.norm(group[key]["velocities"][()], axis=-1).ravel()
-                                 for key in sorted(group.keys())])
+    speeds = np.concatenate([np.linalg.norm(episode["velocities"], axis=-1).ravel()
+                             for episode in load_episodes(path, ("velocities",))])
     median, p95 = np.percentile(speeds, [50, 95])
     return {"median": float(median), "p95": float(p95), "max": float(speeds.max())}
 

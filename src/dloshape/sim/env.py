@@ -188,6 +188,11 @@ class DualArmCableEnv:
         return self.cable.n_nodes
 
     @property
+    def node_weights(self) -> np.ndarray:
+        """(N, S + 1) weights that turn ``cable_vertices()`` into the observed nodes (by arc length)."""
+        return self._node_weights.copy()
+
+    @property
     def control_period(self) -> float:
         return self.config.control_period
 

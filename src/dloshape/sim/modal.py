@@ -117,7 +117,7 @@ def pluck(cable: CableSpec | str, config: EnvConfig | None = None, *, settle: fl
     env = DualArmCableEnv(cable, config=dataclasses.replace(base, settle_time=settle))
     obs = env.reset()
     m, d = env.model, env.data
-    weights = env._node_weights[env.n_nodes // 2]
+    weights = env.node_weights[env.n_nodes // 2]
     start_vertices = env.cable_vertices()
     grips = env.grip_positions()
     chord = grips[1] - grips[0]
@@ -128,6 +128,8 @@ def pluck(cable: CableSpec | str, config: EnvConfig | None = None, *, settle: fl
     twists[:, :3] = speed * normal
     grip_times, grip_paths = [0.0], [grips]
     for _ in range(max(1, round(duration / env.control_period))):
+        # The servo's two actuators (integrated position, velocity feed-forward) get the command, as
+        # in DualArmCableEnv.step; here the physics is stepped one step at a time to record the grips.
         u = env.twist_to_command(twists)
         d.ctrl[: len(u)] = u
         d.ctrl[len(u):] = u
