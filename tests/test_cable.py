@@ -55,6 +55,8 @@ def test_segments_sum_to_the_length_and_joints_follow_ei_over_their_spacing() ->
     spec = CableSpec(length=0.5, segments=12, bend_stiffness=0.1, bend_damping=0.002)
     lengths = spec.segment_lengths
     assert len(lengths) == 12 and sum(lengths) == pytest.approx(0.5)
+    assert spec.segment_ends[0] == 0.0 and spec.segment_ends[-1] == pytest.approx(0.5)
+    assert [b - a for a, b in itertools.pairwise(spec.segment_ends)] == pytest.approx(list(lengths))
     assert lengths[0] == lengths[-1] == pytest.approx(0.2 * lengths[1])  # the clamped end stubs
     spacing = [0.5 * (a + b) for a, b in itertools.pairwise(lengths)]
     assert spec.joint_stiffnesses == pytest.approx([0.1 / s for s in spacing])

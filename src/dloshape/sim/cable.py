@@ -91,6 +91,11 @@ class CableSpec:
         return (END_FRACTION * inner, *([inner] * (self.segments - 2)), END_FRACTION * inner)
 
     @property
+    def segment_ends(self) -> tuple[float, ...]:
+        """(S + 1,) arc length of each segment end point from the left gripper, metres (0 ... length)."""
+        return (0.0, *itertools.accumulate(self.segment_lengths))
+
+    @property
     def joint_stiffnesses(self) -> tuple[float, ...]:
         """(S - 1,) ball-joint stiffnesses, N*m/rad: E*I over the distance between the joined segments' centres."""
         lengths = self.segment_lengths

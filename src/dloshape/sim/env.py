@@ -447,7 +447,7 @@ class DualArmCableEnv:
 def _node_weights(cable: CableSpec) -> np.ndarray:
     """(N, S + 1) linear weights that turn segment end points into node positions (by arc length)."""
     n, s = cable.n_nodes, cable.segments
-    ends = np.concatenate([[0.0], np.cumsum(cable.segment_lengths)])
+    ends = np.asarray(cable.segment_ends)
     arc = (np.arange(n) + 0.5) * cable.length / n
     k = np.clip(np.searchsorted(ends, arc, side="right") - 1, 0, s - 1)
     frac = (arc - ends[k]) / (ends[k + 1] - ends[k])

@@ -98,7 +98,7 @@ def _cable_xml(cable: CableSpec, armature: float, markers: int = 0,
                marker_rgba: tuple[float, float, float, float] = (0.1, 0.85, 0.1, 1.0),
                marker_margin: float = 0.012) -> str:
     lengths = cable.segment_lengths
-    ends = np.concatenate([[0.0], np.cumsum(lengths)])
+    ends = np.asarray(cable.segment_ends)
     # Marker j at arc length (j + 0.5) L / markers: in segment k at offset s - ends[k] along its x axis.
     marks: dict[int, list[float]] = {}
     for j in range(markers):
