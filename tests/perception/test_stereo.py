@@ -75,6 +75,29 @@ def test_bad_matches_are_rejected() -> None:
     assert StereoPerception(rig, 7).from_points(p1, p2, np.zeros(3)).status == "bad_match"
 
 
+def test_markers_sharing_epipolar_lines_are_matched_by_the_cable_or_rejected() -> None:
+    # Five markers 8 cm apart on a line in one epipolar plane (through both camera centres): every
+    # pairing of the two views is epipolar-consistent and reprojects exactly, so only the cable's
+    # inextensibility can tell the right one.
+    env = DualArmCableEnv("real_original")
+    env.reset()
+    rig = StereoRig(*(mujoco_camera(env.model, env.data, n, 640, 480) for n in STEREO_CAMERAS))
+    centres = [np.linalg.svd(cam.P)[2][-1] for cam in (rig.first, rig.second)]
+    c1, c2 = (c[:3] / c[3] for c in centres)
+    along = (c2 - c1) / np.linalg.norm(c2 - c1)
+    start = np.array([0.0, -0.15, 0.25])
+    points = start + 0.08 * np.arange(5)[:, None] * along
+    p1, p2 = rig.first.project(points), rig.second.project(points)[::-1]  # the second view's order scrambled
+    left = start - 0.04 * along
+    seen = StereoPerception(rig, 5, spacing=0.08).from_points(p1, p2, left)
+    assert seen.ok
+    np.testing.assert_allclose(seen.nodes, points, atol=1e-6)
+    # A chain longer than the cable allows is rejected, not returned.
+    assert StereoPerception(rig, 5, spacing=0.05).from_points(p1, p2, left).status == "bad_match"
+    with pytest.raises(ConfigError, match="spacing"):
+        StereoPerception(rig, 5, spacing=float("nan"))
+
+
 def test_detection_finds_green_blobs() -> None:
     image = np.zeros((60, 80, 3), np.uint8)
     image[10:16, 20:26] = (30, 220, 30)

@@ -46,7 +46,7 @@ class PerceivedCell:
         self.cable: CableSpec = env.cable
         self.renderer = CellRenderer(env.model, width, height)
         self.rig = StereoRig(*(mujoco_camera(env.model, env.data, name, width, height) for name in STEREO_CAMERAS))
-        self.perception = StereoPerception(self.rig, env.n_nodes)
+        self.perception = StereoPerception(self.rig, env.n_nodes, spacing=env.cable.length / env.n_nodes)
         self.last_result: PerceptionResult | None = None
         self._last: Observation | None = None
 

@@ -5,6 +5,7 @@ Glossary: n markers (the cable's nodes), two views ("first", "second").
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,15 +96,29 @@ class StereoPerception:
         markers: n, the number of markers on the cable.
         max_epipolar_px: Largest distance of a match from its epipolar line.
         max_reprojection_px: Largest reprojection error of a triangulated marker.
+        spacing: The markers' spacing along the cable, metres (L / n), or ``None``. Two markers near
+            one epipolar line can be matched either way, and a swapped pair triangulates to points
+            that reproject just as well, so the epipolar and reprojection checks alone cannot catch
+            it. With ``spacing``, every match the epipolar tolerance allows is tried, the one whose
+            chain of nodes is not stretched (an inextensible cable's consecutive nodes are at most
+            ``spacing`` apart) is kept, and a result whose chain is stretched anyway is
+            ``bad_match``, never a wrong shape.
+        stretch_tolerance: How much farther than ``spacing`` consecutive nodes may be, metres
+            (marker centres are found to a few millimetres).
     """
 
-    def __init__(self, rig: StereoRig, markers: int, max_epipolar_px: float = 3.0, max_reprojection_px: float = 3.0):
+    def __init__(self, rig: StereoRig, markers: int, max_epipolar_px: float = 3.0, max_reprojection_px: float = 3.0,
+                 spacing: float | None = None, stretch_tolerance: float = 0.01):
         if markers < 2:
             raise ConfigError(f"need at least 2 markers, got {markers}")
+        if spacing is not None and not (math.isfinite(spacing) and spacing > 0):
+            raise ConfigError(f"marker spacing must be a positive length in metres, got {spacing!r}")
         self.rig = rig
         self.markers = markers
         self.max_epipolar_px = max_epipolar_px
         self.max_reprojection_px = max_reprojection_px
+        self.spacing = spacing
+        self.stretch_tolerance = stretch_tolerance
         self._F = rig.fundamental()
 
     def __call__(self, first: np.ndarray, second: np.ndarray, left_end: np.ndarray) -> PerceptionResult:
@@ -129,17 +144,57 @@ class StereoPerception:
         worst = float(dist[rows, cols].max())
         if worst > self.max_epipolar_px:
             return PerceptionResult(None, "bad_match", detected, worst)
-        points = self._triangulate(p1[rows], p2[cols])
-        reproj = max(float(np.linalg.norm(cam.project(points) - p, axis=1).max())
-                     for cam, p in ((self.rig.first, p1[rows]), (self.rig.second, p2[cols])))
-        if reproj > self.max_reprojection_px:
-            return PerceptionResult(None, "bad_match", detected, worst, reproj)
-        return PerceptionResult(_order_chain(points, np.asarray(left_end, float)), "ok", detected, worst, reproj)
+        left_end = np.asarray(left_end, float)
+        candidates = [cols] if self.spacing is None else _matchings(dist <= self.max_epipolar_px, cols)
+        best: tuple[float, PerceptionResult] | None = None
+        for match in candidates:
+            epipolar = float(dist[rows, match].max())
+            points = self._triangulate(p1[rows], p2[match])
+            reproj = max(float(np.linalg.norm(cam.project(points) - p, axis=1).max())
+                         for cam, p in ((self.rig.first, p1[rows]), (self.rig.second, p2[match])))
+            if reproj > self.max_reprojection_px:
+                continue
+            chain = _order_chain(points, left_end)
+            stretch = 0.0 if self.spacing is None else float(
+                np.max(np.linalg.norm(np.diff(chain, axis=0), axis=1)) - self.spacing)
+            result = PerceptionResult(chain, "ok", detected, epipolar, reproj)
+            if best is None or stretch < best[0] - 1e-9:
+                best = (stretch, result)
+        if best is None:
+            return PerceptionResult(None, "bad_match", detected, worst, float("inf"))
+        if best[0] > self.stretch_tolerance:
+            return PerceptionResult(None, "bad_match", detected, best[1].epipolar_px, best[1].reprojection_px)
+        return best[1]
 
     def _triangulate(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
         cv2 = _cv2()
         hom = cv2.triangulatePoints(self.rig.first.P, self.rig.second.P, x1.T.astype(float), x2.T.astype(float))
         return (hom[:3] / hom[3]).T
+
+
+def _matchings(allowed: np.ndarray, first: np.ndarray, limit: int = 5040) -> list[np.ndarray]:
+    """Perfect matchings row -> column of the boolean (n, n) ``allowed``, ``first`` first; at most ``limit``."""
+    n = len(allowed)
+    options = [np.flatnonzero(allowed[i]) for i in range(n)]
+    found = [np.asarray(first)]
+    chosen = np.empty(n, dtype=int)
+    used = np.zeros(n, dtype=bool)
+
+    def extend(i: int) -> None:
+        if len(found) >= limit:
+            return
+        if i == n:
+            if not np.array_equal(chosen, first):
+                found.append(chosen.copy())
+            return
+        for j in options[i]:
+            if not used[j]:
+                used[j], chosen[i] = True, j
+                extend(i + 1)
+                used[j] = False
+
+    extend(0)
+    return found
 
 
 def _order_chain(points: np.ndarray, left_end: np.ndarray) -> np.ndarray:

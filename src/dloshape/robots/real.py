@@ -90,7 +90,7 @@ def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPai
     ``cameras`` and ``drivers`` default to the configured hardware; tests pass simulated ones.
     """
     rig = StereoRig.load(config.calibration)
-    perception = StereoPerception(rig, cable.n_nodes)
+    perception = StereoPerception(rig, cable.n_nodes, spacing=cable.length / cable.n_nodes)
     left_driver, right_driver = drivers or (URDriver(config.ur_host), RB5Driver(config.rb5_host))
     camera_pair = cameras or open_camera_pair(config.cameras)
     model, index = build_scene(cable)
