@@ -3,12 +3,13 @@
 The cable's bending damping is Kelvin-Voigt: each joint's damping is beta * its stiffness, so a
 mode's damping ratio grows with beta. This script finds, per preset, the beta at which the pluck of
 ``dloshape.sim.modal`` measures zeta1 = ZETA (a few secant steps), and prints the table that
-``dloshape/sim/cable.py`` holds. Run: .venv/bin/python scripts/calibrate_damping.py
+``dloshape/sim/cable.py`` holds. Run: .venv/bin/python scripts/calibrate_damping.py [preset ...]
 """
 
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 from dloshape.sim.cable import CABLES
 from dloshape.sim.modal import pluck
@@ -22,7 +23,7 @@ def zeta_at(name: str, beta: float) -> float:
 
 
 def main() -> None:
-    for name in CABLES:
+    for name in sys.argv[1:] or CABLES:
         b0, z0 = 1 / 3000, zeta_at(name, 1 / 3000)
         b1 = b0 * ZETA / z0
         z1 = zeta_at(name, b1)

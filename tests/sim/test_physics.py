@@ -23,15 +23,13 @@ rod = pytest.importorskip("tests.sim.rod_reference", reason="PyElastica (the dev
 pytestmark = pytest.mark.slow
 RECORD = 3.0
 
-# Known disagreements with the rod (measured 2026-12-14, issue 10 stays open on them): ours is
-# converged in the segment count (12, 16 and 24 segments agree within 0.3 %) and in the armature
-# (none at dt = 0.25 ms moves f1 by under 8 %), so the difference is in the models, not in the mesh.
-_STATICS_KNOWN = {"shorter": "5.7 % of L (L / r = 11.5, the stubbiest preset; cause not found)"}
-_F1_KNOWN = {
-    "shorter": "ours 2.11 Hz, rod 2.88 Hz",
-    "real_original": "ours 0.93 Hz, rod 1.03 Hz",
-    "real_less_nodes": "ours 1.19 Hz, rod 1.53 Hz",
-}
+# Known disagreements with the rod (measured 2026-12-15, issue 10 stays open on them), both for the
+# stubbiest preset (L / r = 11.5). The rod relaxes from our settled shape to a shape 5.7 % of L
+# away, while the Kirchhoff rod of tests/sim/kirchhoff.py finds ours an equilibrium within 0.42 %;
+# its f1 then belongs to another shape. (With the arms' earlier soft servos, real_original and
+# real_less_nodes rang 10 and 22 % below the rod; the servos' springs were part of the mode.)
+_STATICS_KNOWN = {"shorter": "5.7 % of L; ours is a Kirchhoff equilibrium within 0.42 %"}
+_F1_KNOWN = {"shorter": "ours 2.04 Hz, rod 2.73 Hz (on the rod's own, different equilibrium)"}
 
 
 def _known(table: dict[str, str]) -> list[object]:

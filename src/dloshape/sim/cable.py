@@ -52,7 +52,7 @@ class CableSpec:
     mass: float = 0.03
     segments: int = 12
     bend_stiffness: float = 0.02
-    bend_damping: float = 0.02 * 0.000588  # the original preset's retardation time (zeta1 = 0.1 for it)
+    bend_damping: float = 0.02 * 0.000598  # the original preset's retardation time (zeta1 = 0.1 for it)
     nodes: int | None = None
     source: str = "custom"
 
@@ -142,16 +142,16 @@ def _preset(source: str, name: str, diameter_cm: float, length_cm: float, mass: 
 # old per-joint E*I / 15 s made every cable creep; the higher, mesh-scale modes get more damping, as
 # they should.
 _RETARDATION = {
-    "original": 0.000588,  # zeta1 = 0.099
-    "heavier": 0.00118,  # zeta1 = 0.098
-    "longer": 0.000875,  # zeta1 = 0.098
-    "more_nodes": 0.000588,  # zeta1 = 0.099
-    "shorter": 0.000107,  # zeta1 = 0.100
-    "less_nodes": 0.000875,  # zeta1 = 0.098
-    "real_original": 0.000677,  # zeta1 = 0.100
-    "real_lighter": 0.00309,  # zeta1 = 0.100
-    "real_longer": 0.00873,  # zeta1 = 0.100
-    "real_less_nodes": 0.000161,  # zeta1 = 0.100
+    "original": 0.000598,  # zeta1 = 0.100
+    "heavier": 0.0012,  # zeta1 = 0.100
+    "longer": 0.000897,  # zeta1 = 0.100
+    "more_nodes": 0.000598,  # zeta1 = 0.100
+    "shorter": 0.000115,  # zeta1 = 0.103
+    "less_nodes": 0.000897,  # zeta1 = 0.100
+    "real_original": 0.000828,  # zeta1 = 0.099
+    "real_lighter": 0.00307,  # zeta1 = 0.099
+    "real_longer": 0.00856,  # zeta1 = 0.098
+    "real_less_nodes": 0.000338,  # zeta1 = 0.100
 }
 CABLES: dict[str, CableSpec] = {
     "original": _preset("sim", "original", 4.35, 50, 0.03, 24, 0.02),

@@ -169,7 +169,8 @@ class DualArmCableEnv:
         self.config = config or EnvConfig()
         self.model, self.index = build_scene(cable, self.config.scene)
         self.data = mujoco.MjData(self.model)
-        self.substeps = round(self.config.control_period / self.model.opt.timestep)
+        self._timestep = float(self.model.opt.timestep)  # the cable's step (SceneConfig.timestep_for)
+        self.substeps = round(self.config.control_period / self._timestep)
         self._chunk = max(1, round(0.005 / self.model.opt.timestep))  # steps between taut checks (~5 ms)
         self._seed = seed
         self.rng = np.random.default_rng(seed)
@@ -350,7 +351,7 @@ class DualArmCableEnv:
         and the physics past that point is not a cable's.
         """
         m, d, scene = self.model, self.data, self.config.scene
-        coarse = scene.timestep
+        coarse = self._timestep
         end = float(d.time) + self.config.control_period
         fine_per_coarse = max(1, round(coarse / scene.taut_timestep))
         sites = list(self.index.grip_sites)

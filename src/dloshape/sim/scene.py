@@ -23,8 +23,9 @@ __all__ = ["ARMS", "PHYSICS_VERSION", "STEREO_CAMERAS", "CellIndex", "SceneConfi
 
 # Raised whenever the simulated physics changes in code (not only in config values), so that stored
 # datasets and campaign journals made on other physics are never resumed into: 1 the creeping chain
-# up to 2026-12-14; 2 the ringing cable of issue 10 (stub ends, stiff weld, Kelvin-Voigt damping).
-PHYSICS_VERSION = 2
+# up to 2026-12-14; 2 the ringing cable of issue 10 (stub ends, stiff weld, Kelvin-Voigt damping);
+# 3 stiff arm servos (2026-12-15).
+PHYSICS_VERSION = 3
 
 ARMS: tuple[tuple[str, ArmSpec], ...] = (("left", UR5E), ("right", RB5_850E))
 STEREO_CAMERAS = ("stereo_upper", "stereo_lower")
@@ -47,8 +48,16 @@ class SceneConfig:
         taut_timestep: Physics step used while a cable joint turns faster than ``taut_joint_speed``
             (a cable snapped straight; see ``DualArmCableEnv``), seconds.
         taut_joint_speed: That joint speed, rad/s. Ordinary motion stays far below it.
-        servo_kp: Position gain of the (shoulder/elbow, wrist) joint servos, N*m/rad.
-        servo_kv: Damping gain of the servos, N*m*s/rad.
+        servo_kp: Position gain of the (shoulder/elbow, wrist) joint servos, N*m/rad. The arms are
+            stiff position-controlled robots: their harmonic-drive joints alone are of order 1e4 to
+            1e5 N*m/rad (the catalogue's torsional stiffness K3 for the gear sizes of 5 kg cobots).
+            At 80000 / 16000, 1 N at a gripper moves it 5 um and 0.1 N*m turns it 7.5 urad. The
+            soft servos used before (5000 / 1000, as in MuJoCo Menagerie) let a swinging 0.3 kg hose
+            move the grippers by 1.4 mm and turn them by 6 mrad; their springs then held about a
+            third of the cable's first-mode energy, lowering real_less_nodes' f1 from 1.44 Hz (arms
+            frozen) to 1.19 Hz and doubling its damping.
+        servo_kv: Damping gain of the servos, N*m*s/rad (the same damping ratio as before: kv
+            scaled with sqrt(kp)).
         cable_armature: Rotor inertia added to each cable joint, kg*m^2; ``None``: ``4 k dt^2`` with
             k the stiffest joint's stiffness, the least that keeps the chain's highest (zig-zag) mode,
             omega^2 ~ 4 k / I, within omega * dt <= 1 under the explicit spring. It weighs mostly on
@@ -69,8 +78,8 @@ class SceneConfig:
     weld_solimp: tuple[float, float, float] = (0.999, 0.999, 0.001)
     taut_timestep: float = 0.00025
     taut_joint_speed: float = 40.0
-    servo_kp: tuple[float, float] = (5000.0, 1000.0)
-    servo_kv: tuple[float, float] = (200.0, 20.0)
+    servo_kp: tuple[float, float] = (80000.0, 16000.0)
+    servo_kv: tuple[float, float] = (800.0, 80.0)
     cable_armature: float | None = None
     integrator: str = "implicitfast"
     markers: int = 0
