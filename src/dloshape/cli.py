@@ -169,26 +169,28 @@ def _add_model_args(p: argparse.ArgumentParser, history_default: int = 5) -> Non
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
     from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
+    from dloshape.locks import output_lock
 
     out = args.out or f"runs/{args.table}-{args.preset}"
-    if args.table == "online":
-        from dloshape.experiments.online import online_ablation, write_online_ablation
-        from dloshape.pretrained import default_checkpoint
+    with output_lock(out):  # one campaign per folder at a time
+        if args.table == "online":
+            from dloshape.experiments.online import online_ablation, write_online_ablation
+            from dloshape.pretrained import default_checkpoint
 
-        ckpt = args.checkpoint or default_checkpoint()
-        steps, episodes = (200, 3) if args.preset == "quick" else (1400, 10)  # paper: T = 70 s at 20 fps
-        result = online_ablation(ckpt, args.cable, steps=steps, episodes=episodes, quiet=args.quiet)
-        md = write_online_ablation(result, out)
-    elif args.table in ("table3", "table4", "interpolation"):
-        from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
+            ckpt = args.checkpoint or default_checkpoint()
+            steps, episodes = (200, 3) if args.preset == "quick" else (1400, 10)  # paper: T = 70 s at 20 fps
+            result = online_ablation(ckpt, args.cable, steps=steps, episodes=episodes, quiet=args.quiet)
+            md = write_online_ablation(result, out)
+        elif args.table in ("table3", "table4", "interpolation"):
+            from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
 
-        campaigns = {"table3": run_table3, "table4": run_table4, "interpolation": run_interpolation_comparison}
-        campaign = campaigns[args.table]
-        md = campaign(args.preset, out, checkpoint=args.checkpoint, workers=args.workers, backend=args.backend,
-                      quiet=args.quiet)
-    else:
-        run = {"table1": reproduce_table1, "table2": reproduce_table2}[args.table]
-        md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
+            campaigns = {"table3": run_table3, "table4": run_table4, "interpolation": run_interpolation_comparison}
+            campaign = campaigns[args.table]
+            md = campaign(args.preset, out, checkpoint=args.checkpoint, workers=args.workers, backend=args.backend,
+                          quiet=args.quiet)
+        else:
+            run = {"table1": reproduce_table1, "table2": reproduce_table2}[args.table]
+            md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
     print(md.read_text())
     print(f"written: {md}")
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,7 @@ import torch
 
 from dloshape.data.windows import WindowDataset
 from dloshape.errors import ConfigError, DataError
+from dloshape.locks import output_lock
 from dloshape.models.base import DynamicsModel, ModelSpec, Normalization
 from dloshape.models.checkpoint import load_checkpoint, save_checkpoint
 from dloshape.models.registry import build_model
@@ -121,10 +123,19 @@ def train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: str | Pat
         out: Checkpoint path; ``<out>.metrics.jsonl`` gets one row per epoch.
         progress: Show a progress bar.
         val_data: Validation file (default: the held-out 30 % of ``data``).
+
+    Raises:
+        DataError: If another process is writing ``out`` (see :mod:`dloshape.locks`).
     """
+    out = Path(out)
+    with output_lock(out):
+        return _train(data, spec, config, out, progress, val_data)
+
+
+def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, progress: bool,
+           val_data: str | Path | None) -> TrainResult:
     from tqdm import tqdm
 
-    out = Path(out)
     device = config.resolved_device()
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -158,6 +169,8 @@ def train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: str | Pat
     metrics_path = out.with_name(out.name + ".metrics.jsonl")
     if start_epoch == 0 and metrics_path.exists():
         metrics_path.unlink()
+    elif metrics_path.exists():
+        _keep_rows_up_to(metrics_path, start_epoch)  # epochs after the last checkpoint are run again
     model.train()
     started = time.perf_counter()
     last: dict[str, float] = {}
@@ -191,6 +204,21 @@ def train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: str | Pat
     if start_epoch >= config.epochs:
         last = _last_metrics(metrics_path)
     return TrainResult(out, config.epochs - start_epoch, start_epoch, time.perf_counter() - started, last)
+
+
+def _keep_rows_up_to(path: Path, epoch: int) -> None:
+    """Drop the metrics rows of epochs after ``epoch`` (and a torn last line), rewriting ``path`` atomically."""
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line torn by an interruption
+        if isinstance(row, dict) and int(row.get("epoch", 0)) <= epoch:
+            kept.append(line)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(line + "\n" for line in kept))
+    os.replace(tmp, path)
 
 
 def _last_metrics(path: Path) -> dict[str, Any]:

@@ -29,6 +29,7 @@ import numpy as np
 from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.data.store import EPISODE_FIELDS, read_info, write_dataset
 from dloshape.errors import ConfigError, DataError, SimulationDivergedError
+from dloshape.locks import output_lock
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 
@@ -320,16 +321,25 @@ def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: s
         address: Ray cluster address (``None``: start a local instance).
         progress: Show a progress bar.
         overwrite: Replace an existing dataset, and an unfinished collection with other settings.
+
+    Raises:
+        DataError: If another process is writing ``out`` (see :mod:`dloshape.locks`).
     """
-    from tqdm import tqdm
-
-    from dloshape import __version__
-
     if backend not in ("processes", "ray"):
         raise ConfigError(f"backend must be 'processes' or 'ray', got {backend!r}")
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
     out = Path(out)
+    with output_lock(out):  # from the first check to the last write: no other writer, no racy --overwrite
+        return _collect(config, out, workers, backend, address, progress, overwrite)
+
+
+def _collect(config: CollectConfig, out: Path, workers: int, backend: str, address: str | None, progress: bool,
+             overwrite: bool) -> CollectResult:
+    from tqdm import tqdm
+
+    from dloshape import __version__
+
     settings = config.settings()
     start = time.perf_counter()
     if out.exists() and not overwrite:

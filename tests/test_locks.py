@@ -1,0 +1,61 @@
+"""Output locks: a second writer gets one line, and nothing is left behind."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dloshape import CABLES, DataError
+from dloshape.data.collect import CollectConfig, collect
+from dloshape.locks import lock_path, output_lock
+
+HOLD = """
+import sys, time
+from dloshape.locks import output_lock
+with output_lock(sys.argv[1]):
+    print("held", flush=True)
+    time.sleep(30)
+"""
+
+
+def test_a_second_process_is_refused_and_the_lock_file_goes_with_the_holder(tmp_path: Path) -> None:
+    out = tmp_path / "data.h5"
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with pytest.raises(DataError, match=rf"another dloshape process \(pid {holder.pid}\) is writing it"):
+            with output_lock(out):
+                pass
+    finally:
+        holder.kill()
+        holder.wait()
+    # A killed holder's lock is released by the kernel; its stale file does not block the next run.
+    with output_lock(out):
+        assert lock_path(out).exists()
+    assert not lock_path(out).exists()
+
+
+def test_collect_refuses_an_output_another_run_holds_and_overwrite_does_not_touch_it(tmp_path: Path) -> None:
+    out = tmp_path / "data.h5"
+    out.write_bytes(b"someone else's file")
+    config = CollectConfig(cable=CABLES["original"], episodes=1, duration=0.2)
+    with output_lock(out):
+        for overwrite in (False, True):
+            with pytest.raises(DataError, match="is writing it"):
+                collect(config, out, workers=1, progress=False, overwrite=overwrite)
+    assert out.read_bytes() == b"someone else's file"
+    assert not out.with_name(out.name + ".parts").exists()
+
+
+def test_a_resumed_training_keeps_one_metrics_row_per_epoch(tmp_path: Path) -> None:
+    from dloshape.train import _keep_rows_up_to
+
+    path = tmp_path / "m.pt.metrics.jsonl"
+    rows = [json.dumps({"epoch": e, "val_loss": 1.0 / e}) for e in range(1, 6)]
+    path.write_text("\n".join(rows) + '\n{"epoch": 6, "val_lo')  # epoch 6 torn by an interruption
+    _keep_rows_up_to(path, 3)  # the last checkpoint holds epoch 3: epochs 4 to 6 run again
+    assert [json.loads(line)["epoch"] for line in path.read_text().splitlines()] == [1, 2, 3]
