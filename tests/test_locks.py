@@ -27,9 +27,9 @@ def test_a_second_process_is_refused_and_the_lock_file_goes_with_the_holder(tmp_
     holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
-        with pytest.raises(DataError, match=rf"another dloshape process \(pid {holder.pid}\) is writing it"):
-            with output_lock(out):
-                pass
+        with pytest.raises(DataError, match=rf"another dloshape process \(pid {holder.pid}\) is writing it"), \
+                output_lock(out):
+            pass
     finally:
         holder.kill()
         holder.wait()

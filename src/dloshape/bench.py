@@ -8,29 +8,26 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.runtime import one_core, torch_threads
+
 __all__ = ["bench_collect", "bench_model", "bench_mpc", "bench_sim"]
-
-
-def _pin_one_core() -> int | None:
-    """Run on one core (the benchmark's definition); returns the core used, or None if unsupported."""
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    core = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {core})
-    return core
 
 
 def bench_sim(cable: str = "original", steps: int = 600, seed: int = 0, hold: int = 5,
               speed_fraction: float = 0.3) -> dict[str, Any]:
-    """Time the full cell under random joint-velocity commands on one core.
+    """Time the full cell under random joint-velocity commands on one core (the affinity is restored after).
 
     Commands are uniform in ``+-speed_fraction * max_joint_speed`` per joint, held for ``hold``
     control periods; an episode that ends in a failure status is reset (reset time excluded).
     """
+    with one_core() as core:
+        return _bench_sim(cable, steps, seed, hold, speed_fraction, core)
+
+
+def _bench_sim(cable: str, steps: int, seed: int, hold: int, speed_fraction: float, core: int | None) -> dict[str, Any]:
     from dloshape.errors import SimulationDivergedError
     from dloshape.sim import DualArmCableEnv
 
-    core = _pin_one_core()
     env = DualArmCableEnv(cable, seed=seed)
     rng = np.random.default_rng(seed)
     vmax = env.config.max_joint_speed * speed_fraction
@@ -101,10 +98,13 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     ``latency_ms`` / ``speedup`` compare both on ``threads`` threads (default one). Where the machine
     has two cores, batch 1 is also timed on two: ``fast_2threads`` runs the native kernel's two
     directions on two cores, and ``speedup_2threads`` divides eager's better time (one or two torch
-    threads) by it.
+    threads) by it. PyTorch's thread count is restored after.
     """
-    import os
+    with torch_threads(threads):
+        return _bench_model(history, nodes, state, repeats, threads)
 
+
+def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: int) -> dict[str, Any]:
     import torch
 
     from dloshape.evaluate import latency_ms
@@ -112,7 +112,6 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     from dloshape.models.base import N_COMMANDS
     from dloshape.models.fast import FastTimeSeries
 
-    torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = build_model(ModelSpec("timeseries", state, history, nodes)).eval()
     fast = FastTimeSeries(model)
@@ -139,9 +138,8 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
         result[f"latency_ms{key}"] = {"eager": eager_ms, "fast": fast_ms}
         result[f"speedup{key}"] = eager_ms / fast_ms
         if batch == 1 and two is not None:
-            torch.set_num_threads(2)
-            eager2_ms = latency_ms(model, repeats=repeats, fn=eager)
-            torch.set_num_threads(threads)
+            with torch_threads(2):
+                eager2_ms = latency_ms(model, repeats=repeats, fn=eager)
             fast2_ms = latency_ms(model, repeats=repeats, fn=lambda s, u: quick(s, u, f=two))
             result["latency_ms"].update(eager_2threads=eager2_ms, fast_2threads=fast2_ms)
             result["speedup_2threads"] = min(eager_ms, eager2_ms) / fast2_ms
@@ -155,8 +153,14 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     The baseline is the textbook implementation — the same DE, but the objective evaluates each
     candidate on its own with the eager model at batch 1, as ``scipy.optimize.differential_evolution``
     does with a non-vectorised objective. Both run in this process on the same observation, with the
-    same seed, so they take the same decisions (``max_command_diff``).
+    same seed, so they take the same decisions (``max_command_diff``). PyTorch's thread count is
+    restored after.
     """
+    with torch_threads(threads):
+        return _bench_mpc(steps, checkpoint)
+
+
+def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     import torch
 
     from dloshape.control.mpc import MPC, MPCConfig, rollout
@@ -166,8 +170,6 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     from dloshape.models.fast import make_fast
     from dloshape.sim import CABLES, DualArmCableEnv
 
-    if threads:
-        torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = load_model(checkpoint) if checkpoint else build_model(ModelSpec("timeseries", "pos", 5, 24)).eval()
     m = model.spec.history
@@ -201,13 +203,12 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     for _ in range(3):  # warm-up (first-call costs, the second thread, caches), then a fresh controller
         fast_mpc.step(states, past)
     fast_mpc = MPC(fast_mpc.predict, m, target, config.stretch_ratio * span, config)
-    torch_threads = torch.get_num_threads()
-    if fast_threads == 2:  # the kernel's two threads take both cores; torch's own (idle-spinning) pool would contend
-        torch.set_num_threads(1)
-    for _ in range(steps):  # each controller's steps back to back, as in a control loop
-        fast_u.append(fast_mpc.step(states, past))
-        fast_ms.append(fast_mpc.last_solve_ms)
-    torch.set_num_threads(torch_threads)
+    baseline_threads = torch.get_num_threads()
+    # The kernel's two threads take both cores; torch's own (idle-spinning) pool would contend.
+    with torch_threads(1 if fast_threads == 2 else None):
+        for _ in range(steps):  # each controller's steps back to back, as in a control loop
+            fast_u.append(fast_mpc.step(states, past))
+            fast_ms.append(fast_mpc.last_solve_ms)
     for _ in range(steps):
         plain_u.append(plain.step(states, past))
         plain_ms.append(plain.last_solve_ms)
@@ -215,5 +216,5 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     fast_med, plain_med = float(np.median(fast_ms)), float(np.median(plain_ms))
     return {"mpc_step_ms": fast_med, "baseline_mpc_step_ms": plain_med, "speedup": plain_med / fast_med,
             "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
-            "max_command_diff": diff, "steps": steps, "threads": torch_threads, "fast_threads": fast_threads,
+            "max_command_diff": diff, "steps": steps, "threads": baseline_threads, "fast_threads": fast_threads,
             "baseline": "same DE, each candidate rolled out alone by the eager model at batch 1"}

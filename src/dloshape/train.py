@@ -26,6 +26,7 @@ from dloshape.locks import output_lock
 from dloshape.models.base import DynamicsModel, ModelSpec, Normalization
 from dloshape.models.checkpoint import load_checkpoint, save_checkpoint
 from dloshape.models.registry import build_model
+from dloshape.runtime import torch_threads
 
 __all__ = ["PRESETS", "TrainConfig", "TrainResult", "position_rmse", "train"]
 
@@ -128,7 +129,7 @@ def train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: str | Pat
         DataError: If another process is writing ``out`` (see :mod:`dloshape.locks`).
     """
     out = Path(out)
-    with output_lock(out):
+    with output_lock(out), torch_threads(config.threads):
         return _train(data, spec, config, out, progress, val_data)
 
 
@@ -137,8 +138,6 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     from tqdm import tqdm
 
     device = config.resolved_device()
-    if config.threads:
-        torch.set_num_threads(config.threads)
     train_set = WindowDataset(data, spec.history, spec.state, 1, "train", config.val_fraction, config.split_seed)
     val_set = WindowDataset(val_data or data, spec.history, spec.state, 1, "val" if val_data is None else "all",
                             config.val_fraction, config.split_seed)

@@ -68,15 +68,19 @@ def _with_settings_keys(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _run_one(task: dict[str, Any]) -> dict[str, Any]:
-    import torch
+    from dloshape.runtime import torch_threads
 
+    with torch_threads(1):  # one trial per core
+        return _trial(task)
+
+
+def _trial(task: dict[str, Any]) -> dict[str, Any]:
     from dloshape.control.loop import TrialConfig, run_trial
     from dloshape.experiments.targets import make_target, trial_cell
     from dloshape.models import load_model
     from dloshape.models.checkpoint import model_fps
     from dloshape.sim import CABLES
 
-    torch.set_num_threads(1)
     cable = CABLES[task["cable"]]
     model = load_model(task["checkpoint"])
     target = make_target(cable, task["target"], motion_seconds=tuple(task.get("target_motion", (2.0, 5.0)))).positions

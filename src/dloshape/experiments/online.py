@@ -101,10 +101,7 @@ def online_ablation(checkpoint: str | Path, cable: str, lrs: tuple[float, ...] =
 
 def write_online_ablation(result: OnlineAblation, out: str | Path) -> Path:
     """``online.md`` (a table) and ``online.png`` (error against time per learning rate)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global backend, no figure registry
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -124,7 +121,8 @@ def write_online_ablation(result: OnlineAblation, out: str | Path) -> Path:
                   f"{result.steps} steps ({result.steps / result.fps:g} s)\n\nTest-then-train: each step's prediction "
                   "error is measured before that step's update. Head change: ||W - W_offline|| / ||W_offline|| "
                   "at the end of a replay.\n\n" + "\n".join(lines) + "\n")
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
     t = np.arange(base.shape[1]) / result.fps
     for lr in result.lrs:
         ax.plot(t, result.rmse_cm[lr].mean(0), label="no OL" if lr == 0 else f"lr {lr:g}", lw=1.2)
@@ -134,5 +132,4 @@ def write_online_ablation(result: OnlineAblation, out: str | Path) -> Path:
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / "online.png", dpi=120)
-    plt.close(fig)
     return md

@@ -14,14 +14,11 @@ def plot_trial(shapes: Sequence[np.ndarray], target: np.ndarray, errors: Sequenc
                path: str | Path, title: str = "", tolerance: float | None = None) -> Path:
     """Write a PNG: left, 3D cable shapes over the trial (grey, darker = later) and the target
     (blue); right, RMSE to the target against time."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global backend, no figure registry
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig = plt.figure(figsize=(11, 4.5))
+    fig = Figure(figsize=(11, 4.5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     picks = np.unique(np.linspace(0, len(shapes) - 1, min(len(shapes), 15)).astype(int))
     for rank, k in enumerate(picks):
@@ -50,5 +47,4 @@ def plot_trial(shapes: Sequence[np.ndarray], target: np.ndarray, errors: Sequenc
         fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

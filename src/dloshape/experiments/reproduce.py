@@ -103,12 +103,10 @@ def table1_markdown(results: dict[str, dict[str, Any]], rows: tuple[Row, ...], p
 
 
 def _plot_table1(results: dict[str, dict[str, Any]], rows: tuple[Row, ...], path: Path) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no global backend, no figure registry
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    fig = Figure(figsize=(11, 4))
+    axes = fig.subplots(1, 2, sharey=True)
     for ax, state in zip(axes, ("pos-vel", "pos"), strict=True):
         for row in rows:
             r = results.get(row.name)
@@ -124,7 +122,6 @@ def _plot_table1(results: dict[str, dict[str, Any]], rows: tuple[Row, ...], path
     axes[0].set_ylabel("position RMSE [cm]")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def reproduce_table2(preset: str, out: str | Path, workers: int = 2, quiet: bool = False) -> Path:
