@@ -24,10 +24,10 @@ test: install
 	$(BIN)/pytest -q
 
 bench: install
-	$(BIN)/dloshape bench sim --json
-	$(BIN)/dloshape bench model --json
-	$(BIN)/dloshape bench mpc --json --checkpoint src/dloshape/pretrained/default.pt
-	$(BIN)/dloshape bench collect --json --episodes 40
+	$(BIN)/dloshape bench sim --json --results docs/results
+	$(BIN)/dloshape bench model --json --results docs/results
+	$(BIN)/dloshape bench mpc --json --checkpoint src/dloshape/pretrained/default.pt --results docs/results
+	$(BIN)/dloshape bench collect --json --episodes 40 --results docs/results
 
 clean:
 	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache

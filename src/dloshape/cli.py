@@ -170,6 +170,7 @@ def _add_model_args(p: argparse.ArgumentParser, history_default: int = 5) -> Non
 def _cmd_reproduce(args: argparse.Namespace) -> None:
     from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
     from dloshape.locks import output_lock
+    from dloshape.results import default_results_dir, publish
 
     out = args.out or f"runs/{args.table}-{args.preset}"
     with output_lock(out):  # one campaign per folder at a time
@@ -193,6 +194,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
             md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
     print(md.read_text())
     print(f"written: {md}")
+    # A canonical run (the default --out) is published into docs/results/ of a checkout.
+    results = args.results or (default_results_dir() if args.out is None else None)
+    name = f"{args.table}-{args.preset}"
+    published = publish(md, name, results, pictures=sorted(md.parent.glob("*.png")))
+    if published is not None:
+        print(f"published: {published}")
 
 
 def _load_target(spec: str, cable: CableSpec, seed: int) -> Any:
@@ -382,6 +389,11 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     else:
         for key, value in result.items():
             print(f"{key}: {value}")
+    if args.results:
+        from dloshape.results import publish
+
+        md = f"# `dloshape bench {args.target}`\n\n```json\n{json.dumps(result, indent=1)}\n```\n"
+        print(f"published: {publish(md, f'bench-{args.target}', args.results)}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -510,6 +522,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "model of the real cables (n = 7), required")
     p.add_argument("--cable", default="shorter", help="online: the cable to replay (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--results", metavar="DIR", help="also publish the table, stamped with date, machine and command, "
+                   "into DIR (default: docs/results/ of a checkout when --out is the default)")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="speed benchmarks, JSON output with --json")
@@ -522,6 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="episodes to collect (collect; default: %(default)s)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (collect; default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    p.add_argument("--results", metavar="DIR", help="also publish the figures, stamped with date, machine and "
+                   "command, into DIR (e.g. docs/results)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

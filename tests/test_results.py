@@ -1,0 +1,45 @@
+"""Published results carry their provenance and their pictures."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from dloshape.results import publish, stamp_line
+
+
+def test_publish_stamps_the_file_and_copies_its_pictures(tmp_path: Path) -> None:
+    made = tmp_path / "run"
+    made.mkdir()
+    (made / "table9.md").write_text("# Table 9\n\n| a |\n|---|\n| 1 |\n")
+    (made / "curve.png").write_bytes(b"\x89PNG fake")
+    out = publish(made / "table9.md", "table9-quick", tmp_path / "results", command="dloshape reproduce table9",
+                  note="Two other jobs shared the cores.", pictures=[made / "curve.png"])
+    assert out == tmp_path / "results" / "table9-quick.md"
+    text = out.read_text().splitlines()
+    assert re.fullmatch(r"\*Generated \d{4}-\d\d-\d\d \d\d:\d\d UTC on .+, \d+ cores by `dloshape reproduce table9` "
+                        r"\(package commit \S+, physics version \d+\)\.\*", text[0])
+    assert text[2] == "Two other jobs shared the cores."
+    assert "# Table 9" in text and "![curve](table9-quick-curve.png)" in text
+    assert (tmp_path / "results" / "table9-quick-curve.png").read_bytes() == b"\x89PNG fake"
+    assert publish("# x", "y", None) is None
+
+
+def test_stamp_names_the_command() -> None:
+    assert "`dloshape bench sim`" in stamp_line("dloshape bench sim")
+
+
+def test_a_bench_run_is_published_only_when_asked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    from dloshape.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    main(["bench", "sim", "--steps", "2", "--json"])
+    assert list((tmp_path / "docs" / "results").iterdir()) == []
+    main(["bench", "sim", "--steps", "2", "--json", "--results", "docs/results"])
+    published = (tmp_path / "docs" / "results" / "bench-sim.md").read_text()
+    assert published.startswith("*Generated ") and '"real_time_factor"' in published
+    capsys.readouterr()
