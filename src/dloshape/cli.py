@@ -544,16 +544,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dloshape`` console script; returns the exit status."""
+    import warnings
+
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        args.func(args)
-    except DloShapeError as exc:
-        print(f"dloshape: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("dloshape: interrupted", file=sys.stderr)
-        return 130
+    with warnings.catch_warnings():  # restored on return: main() may run inside another program
+        # A warning is one line too: "dloshape: warning: ...".
+        warnings.showwarning = lambda message, *_a, **_k: print(f"dloshape: warning: {message}", file=sys.stderr)
+        try:
+            args.func(args)
+        except DloShapeError as exc:
+            print(f"dloshape: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("dloshape: interrupted", file=sys.stderr)
+            return 130
     return 0
 
 

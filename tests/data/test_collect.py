@@ -163,3 +163,19 @@ def test_overwrite_discards_an_unfinished_run_with_other_settings(tmp_path: Path
     (parts / "manifest.json").write_text('{"episodes": 99}')
     collect(_tiny(episodes=1), out, workers=1, progress=False, overwrite=True)
     assert read_info(out).episodes == 1 and not parts.exists()
+
+
+def test_a_damaged_journal_entry_is_collected_again(reference: Path, tmp_path: Path) -> None:
+    from dloshape.data.collect import _Journal, run_episode
+
+    config = _tiny()
+    out = tmp_path / "damaged.h5"
+    journal = _Journal(out, config.settings())
+    for index in (0, 1):
+        journal.save(run_episode(config, index))
+    entry = journal.dir / "ep000001.npz"
+    entry.write_bytes(entry.read_bytes()[:200])  # cut short, as by a full disk or a copy
+    with pytest.warns(UserWarning, match="ep000001.npz: a damaged journal entry; episode 1 is collected again"):
+        result = collect(config, out, workers=1, progress=False)
+    assert (result.collected_now, result.resumed) == (3, 1)
+    _same_data(reference, out)

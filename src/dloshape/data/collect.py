@@ -11,16 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import json
 import os
 import shutil
-import signal
 import time
-from collections.abc import Callable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections.abc import Iterator
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +27,7 @@ import numpy as np
 from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.data.store import EPISODE_FIELDS, read_info, write_dataset
 from dloshape.errors import ConfigError, DataError, SimulationDivergedError
+from dloshape.jobs import run_jobs
 from dloshape.locks import output_lock
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
@@ -183,6 +182,29 @@ class _Journal:
             self.dir.mkdir(parents=True, exist_ok=True)
             _atomic_write(manifest, json.dumps(settings, indent=1).encode())
 
+    def drop_damaged(self, episodes: int) -> int:
+        """Remove journal entries that cannot be read back (a file cut short outside our atomic writes),
+        with a one-line warning each, so that they are collected again; returns how many."""
+        import warnings
+        import zipfile
+
+        dropped = 0
+        for index in range(episodes):
+            path = self._episode(index)
+            if not path.exists():
+                continue
+            try:
+                with zipfile.ZipFile(path) as z:
+                    bad = z.testzip()
+                ok = bad is None
+            except (OSError, zipfile.BadZipFile):
+                ok = False
+            if not ok:
+                warnings.warn(f"{path}: a damaged journal entry; episode {index} is collected again", stacklevel=2)
+                path.unlink()
+                dropped += 1
+        return dropped
+
     def _episode(self, index: int) -> Path:
         return self.dir / f"ep{index:06d}.npz"
 
@@ -242,72 +264,6 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Backends
-
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides how to stop
-
-
-def _run_processes(config: CollectConfig, todo: list[int], workers: int,
-                   on_result: Callable[[dict[str, Any]], None]) -> None:
-    if workers <= 1:
-        for index in todo:
-            on_result(run_episode(config, index))
-        return
-    pending: set[Future[dict[str, Any]]] = set()
-    queue = iter(todo)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                             initializer=_ignore_sigint) as pool:
-        try:
-            while True:
-                while len(pending) < 4 * workers:  # bounded in-flight results: bounded memory
-                    next_index = next(queue, None)
-                    if next_index is None:
-                        break
-                    pending.add(pool.submit(run_episode, config, next_index))
-                if not pending:
-                    break
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    on_result(future.result())
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-
-
-def _run_ray(config: CollectConfig, todo: list[int], workers: int, address: str | None,
-             on_result: Callable[[dict[str, Any]], None]) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("the ray backend needs Ray: pip install 'dloshape[ray]'") from None
-    started = False
-    if not ray.is_initialized():
-        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
-                 log_to_driver=False)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1)(run_episode)
-        config_ref = ray.put(config)
-        queue = iter(todo)
-        pending: list[Any] = []
-        while True:
-            while len(pending) < 4 * max(workers, 1):
-                next_index = next(queue, None)
-                if next_index is None:
-                    break
-                pending.append(remote.remote(config_ref, next_index))
-            if not pending:
-                break
-            finished, pending = ray.wait(pending, num_returns=1)
-            for ref in finished:
-                on_result(ray.get(ref))
-    finally:
-        if started:
-            ray.shutdown()
-
-
-# --------------------------------------------------------------------------------------------
 
 def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: str = "processes",
             address: str | None = None, progress: bool = True, overwrite: bool = False) -> CollectResult:
@@ -349,6 +305,7 @@ def _collect(config: CollectConfig, out: Path, workers: int, backend: str, addre
         raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
     journal = _Journal(out, settings, discard_other=overwrite)
+    journal.drop_damaged(config.episodes)
     todo = [i for i in range(config.episodes) if not journal.done(i)]
     resumed = config.episodes - len(todo)
     bar = tqdm(total=config.episodes, initial=resumed, unit="ep", desc=f"collect {config.cable.name}",
@@ -359,10 +316,8 @@ def _collect(config: CollectConfig, out: Path, workers: int, backend: str, addre
         bar.update(1)
 
     try:
-        if backend == "ray":
-            _run_ray(config, todo, workers, address, on_result)
-        else:
-            _run_processes(config, todo, workers, on_result)
+        run_jobs(functools.partial(run_episode, config), todo, on_result, workers=workers, backend=backend,
+                 address=address)
     except BrokenProcessPool:
         kept = journal.n_saved(config.episodes)
         raise DataError(f"a worker process died; {kept} finished episodes are kept in {journal.dir}; "

@@ -9,8 +9,6 @@ stopped. Trials run in worker processes (one PyTorch thread each) or on Ray.
 from __future__ import annotations
 
 import json
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +22,7 @@ from dloshape.experiments.presets import (
     Table3Preset,
     pick,
 )
+from dloshape.jobs import run_jobs
 
 __all__ = ["run_interpolation_comparison", "run_table3", "run_table4", "table3_markdown", "trial_key"]
 
@@ -191,26 +190,7 @@ def _run_tasks(tasks: list[dict[str, Any]], done: dict[str, dict[str, Any]], res
         bar.update(1)
 
     try:
-        if backend == "ray":
-            import ray
-
-            if not ray.is_initialized():
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-            remote = ray.remote(num_cpus=1)(_run_one)
-            refs = [remote.remote(t) for t in todo]
-            while refs:
-                ready, refs = ray.wait(refs, num_returns=1)
-                keep(ray.get(ready[0]))
-        elif workers <= 1:
-            for t in todo:
-                keep(_run_one(t))
-        else:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-                futures = {pool.submit(_run_one, t) for t in todo}
-                while futures:
-                    finished, futures = wait(futures, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        keep(f.result())
+        run_jobs(_run_one, todo, keep, workers=workers, backend=backend, in_flight=1)
     finally:
         bar.close()
 

@@ -1,0 +1,143 @@
+"""One runner for resumable batch jobs (episodes, trials): in this process, on worker processes, or on Ray.
+
+The caller keeps the journal; the runner hands each result to ``on_result`` in the parent as soon as
+it exists, in completion order, so an interruption loses only the tasks still running. Ctrl-C (or any
+error in ``on_result``) cancels the queued tasks and terminates the running workers at once, and a
+worker whose parent dies exits by itself within a second, so no orphan keeps a core busy.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from typing import Any, TypeVar
+
+from dloshape.errors import ConfigError
+
+__all__ = ["BACKENDS", "run_jobs"]
+
+BACKENDS = ("processes", "ray")
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def _exit_with_parent(parent: int) -> None:
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:  # re-parented: the parent is gone
+            os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C means
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+
+
+def run_jobs(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], None], *, workers: int = 1,
+             backend: str = "processes", address: str | None = None, in_flight: int = 4) -> None:
+    """Run ``fn(task)`` for every task and pass each result to ``on_result`` (in the parent).
+
+    Args:
+        fn: A module-level function (or a ``functools.partial`` of one): workers are spawned, so it
+            must pickle.
+        tasks: The tasks, in the order they are submitted.
+        on_result: Called with each result as it arrives (completion order).
+        workers: Worker processes (``<= 1``: run in this process), or Ray CPUs for a local Ray.
+        backend: ``"processes"`` or ``"ray"``.
+        address: Ray cluster address (``None``: start a local instance).
+        in_flight: Tasks queued per worker at a time (bounds the memory held by pending results).
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    if backend == "ray":
+        _run_ray(fn, tasks, on_result, workers, address, in_flight)
+    elif workers == 1:
+        for task in tasks:
+            on_result(fn(task))
+    else:
+        _run_pool(fn, tasks, on_result, workers, in_flight)
+
+
+def _run_pool(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], None], workers: int,
+              in_flight: int) -> None:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init,
+                               initargs=(os.getpid(),))
+    pending: set[Future[R]] = set()
+    queue = iter(tasks)
+    try:
+        while True:
+            while len(pending) < in_flight * workers:
+                task = next(queue, _END)
+                if task is _END:
+                    break
+                pending.add(pool.submit(fn, task))
+            if not pending:
+                break
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                on_result(future.result())
+    except BaseException:
+        _terminate(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+_END: Any = object()
+
+
+def _call(fn: Callable[[T], R], task: T) -> R:
+    return fn(task)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Cancel the queue and stop the running workers now (they hold no result the journal needs)."""
+    processes = list(getattr(pool, "_processes", {}).values())  # the executor has no public way to kill
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5)
+
+
+def _run_ray(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], None], workers: int,
+             address: str | None, in_flight: int) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("the ray backend needs Ray: pip install 'dloshape[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 log_to_driver=False)
+        started = True
+    try:
+        remote: Any = ray.remote(num_cpus=1)(_call)  # Ray decorates functions only, not partials
+        fn_ref = ray.put(fn)
+        queue = iter(tasks)
+        pending: list[Any] = []
+        try:
+            while True:
+                while len(pending) < in_flight * max(workers, 1):
+                    task = next(queue, _END)
+                    if task is _END:
+                        break
+                    pending.append(remote.remote(fn_ref, task))
+                if not pending:
+                    break
+                ready, pending = ray.wait(pending, num_returns=1)
+                on_result(ray.get(ready[0]))
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+    finally:
+        if started:
+            ray.shutdown()
