@@ -19,10 +19,12 @@ def test_publish_stamps_the_file_and_copies_its_pictures(tmp_path: Path) -> None
                   note="Two other jobs shared the cores.", pictures=[made / "curve.png"])
     assert out == tmp_path / "results" / "table9-quick.md"
     text = out.read_text().splitlines()
+    assert text[0] == "# Table 9"
+    text = text[2:]
     assert re.fullmatch(r"\*Generated \d{4}-\d\d-\d\d \d\d:\d\d UTC on .+, \d+ cores by `dloshape reproduce table9` "
                         r"\(package commit \S+, physics version \d+\)\.\*", text[0])
     assert text[2] == "Two other jobs shared the cores."
-    assert "# Table 9" in text and "![curve](table9-quick-curve.png)" in text
+    assert "![curve](table9-quick-curve.png)" in text
     assert (tmp_path / "results" / "table9-quick-curve.png").read_bytes() == b"\x89PNG fake"
     assert publish("# x", "y", None) is None
 
@@ -41,5 +43,5 @@ def test_a_bench_run_is_published_only_when_asked(tmp_path: Path, monkeypatch: p
     assert list((tmp_path / "docs" / "results").iterdir()) == []
     main(["bench", "sim", "--steps", "2", "--json", "--results", "docs/results"])
     published = (tmp_path / "docs" / "results" / "bench-sim.md").read_text()
-    assert published.startswith("*Generated ") and '"real_time_factor"' in published
+    assert published.splitlines()[2].startswith("*Generated ") and "\"real_time_factor\"" in published
     capsys.readouterr()

@@ -66,7 +66,7 @@ def stamp_line(command: str, when: datetime.datetime | None = None) -> str:
 
 def publish(markdown: str | Path, name: str, results_dir: str | Path | None, command: str | None = None,
             note: str = "", pictures: Sequence[str | Path] = ()) -> Path | None:
-    """Write ``results_dir/<name>.md``: the stamp line, an optional note, then the Markdown.
+    """Write ``results_dir/<name>.md``: the Markdown, with the stamp line and an optional note under its title.
 
     Args:
         markdown: The Markdown text, or a file holding it (pictures it links to by a relative name
@@ -99,7 +99,10 @@ def publish(markdown: str | Path, name: str, results_dir: str | Path | None, com
     if command is None:
         script = Path(sys.argv[0]).name
         command = "dloshape " + shlex.join(sys.argv[1:]) if script == "dloshape" else shlex.join(sys.argv)
-    body = stamp_line(command) + "\n\n" + (note.strip() + "\n\n" if note.strip() else "") + text.lstrip()
+    text = text.lstrip()
+    title, rest = (text.split("\n", 1) + [""])[:2] if text.startswith("# ") else ("", text)
+    stamp = stamp_line(command) + "\n\n" + (note.strip() + "\n\n" if note.strip() else "")
+    body = (title + "\n\n" if title else "") + stamp + rest.lstrip()
     out = results_dir / f"{name}.md"
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(body if body.endswith("\n") else body + "\n")
