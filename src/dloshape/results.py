@@ -97,8 +97,9 @@ def publish(markdown: str | Path, name: str, results_dir: str | Path | None, com
             shutil.copyfile(picture, results_dir / f"{name}-{picture.name}")
             text = text.rstrip() + f"\n\n![{picture.stem}]({name}-{picture.name})\n"
     if command is None:
-        script = Path(sys.argv[0]).name
-        command = "dloshape " + shlex.join(sys.argv[1:]) if script == "dloshape" else shlex.join(sys.argv)
+        script = Path(sys.argv[0])
+        ours = script.name == "dloshape" or script.parts[-2:] == ("dloshape", "cli.py")  # also python -m dloshape.cli
+        command = "dloshape " + shlex.join(sys.argv[1:]) if ours else shlex.join(sys.argv)
     text = text.lstrip()
     title, rest = (text.split("\n", 1) + [""])[:2] if text.startswith("# ") else ("", text)
     stamp = stamp_line(command) + "\n\n" + (note.strip() + "\n\n" if note.strip() else "")
