@@ -101,7 +101,7 @@ def publish(markdown: str | Path, name: str, results_dir: str | Path | None, com
         ours = script.name == "dloshape" or script.parts[-2:] == ("dloshape", "cli.py")  # also python -m dloshape.cli
         command = "dloshape " + shlex.join(sys.argv[1:]) if ours else shlex.join(sys.argv)
     text = text.lstrip()
-    title, rest = (text.split("\n", 1) + [""])[:2] if text.startswith("# ") else ("", text)
+    title, rest = [*text.split("\n", 1), ""][:2] if text.startswith("# ") else ("", text)
     stamp = stamp_line(command) + "\n\n" + (note.strip() + "\n\n" if note.strip() else "")
     body = (title + "\n\n" if title else "") + stamp + rest.lstrip()
     out = results_dir / f"{name}.md"

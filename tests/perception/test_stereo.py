@@ -169,3 +169,22 @@ def test_two_overlapping_balls_are_split_when_a_marker_is_missing() -> None:
         assert np.min(np.linalg.norm(found - (x, y), axis=1)) < 5
     # A shortfall with no oversized blob stays a shortfall (the caller reports missing markers).
     assert len(detect_markers(image[:, :120], expected=4)) == 2
+
+
+def test_lens_distortion_is_undone_before_matching_and_triangulation() -> None:
+    # An ordinary 8 mm machine-vision lens (k1 = -0.2, k2 = 0.05) on both virtual cameras: the
+    # markers' pixels are where that lens puts them; the triangulated nodes must not move.
+    env = DualArmCableEnv("real_original")
+    obs = env.reset()
+    pinholes = [mujoco_camera(env.model, env.data, n, 640, 480) for n in STEREO_CAMERAS]
+    lenses = [dataclasses.replace(c, dist=np.array([-0.2, 0.05, 0.0, 0.0, 0.0])) for c in pinholes]
+    p1, p2 = (cam.project_distorted(obs.positions) for cam in lenses)
+    assert np.abs(p1 - pinholes[0].project(obs.positions)).max() > 1.0  # the lens moves them by pixels
+    np.testing.assert_allclose(lenses[0].undistort(p1), pinholes[0].project(obs.positions), atol=1e-6)
+    left = env.grip_positions()[0]
+    seen = StereoPerception(StereoRig(*lenses), 7).from_points(p1, p2, left)
+    assert seen.ok and np.linalg.norm(seen.nodes - obs.positions, axis=1).max() < 0.002
+    # The same pixels read as if through pinholes (the old behaviour): every check passes, and the
+    # nodes are 6 mm off.
+    raw = StereoPerception(StereoRig(*pinholes), 7).from_points(p1, p2, left)
+    assert raw.ok and np.linalg.norm(raw.nodes - obs.positions, axis=1).max() > 0.004

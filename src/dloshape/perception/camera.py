@@ -45,6 +45,38 @@ class CameraModel:
         uv = cam @ self.K.T
         return uv[:, :2] / uv[:, 2:3]
 
+    @property
+    def distorted(self) -> bool:
+        """Whether the lens model has any non-zero distortion coefficient."""
+        return bool(np.any(np.asarray(self.dist, float) != 0))
+
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """(N, 2) pixels as the lens recorded them -> where an ideal pinhole with ``K`` would put them.
+
+        The inverse of :meth:`project_distorted` (OpenCV's iterative ``undistortPoints``, re-projected
+        with ``K``); the identity when ``dist`` is zero.
+        """
+        pixels = np.asarray(pixels, float).reshape(-1, 2)
+        if not self.distorted or len(pixels) == 0:
+            return pixels
+        import cv2
+
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
+        ideal = cv2.undistortPoints(pixels.reshape(-1, 1, 2), self.K, np.asarray(self.dist, float), R=None, P=self.K,
+                                    criteria=criteria)
+        return np.asarray(ideal, float).reshape(-1, 2)
+
+    def project_distorted(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) world points -> (N, 2) pixels through the lens (OpenCV's distortion model, ``dist``)."""
+        if not self.distorted:
+            return self.project(points)
+        import cv2
+
+        rvec, _ = cv2.Rodrigues(np.asarray(self.R, float))
+        uv, _ = cv2.projectPoints(np.asarray(points, float).reshape(-1, 1, 3), rvec, np.asarray(self.t, float),
+                                  self.K, np.asarray(self.dist, float))
+        return np.asarray(uv, float).reshape(-1, 2)
+
     def to_dict(self) -> dict[str, object]:
         return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(), "width": self.width,
                 "height": self.height, "dist": np.asarray(self.dist).ravel().tolist()}

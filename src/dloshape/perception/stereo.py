@@ -128,8 +128,15 @@ class StereoPerception:
         return self.from_points(p1, p2, left_end)
 
     def from_points(self, p1: np.ndarray, p2: np.ndarray, left_end: np.ndarray) -> PerceptionResult:
+        """Match, triangulate and order marker centres ``p1``, ``p2`` (pixels as each lens recorded them).
+
+        The centres are first undistorted with each camera's calibrated ``dist``; the epipolar and
+        reprojection checks then work in those ideal pinhole pixels.
+        """
         n = self.markers
         detected = (len(p1), len(p2))
+        p1 = self.rig.first.undistort(p1) if len(p1) else np.asarray(p1, float)
+        p2 = self.rig.second.undistort(p2) if len(p2) else np.asarray(p2, float)
         if min(detected) < n:
             return PerceptionResult(None, "missing_markers", detected)
         if max(detected) > n:
