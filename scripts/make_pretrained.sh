@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Rebuild the bundled default model and demo target (src/dloshape/pretrained/) from scratch.
-# Takes about 14 minutes on a 2-core CPU: 5.5 min to collect, 8 min to train.
+# Takes about 12 minutes on a 2-core CPU: 4.5 min to collect, 7 min to train.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
