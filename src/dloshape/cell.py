@@ -8,12 +8,14 @@ and ``run_trial`` only use this protocol.
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
-from dloshape.sim.cable import CableSpec
-from dloshape.sim.env import Observation
+from dloshape.core import Observation
+
+if TYPE_CHECKING:  # a type only: the controller, which drives any cell, does not import the simulator
+    from dloshape.sim.cable import CableSpec
 
 __all__ = ["Cell"]
 

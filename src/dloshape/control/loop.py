@@ -17,10 +17,10 @@ from dloshape.cell import Cell
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
 from dloshape.control.mpc import MPC, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
+from dloshape.core import N_JOINTS, Observation
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
 from dloshape.models.fast import make_fast
-from dloshape.sim.env import N_JOINTS, Observation
 
 __all__ = ["METHODS", "TrialConfig", "TrialResult", "run_trial"]
 

@@ -18,9 +18,9 @@ import torch
 
 from dloshape.control.cost import mpc_cost
 from dloshape.control.differential_evolution import DEConfig, differential_evolution
+from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
 from dloshape.models.base import rollout
-from dloshape.sim.env import DEFAULT_COMMAND_BOUND, N_JOINTS
 
 __all__ = ["MPC", "MPCConfig", "Predictor", "rollout"]
 

@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
-from dloshape.sim.env import DEFAULT_COMMAND_BOUND, N_JOINTS, DualArmCableEnv
+from dloshape.sim.env import DualArmCableEnv
 from dloshape.sim.scene import ARMS
 
 __all__ = ["MotionConfig", "WaypointMotion"]

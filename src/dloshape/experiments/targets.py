@@ -13,10 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from dloshape.cell import Cell
+from dloshape.core import N_JOINTS, Observation
 from dloshape.data.motion import WaypointMotion
 from dloshape.errors import ConfigError
 from dloshape.sim.cable import CableSpec
-from dloshape.sim.env import N_JOINTS, DualArmCableEnv, Observation
+from dloshape.sim.env import DualArmCableEnv
 
 __all__ = ["Target", "make_target", "start_trial", "trial_cell"]
 

@@ -15,9 +15,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from dloshape.core import N_JOINTS, Observation, Status, split_arms
 from dloshape.robots.safety import SafeArm, SafetyStop
 from dloshape.sim.cable import CableSpec
-from dloshape.sim.env import N_JOINTS, Observation, Status
 
 __all__ = ["NodeSource", "RealCell"]
 
@@ -83,7 +83,8 @@ class RealCell:
     def step(self, command: np.ndarray) -> Observation:
         u = np.asarray(command, dtype=float)
         try:
-            sent = np.concatenate([self.left.command(u[:6]), self.right.command(u[6:])])
+            left_u, right_u = split_arms(u)
+            sent = np.concatenate([self.left.command(left_u), self.right.command(right_u)])
         except SafetyStop:
             self.stop()
             raise

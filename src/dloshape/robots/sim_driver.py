@@ -7,7 +7,8 @@ import threading
 
 import numpy as np
 
-from dloshape.sim.env import N_JOINTS, DualArmCableEnv, Observation
+from dloshape.core import N_JOINTS, Observation
+from dloshape.sim.env import DualArmCableEnv
 
 __all__ = ["SimArmDriver", "SimArms"]
 

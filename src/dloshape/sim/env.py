@@ -12,17 +12,16 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS, Observation, Status
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.sim.cable import CABLES, CableSpec
 from dloshape.sim.kinematics import rot_y, sag_shape, solve_ik
 from dloshape.sim.scene import CellIndex, SceneConfig, build_scene
 
-__all__ = ["N_JOINTS", "DualArmCableEnv", "EnvConfig", "Observation", "Status"]
+# Observation, Status, N_JOINTS and DEFAULT_COMMAND_BOUND live in dloshape.core (shared by every
+# cell, the controller and the data); they are re-exported here for code written against sim.env.
+__all__ = ["DEFAULT_COMMAND_BOUND", "N_JOINTS", "DualArmCableEnv", "EnvConfig", "Observation", "Status"]
 
-N_JOINTS = 12
-# The velocity bound epsilon (rad/s, per joint) that the controller commands within and that the
-# data collector's random motions stay within, so recorded commands cover what MPC will send.
-DEFAULT_COMMAND_BOUND = 0.3
 # IK seeds (elbow-up branches) for the default mount; found by random-restart IK on the cell.
 _IK_SEEDS = (np.array([-2.0, -1.6, 1.6, 1.1, 1.4, -2.0]), np.array([0.35, 0.0, 1.55, 2.7, -1.4, 1.26]))
 
@@ -89,64 +88,6 @@ class EnvConfig:
         if abs(substeps - round(substeps)) > 1e-6:
             raise ConfigError(f"EnvConfig.control_period ({self.control_period}) must be a multiple of the "
                               f"physics timestep ({self.scene.timestep})")
-
-
-@dataclass(frozen=True)
-class Status:
-    """What happened during the last control period. Failures end a trial; clipping only informs.
-    ``perception_lost``: the cameras could not give all n nodes (a perceived cell only)."""
-
-    table_contact: bool = False
-    arm_contact: bool = False
-    overextended: bool = False
-    joint_limit: bool = False
-    diverged: bool = False
-    perception_lost: bool = False
-    speed_clipped: bool = False
-    limit_clipped: bool = False
-
-    FAILURES = ("diverged", "table_contact", "arm_contact", "overextended", "joint_limit", "perception_lost")
-
-    @property
-    def failures(self) -> tuple[str, ...]:
-        """Names of the failure flags that are set, most severe first."""
-        return tuple(name for name in self.FAILURES if getattr(self, name))
-
-    @property
-    def failure(self) -> str | None:
-        """The most severe failure, or ``None``."""
-        failures = self.failures
-        return failures[0] if failures else None
-
-    @property
-    def ok(self) -> bool:
-        return not self.failures
-
-
-@dataclass(frozen=True)
-class Observation:
-    """One observation of the cell, all in the world frame (metres, seconds, radians).
-
-    Attributes:
-        positions: (N, 3) node positions; node j is the centre-line point at arc length
-            (j + 0.5) * length / N from the left gripper.
-        velocities: (N, 3) node velocities.
-        joint_positions: (12,) measured joint angles, left arm then right arm.
-        joint_velocities: (12,) measured joint velocities.
-        command: (12,) the command actually applied in the last period (after clipping).
-        time: Seconds since the end of ``reset``.
-        status: Failure and clipping flags.
-        end_gap: Distance between the cable's right end and the right gripper, metres.
-    """
-
-    positions: np.ndarray
-    velocities: np.ndarray
-    joint_positions: np.ndarray
-    joint_velocities: np.ndarray
-    command: np.ndarray
-    time: float
-    status: Status
-    end_gap: float
 
 
 class DualArmCableEnv:
