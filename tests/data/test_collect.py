@@ -14,7 +14,7 @@ import pytest
 from dloshape import CABLES, DataError
 from dloshape.cli import main
 from dloshape.data.collect import CollectConfig, collect
-from dloshape.data.store import EPISODE_FIELDS, load_episodes, load_stats, read_info
+from dloshape.data.store import EPISODE_FIELDS, load_episodes, read_info
 from dloshape.sim import DEFAULT_COMMAND_BOUND
 
 TINY = {"episodes": 4, "duration": 1.0, "fps": 20.0, "seed": 3}
@@ -59,11 +59,8 @@ def test_shapes_and_attributes(reference: Path) -> None:
         moved = np.diff(episode["joint_positions"], axis=0)
         expected = episode["commands"][:-1] * 0.05
         assert np.abs(moved - expected).max() < 0.01
-    stats = load_stats(reference)
-    mean, std = stats["positions"]
-    assert mean.shape == (24, 3) and (std > 0).all()
-    all_pos = np.concatenate([e["positions"] for e in load_episodes(reference)])
-    np.testing.assert_allclose(mean, all_pos.mean(axis=0), atol=1e-6)
+    with h5py.File(reference) as f:
+        assert "stats" not in f  # statistics over all episodes would leak validation data into training
 
 
 def test_same_seed_same_data_whatever_the_workers(reference: Path, tmp_path: Path) -> None:

@@ -12,8 +12,10 @@ Layout (format version 1)::
         joint_velocities  (T, 12)   float32  measured joint velocities, rad/s
         commands          (T, 12)   float32  commanded joint velocities U_t, applied during [t, t+1)
         time              (T,)      float64  s since the episode's first frame
-    /stats/<name>/mean, std  normalisation statistics over all episodes (float64), for
-        positions (N, 3), velocities (N, 3), commands (12,), joint_positions (12,), position_deltas (N, 3)
+
+The file holds no normalisation statistics: a model's come from its own training split (they are in
+its checkpoint). Files written before 2026-12-15 carry a ``/stats`` group over all episodes,
+validation included; it is ignored.
 
 Frame t holds the state X_t observed at time t / fps and the command U_t sent right after it.
 """
@@ -34,7 +36,6 @@ __all__ = [
     "FORMAT_VERSION",
     "KIND",
     "DatasetInfo",
-    "RunningStats",
     "open_dataset",
     "read_info",
     "write_dataset",
@@ -43,42 +44,6 @@ __all__ = [
 FORMAT_VERSION = 1
 KIND = "dloshape-dataset"
 EPISODE_FIELDS = ("positions", "velocities", "joint_positions", "joint_velocities", "commands", "time")
-STAT_FIELDS = ("positions", "velocities", "commands", "joint_positions", "position_deltas")
-
-
-class RunningStats:
-    """Streaming mean and standard deviation per feature (sums in float64)."""
-
-    def __init__(self) -> None:
-        self.count = 0
-        self._sum: np.ndarray | None = None
-        self._sumsq: np.ndarray | None = None
-
-    def update(self, batch: np.ndarray) -> None:
-        """Add samples: ``batch`` is (S, *feature_shape)."""
-        x = np.asarray(batch, dtype=np.float64)
-        if self._sum is None:
-            self._sum = np.zeros(x.shape[1:])
-            self._sumsq = np.zeros(x.shape[1:])
-        assert self._sumsq is not None
-        self._sum += x.sum(axis=0)
-        self._sumsq += (x * x).sum(axis=0)
-        self.count += x.shape[0]
-
-    def result(self) -> tuple[np.ndarray, np.ndarray]:
-        """(mean, std); std is floored at 1e-6 so it can divide."""
-        if self._sum is None or self._sumsq is None or self.count == 0:
-            raise DataError("no samples for normalisation statistics")
-        mean = self._sum / self.count
-        var = np.maximum(self._sumsq / self.count - mean * mean, 0.0)
-        return mean, np.maximum(np.sqrt(var), 1e-6)
-
-
-def episode_stats(stats: dict[str, RunningStats], episode: dict[str, np.ndarray]) -> None:
-    """Fold one episode into the running statistics."""
-    for name in ("positions", "velocities", "commands", "joint_positions"):
-        stats.setdefault(name, RunningStats()).update(episode[name])
-    stats.setdefault("position_deltas", RunningStats()).update(np.diff(episode["positions"], axis=0))
 
 
 def write_dataset(path: Path, attrs: dict[str, Any], episodes: Any, n_episodes: int) -> None:
@@ -90,7 +55,6 @@ def write_dataset(path: Path, attrs: dict[str, Any], episodes: Any, n_episodes: 
 
     path = Path(path)
     tmp = path.with_name(path.name + ".partial")
-    stats: dict[str, RunningStats] = {}
     written = 0
     with h5py.File(tmp, "w") as f:
         for key, value in attrs.items():
@@ -106,16 +70,10 @@ def write_dataset(path: Path, attrs: dict[str, Any], episodes: Any, n_episodes: 
                                  compression_opts=1, shuffle=True)
             for key in ("index", "seed_entropy", "attempt"):
                 g.attrs[key] = int(episode[key])
-            episode_stats(stats, episode)
             written += 1
         if written != n_episodes:
             raise DataError(f"{path}: expected {n_episodes} episodes, got {written}")
         f.attrs["episodes"] = written
-        sg = f.create_group("stats")
-        for name in STAT_FIELDS:
-            mean, std = stats[name].result()
-            sg.create_dataset(f"{name}/mean", data=mean)
-            sg.create_dataset(f"{name}/std", data=std)
     tmp.replace(path)
 
 
@@ -173,8 +131,8 @@ def open_dataset(path: str | Path) -> Any:
         version = int(f.attrs.get("format_version", -1))
         if version != FORMAT_VERSION:
             raise _fail(path, f"unsupported format version {version} (this dloshape reads {FORMAT_VERSION})")
-        if "episodes" not in f or "stats" not in f:
-            raise _fail(path, "incomplete dataset (no 'episodes' or 'stats' group)")
+        if "episodes" not in f:
+            raise _fail(path, "incomplete dataset (no 'episodes' group)")
         n_nodes = int(f.attrs["nodes"])
         frames = int(f.attrs["frames_per_episode"])
         names = sorted(f["episodes"].keys())
@@ -232,9 +190,3 @@ def load_episodes(path: str | Path, fields: tuple[str, ...] = EPISODE_FIELDS) ->
             return [{name: group[key][name][()] for name in fields} for key in sorted(group.keys())]
         except (OSError, KeyError) as exc:
             raise _fail(Path(path), f"corrupt episode data ({str(exc).splitlines()[0]})") from None
-
-
-def load_stats(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Normalisation statistics stored in the file: name -> (mean, std)."""
-    with open_dataset(path) as f:
-        return {name: (f["stats"][name]["mean"][()], f["stats"][name]["std"][()]) for name in f["stats"]}
