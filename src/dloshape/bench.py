@@ -8,9 +8,15 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.errors import ConfigError
 from dloshape.runtime import one_core, torch_threads
 
 __all__ = ["bench_collect", "bench_model", "bench_mpc", "bench_sim"]
+
+
+def _at_least(name: str, value: int, lowest: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
+        raise ConfigError(f"{name} must be an integer >= {lowest}, got {value!r}")
 
 
 def bench_sim(cable: str = "original", steps: int = 600, seed: int = 0, hold: int = 5,
@@ -20,6 +26,7 @@ def bench_sim(cable: str = "original", steps: int = 600, seed: int = 0, hold: in
     Commands are uniform in ``+-speed_fraction * max_joint_speed`` per joint, held for ``hold``
     control periods; an episode that ends in a failure status is reset (reset time excluded).
     """
+    _at_least("steps", steps, 1)
     with one_core() as core:
         return _bench_sim(cable, steps, seed, hold, speed_fraction, core)
 
@@ -100,6 +107,7 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     directions on two cores, and ``speedup_2threads`` divides eager's better time (one or two torch
     threads) by it. PyTorch's thread count is restored after.
     """
+    _at_least("repeats", repeats, 1)
     with torch_threads(threads):
         return _bench_model(history, nodes, state, repeats, threads)
 
@@ -156,6 +164,7 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     same seed, so they take the same decisions (``max_command_diff``). PyTorch's thread count is
     restored after.
     """
+    _at_least("steps", steps, 1)
     with torch_threads(threads):
         return _bench_mpc(steps, checkpoint)
 

@@ -4,16 +4,95 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dloshape.errors import DloShapeError
+from dloshape.errors import ConfigError, DloShapeError, first_line
 
 if TYPE_CHECKING:
     from dloshape.sim.cable import CableSpec
 
 __all__ = ["main"]
+
+MAX_WORKERS = 256  # parallel worker processes of collect, reproduce and bench collect
+
+
+# --------------------------------------------------------------------------------------------
+# Checks of arguments: argparse types (bad values end as argparse's "error: argument --x: ...")
+# and checks of outputs, all made before any long work starts.
+
+def _int_in(lowest: int, highest: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer in ``lowest..highest`` (no upper end when ``highest`` is None)."""
+    span = f"in {lowest}..{highest}" if highest is not None else f">= {lowest}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {text!r}") from None
+        if value < lowest or (highest is not None and value > highest):
+            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {value}")
+        return value
+
+    return parse
+
+
+def _positive(highest: float = math.inf) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``(0, highest]`` (NaN and inf are refused)."""
+    span = "> 0" if highest == math.inf else f"in (0, {highest:g}]"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text!r}") from None
+        if not (0 < value <= highest and math.isfinite(value)):
+            raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text}")
+        return value
+
+    return parse
+
+
+def _named(option: str, check: Callable[[str], Path], value: str) -> Path:
+    """``check(value)``, its ConfigError prefixed with the option and the value."""
+    try:
+        return check(value)
+    except ConfigError as exc:
+        raise ConfigError(f"{option} {value}: {exc}") from None
+
+
+def _check_output(path: str | Path, option: str, folder: bool = False, lock: bool = False) -> Path:
+    """``path`` as a Path after checking that it can be written, before any work: no parent of it is a
+    file, the nearest existing folder takes a new file (tried, not guessed from permission bits), a file
+    output is not a folder and a folder output is not a file. ``lock``: the output's lock file goes
+    beside a folder output (:mod:`dloshape.locks`), so its parent must take a file too."""
+    import tempfile
+
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        raise ConfigError(f"{option} {path}: exists and is not a folder")
+    if not folder and path.is_dir():
+        raise ConfigError(f"{option} {path}: is a folder; give a file name")
+    places = [path] if folder and path.is_dir() else []
+    if not folder or lock or not path.is_dir():
+        nearest = path.parent
+        while not nearest.exists() and nearest != nearest.parent:
+            nearest = nearest.parent
+        places.append(nearest)
+    for place in places:
+        if not place.is_dir():
+            raise ConfigError(f"{option} {path}: {place} is a file, not a folder")
+        try:
+            fd, probe = tempfile.mkstemp(prefix=".dloshape-write-check-", dir=place)
+        except OSError as exc:
+            raise ConfigError(f"{option} {path}: cannot write in {place} ({exc.strerror or exc})") from None
+        os.close(fd)
+        os.unlink(probe)
+    return path
 
 
 def _cmd_cables(args: argparse.Namespace) -> None:
@@ -61,14 +140,18 @@ def _cable_from_args(args: argparse.Namespace) -> CableSpec:
 
 
 def _add_cable_args(p: argparse.ArgumentParser) -> None:
+    from dloshape.models.base import LIMITS
+
     p.add_argument("--cable", default="original", help="cable preset (see `dloshape cables`; default: %(default)s)")
     g = p.add_argument_group("custom cable (overrides the preset's fields)")
-    g.add_argument("--length", type=float, help="length, m")
-    g.add_argument("--diameter", type=float, help="diameter, m")
-    g.add_argument("--mass", type=float, help="mass, kg")
-    g.add_argument("--segments", type=int, help="simulated segments")
-    g.add_argument("--bend-stiffness", type=float, help="E*I, N*m^2 (the damping follows: same retardation time)")
-    g.add_argument("--nodes", type=int, help="observed nodes (default: the preset's)")
+    g.add_argument("--length", type=_positive(), help="length, m (> 0)")
+    g.add_argument("--diameter", type=_positive(), help="diameter, m (> 0, below the length)")
+    g.add_argument("--mass", type=_positive(), help="mass, kg (> 0)")
+    g.add_argument("--segments", type=_int_in(3, 200), help="simulated segments (3..200)")
+    g.add_argument("--bend-stiffness", type=_positive(), help="E*I, N*m^2, > 0 (the damping follows: same "
+                   "retardation time)")
+    g.add_argument("--nodes", type=_int_in(2, LIMITS["nodes"]), help=f"observed nodes (2..{LIMITS['nodes']}; "
+                   "default: the preset's)")
 
 
 def _cmd_collect(args: argparse.Namespace) -> None:
@@ -76,7 +159,7 @@ def _cmd_collect(args: argparse.Namespace) -> None:
 
     cable = _cable_from_args(args)
     config = CollectConfig(cable=cable, episodes=args.episodes, duration=args.duration, fps=args.fps, seed=args.seed)
-    out = args.out or f"data/{cable.name}.h5"
+    out = _check_output(args.out or f"data/{cable.name}.h5", "--out")
     result = collect(config, out, workers=args.workers, backend=args.backend, address=args.address,
                      progress=not args.quiet, overwrite=args.overwrite)
     if result.collected_now == 0 and result.resumed == result.episodes:
@@ -97,6 +180,10 @@ def _cmd_info(args: argparse.Namespace) -> None:
         print(json.dumps({**info.to_dict(), "node_speed_m_s": speeds, "command_bound": bound}))
         return
     cable = info.cable
+    if not (isinstance(cable.get("name"), str)
+            and all(isinstance(cable.get(k), (int, float)) for k in ("length", "diameter", "mass"))):
+        raise DloShapeError(f"{info.path}: corrupt dataset attribute 'cable' (it needs a name, and a length, "
+                            "diameter and mass in numbers)")
     print(f"{info.path}: dloshape dataset, format {info.format_version}")
     print(f"  cable     {cable['name']}: {cable['length'] * 100:.1f} cm, {cable['diameter'] * 100:.2f} cm, "
           f"{cable['mass']:.3f} kg, n = {info.nodes}")
@@ -113,12 +200,13 @@ def _cmd_train(args: argparse.Namespace) -> None:
     from dloshape.models import ModelSpec
     from dloshape.train import PRESETS, train
 
+    out = _check_output(args.out, "--out")
     config = PRESETS[args.preset]
     overrides = {k: getattr(args, k) for k in ("epochs", "batch_size", "lr", "seed", "device", "checkpoint_every")
                  if getattr(args, k) is not None}
     config = dataclasses.replace(config, **overrides)
     spec = ModelSpec(model=args.model, state=args.state, history=args.history, hidden=args.hidden, layers=args.layers)
-    result = train(args.data, spec, config, args.out, progress=not args.quiet)
+    result = train(args.data, spec, config, out, progress=not args.quiet)
     if result.epochs_run == 0:
         print(f"{result.checkpoint}: already trained for {config.epochs} epochs; nothing to do")
     else:
@@ -156,15 +244,19 @@ def _cmd_model_info(args: argparse.Namespace) -> None:
 
 
 def _add_model_args(p: argparse.ArgumentParser, history_default: int = 5) -> None:
+    from dloshape.models.base import LIMITS
     from dloshape.models.registry import MODELS
 
     p.add_argument("--model", default="timeseries", choices=list(MODELS), help="architecture (default: %(default)s)")
     p.add_argument("--state", default="pos", choices=["pos", "pos-vel"],
                    help="pos: Type 2 (positions), pos-vel: Type 1 (positions and velocities); default %(default)s")
-    p.add_argument("--history", type=int, default=history_default, help="m, past steps in the input (default: "
-                   "%(default)s; chain-like models take 1)")
-    p.add_argument("--hidden", type=int, help="hidden size (default: the model's own)")
-    p.add_argument("--layers", type=int, help="layers (default: the model's own)")
+    p.add_argument("--history", type=_int_in(1, LIMITS["history"]), default=history_default,
+                   help=f"m, past steps in the input (1..{LIMITS['history']}; default: %(default)s; chain-like "
+                   "models take 1)")
+    p.add_argument("--hidden", type=_int_in(1, LIMITS["hidden"]),
+                   help=f"hidden size (1..{LIMITS['hidden']}; default: the model's own)")
+    p.add_argument("--layers", type=_int_in(1, LIMITS["layers"]),
+                   help=f"layers (1..{LIMITS['layers']}; default: the model's own)")
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
@@ -172,7 +264,13 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     from dloshape.locks import output_lock
     from dloshape.results import default_results_dir, publish
 
-    out = args.out or f"runs/{args.table}-{args.preset}"
+    out = _check_output(args.out or f"runs/{args.table}-{args.preset}", "--out", folder=True, lock=True)
+    if args.results:
+        _check_output(args.results, "--results", folder=True)
+    if args.checkpoint and args.table in ("online", "table3", "table4", "interpolation"):
+        from dloshape.models import load_checkpoint
+
+        load_checkpoint(args.checkpoint)  # a broken file is named before the folder is locked
     with output_lock(out):  # one campaign per folder at a time
         if args.table == "online":
             from dloshape.experiments.online import online_ablation, write_online_ablation
@@ -202,10 +300,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
         print(f"published: {published}")
 
 
-def _load_target(spec: str, cable: CableSpec, seed: int) -> Any:
+def _load_target(spec: str, cable: CableSpec) -> Any:
     import numpy as np
 
-    from dloshape.errors import ConfigError, DataError
+    from dloshape.errors import DataError
     from dloshape.experiments.targets import make_target
 
     if spec.endswith(".npy"):
@@ -213,9 +311,14 @@ def _load_target(spec: str, cable: CableSpec, seed: int) -> Any:
             target = np.load(spec)
         except (OSError, ValueError) as exc:
             raise DataError(f"{spec}: cannot read the target ({exc})") from None
+        if not np.issubdtype(target.dtype, np.number) or np.issubdtype(target.dtype, np.complexfloating):
+            raise ConfigError(f"{spec}: the target must hold real numbers (node positions, m), got {target.dtype} "
+                              "values")
         if target.shape != (cable.n_nodes, 3):
             raise ConfigError(f"{spec}: target has shape {target.shape}, the {cable.name!r} cable needs "
                               f"({cable.n_nodes}, 3)")
+        if not np.isfinite(target).all():
+            raise ConfigError(f"{spec}: the target contains NaN or inf")
         return target
     try:
         index = int(spec)
@@ -233,30 +336,46 @@ def _cmd_control(args: argparse.Namespace) -> None:
 
     from dloshape.control.loop import TrialConfig, run_trial
     from dloshape.control.mpc import MPCConfig
-    from dloshape.experiments.plots import plot_trial
+    from dloshape.experiments.plots import check_plot_path, plot_trial
     from dloshape.experiments.targets import trial_cell
     from dloshape.models import load_model
     from dloshape.models.checkpoint import model_fps
     from dloshape.models.fast import default_threads
     from dloshape.pretrained import default_checkpoint
 
+    # Everything that can be refused is refused before the trial: outputs, the real cell's file, the
+    # model, the target and the settings.
+    if args.video:
+        from dloshape.sim.render import check_gl_backend, check_video_path
+
+        _check_output(_named("--video", check_video_path, args.video), "--video")
+        check_gl_backend()
+    if args.plot:
+        _check_output(_named("--plot", check_plot_path, args.plot), "--plot")
     cable = _cable_from_args(args)
+    real_config = None
+    if args.real:
+        from dloshape.perception.camera import StereoRig
+        from dloshape.robots.real import load_real_config
+
+        real_config = load_real_config(args.real)
+        StereoRig.load(real_config.calibration)
     model = load_model(args.checkpoint or default_checkpoint())
-    target = _load_target(args.target, cable, args.seed)
+    fps = model_fps(model)
+    if real_config is not None and abs(real_config.control_period - 1 / fps) > 1e-9:
+        raise DloShapeError(f"the real cell runs at {1 / real_config.control_period:g} Hz but the model was trained "
+                            f"at {fps:g} fps; use a model trained at the cell's rate")
+    target = _load_target(args.target, cable)
     mpc = dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon)
     config = TrialConfig(method=args.method, time_limit=args.time_limit, tolerance=args.tolerance,
                          interpolation=args.interpolation, mpc=mpc, fast_threads=args.threads or default_threads())
-    fps = model_fps(model)
     # The cell runs at the rate the model was trained at (the paper's real system: 5 Hz).
     perception = args.perception == "stereo" and not args.real
     env, cell, start = trial_cell(cable, fps, args.seed, perception=perception)
-    if args.real:
-        from dloshape.robots.real import build_real_cell, load_real_config
+    if real_config is not None:
+        from dloshape.robots.real import build_real_cell
 
-        real = build_real_cell(load_real_config(args.real), cable)
-        if abs(real.control_period - env.control_period) > 1e-9:
-            raise DloShapeError(f"the real cell runs at {1 / real.control_period:g} Hz but the model was trained "
-                                f"at {fps:g} fps; use a model trained at the cell's rate")
+        real = build_real_cell(real_config, cable)
         cell, start = real, real.observe()
         if start.status.perception_lost:
             raise DloShapeError("the cameras do not see all markers at the start; check lighting and markers")
@@ -324,12 +443,34 @@ def _cmd_stability(args: argparse.Namespace) -> None:
         print(json.dumps({"cable": cable.name, "targets": rows}))
 
 
+def _load_world_from_board(path: str) -> Any:
+    """The --world-from-board pose, read and checked before any image is."""
+    import numpy as np
+
+    from dloshape.errors import DataError
+    from dloshape.perception.calibration import check_world_from_board
+
+    if not Path(path).is_file():
+        raise DataError(f"--world-from-board {path}: no such file")
+    with open(path, "rb") as f:
+        if f.read(6) != b"\x93NUMPY":
+            raise DataError(f"--world-from-board {path}: not a .npy file (save the 4x4 matrix with numpy.save)")
+    try:
+        pose = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise DataError(f"--world-from-board {path}: not a readable .npy file ({first_line(exc)})") from None
+    try:
+        return check_world_from_board(pose)
+    except ConfigError as exc:
+        raise ConfigError(f"--world-from-board {path}: {exc}") from None
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> None:
     import glob
 
     import numpy as np
 
-    from dloshape.errors import ConfigError, DataError
+    from dloshape.errors import DataError
     from dloshape.perception.calibration import check_board, stereo_calibrate
     from dloshape.perception.stereo import _cv2
 
@@ -339,6 +480,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
     except ValueError:
         raise ConfigError(f"--board must look like 9x6 (inner corners), got {args.board!r}") from None
     check_board((cols, rows), args.square)  # before any image is read
+    world = _load_world_from_board(args.world_from_board) if args.world_from_board else None
+    out = _check_output(args.out, "--out")
     files = [sorted(glob.glob(pattern)) for pattern in (args.first, args.second)]
     if not files[0] or len(files[0]) != len(files[1]):
         raise DataError(f"need the same, non-zero number of images for both cameras, got {len(files[0])} and "
@@ -348,21 +491,21 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
         for image, name in zip(group, names, strict=True):
             if image is None:
                 raise DataError(f"{name}: not a readable image")
-    world = np.load(args.world_from_board) if args.world_from_board else None
     rig, rms = stereo_calibrate(images[0], images[1], (cols, rows), args.square, world_from_board=world)
-    rig.save(args.out)
-    print(f"{args.out}: stereo calibration from {len(files[0])} pairs, RMS reprojection error {rms:.3f} px, "
+    rig.save(out)
+    print(f"{out}: stereo calibration from {len(files[0])} pairs, RMS reprojection error {rms:.3f} px, "
           f"baseline {100 * float(np.linalg.norm(rig.first.centre - rig.second.centre)):.1f} cm")
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:
     from dloshape.demo import run_control_demo, run_demo
 
+    out = _check_output(args.out, "--out", folder=True)
     if args.scripted:
-        print(f"dloshape demo: scripted dual-arm motion with the {args.cable!r} cable, {args.duration:.0f} s")
-        result = run_demo(out=args.out, duration=args.duration, cable=args.cable, video=not args.no_video)
+        print(f"dloshape demo: scripted dual-arm motion with the {args.cable!r} cable, {args.duration:g} s")
+        result = run_demo(out=out, duration=args.duration, cable=args.cable, video=not args.no_video)
     else:
-        result = run_control_demo(out=args.out, method=args.method, time_limit=args.time_limit,
+        result = run_control_demo(out=out, method=args.method, time_limit=args.time_limit,
                                   video=not args.no_video, checkpoint=args.checkpoint)
         verdict = "SUCCESS" if result["success"] else f"FAILED ({result['failure']})"
         print(f"{verdict}: final error {100 * result['final_error_m']:.2f} cm after {result['time_s']:.2f} s "
@@ -374,6 +517,8 @@ def _cmd_demo(args: argparse.Namespace) -> None:
 def _cmd_bench(args: argparse.Namespace) -> None:
     from dloshape import bench
 
+    if args.results:
+        _check_output(args.results, "--results", folder=True)
     if args.target == "sim":
         result = bench.bench_sim(cable=args.cable, steps=args.steps or 600, seed=args.seed)
     elif args.target == "mpc":
@@ -398,6 +543,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from dloshape import __version__
+    from dloshape.control.mpc import MAX_HORIZON
+    from dloshape.models.base import LIMITS
 
     parser = argparse.ArgumentParser(prog="dloshape", description="Data-driven 3D shape control of cables held by "
                                      "a dual-arm robot (UR5e + RB5-850E).")
@@ -412,21 +559,27 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run the main job on built-in defaults and write results to ./dloshape-demo/")
     p.add_argument("--out", default="dloshape-demo", help="output folder (default: %(default)s)")
     p.add_argument("--method", default="mpc+ol", choices=["mpc", "mpc+ol"], help="controller (default: %(default)s)")
-    p.add_argument("--time-limit", type=float, default=30.0, help="seconds of simulated time (default: %(default)s)")
+    p.add_argument("--time-limit", type=_positive(), default=30.0,
+                   help="seconds of simulated time, > 0 (default: %(default)s)")
     p.add_argument("--checkpoint", help="model (default: the bundled pretrained model)")
     p.add_argument("--scripted", action="store_true", help="run the scripted arm motion instead (no model)")
-    p.add_argument("--duration", type=float, default=6.0, help="scripted: simulated seconds (default: %(default)s)")
+    p.add_argument("--duration", type=_positive(), default=6.0,
+                   help="scripted: simulated seconds, at least 4 control periods (0.2 s; default: %(default)s)")
     p.add_argument("--cable", default="original", help="scripted: cable preset (default: %(default)s)")
     p.add_argument("--no-video", action="store_true", help="write only the picture")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("collect", help="record random dual-arm trajectories into an HDF5 dataset (resumable)")
     _add_cable_args(p)
-    p.add_argument("--episodes", type=int, default=1000, help="number of episodes (default: %(default)s)")
-    p.add_argument("--duration", type=float, default=9.0, help="seconds per episode (default: %(default)s)")
-    p.add_argument("--fps", type=float, default=20.0, help="frames per second (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="root seed (default: %(default)s)")
-    p.add_argument("--workers", type=int, default=2, help="parallel workers (default: %(default)s)")
+    p.add_argument("--episodes", type=_int_in(1), default=1000, help="number of episodes, >= 1 (default: "
+                   "%(default)s)")
+    p.add_argument("--duration", type=_positive(), default=9.0, help="seconds per episode: at least 2 frames, and "
+                   "duration * fps a whole number (default: %(default)s)")
+    p.add_argument("--fps", type=_positive(), default=20.0, help="frames per second, > 0; 1/fps a multiple of the "
+                   "physics step (default: %(default)s)")
+    p.add_argument("--seed", type=_int_in(0), default=0, help="root seed, >= 0 (default: %(default)s)")
+    p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,
+                   help=f"parallel workers, 1..{MAX_WORKERS} (default: %(default)s)")
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="where episodes run")
     p.add_argument("--address", help="Ray cluster address (default: start a local Ray instance)")
     p.add_argument("--out", help="output file (default: data/<cable>.h5)")
@@ -444,11 +597,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_args(p)
     p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="training schedule (default: "
                    "%(default)s; paper: Adam 1e-4, batch 512, 1000 epochs)")
-    p.add_argument("--epochs", type=int, help="override the preset's epochs")
-    p.add_argument("--batch-size", type=int, help="override the preset's batch size")
-    p.add_argument("--lr", type=float, help="override the preset's learning rate")
-    p.add_argument("--seed", type=int, help="override the preset's seed")
-    p.add_argument("--checkpoint-every", type=int, help="epochs between checkpoints")
+    p.add_argument("--epochs", type=_int_in(1), help="override the preset's epochs (>= 1)")
+    p.add_argument("--batch-size", type=_int_in(1), help="override the preset's batch size (>= 1)")
+    p.add_argument("--lr", type=_positive(), help="override the preset's learning rate (> 0)")
+    p.add_argument("--seed", type=_int_in(0), help="override the preset's seed (>= 0)")
+    p.add_argument("--checkpoint-every", type=_int_in(1), help="epochs between checkpoints (>= 1)")
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="override the device (default: auto)")
     p.add_argument("--out", required=True, help="checkpoint file (.pt); metrics go to <out>.metrics.jsonl")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -457,14 +610,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="rollout RMSE, latency, params and FLOPs of a checkpoint")
     p.add_argument("--data", required=True, help="dataset file (its validation episodes are used)")
     p.add_argument("--checkpoint", required=True, help="checkpoint from `dloshape train`")
-    p.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 5, 10], help="rollout horizons")
-    p.add_argument("--device", default="cpu", help="device for latency and rollouts (default: %(default)s)")
+    p.add_argument("--horizons", type=_int_in(1, 1000), nargs="+", default=[1, 2, 5, 10],
+                   help="rollout horizons, 1..1000 steps (default: 1 2 5 10)")
+    p.add_argument("--device", default="cpu", help="device for latency and rollouts: cpu, cuda or cuda:N "
+                   "(default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("model-info", help="parameters and FLOPs of a model, without data")
     _add_model_args(p)
-    p.add_argument("--nodes", type=int, default=24, help="cable nodes n (default: %(default)s)")
+    p.add_argument("--nodes", type=_int_in(2, LIMITS["nodes"]), default=24,
+                   help=f"cable nodes n, 2..{LIMITS['nodes']} (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_model_info)
 
@@ -475,13 +631,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="mpc", choices=["mpc", "mpc+ol", "mpc+i", "mpc+ol+i"],
                    help="MPC, + online learning, + interpolation (default: %(default)s)")
     p.add_argument("--interpolation", default="index", choices=["index", "arclength"], help="node-count mapping")
-    p.add_argument("--time-limit", type=float, default=70.0, help="seconds (default: %(default)s)")
-    p.add_argument("--tolerance", type=float, default=0.04, help="success threshold e, m (default: %(default)s)")
-    p.add_argument("--horizon", type=int, default=5, help="MPC horizon h (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="start configuration and DE seed (default: %(default)s)")
+    p.add_argument("--time-limit", type=_positive(), default=70.0, help="seconds, > 0 (default: %(default)s)")
+    p.add_argument("--tolerance", type=_positive(), default=0.04,
+                   help="success threshold e, m, > 0 (default: %(default)s)")
+    p.add_argument("--horizon", type=_int_in(1, MAX_HORIZON), default=5,
+                   help=f"MPC horizon h, 1..{MAX_HORIZON} steps (default: %(default)s)")
+    p.add_argument("--seed", type=_int_in(0), default=0, help="start configuration and DE seed, >= 0 (default: "
+                   "%(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--video", help="write a video of the trial (.mp4 or .gif)")
-    p.add_argument("--plot", help="write a Fig. 5-style PNG of the trial")
+    p.add_argument("--plot", help="write a Fig. 5-style picture of the trial (.png, or .pdf, .svg, ...)")
     p.add_argument("--real", metavar="CONFIG", help="drive the real arms: a real-cell JSON file (docs/real_world.md)")
     p.add_argument("--perception", choices=["none", "stereo"], default="none",
                    help="stereo: observe the cable through the two virtual cameras and its markers instead of "
@@ -493,18 +652,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("stability", help="Jacobian spectral radius at each target shape (the paper's Appendix)")
     p.add_argument("--checkpoint", help="model checkpoint (default: the bundled pretrained model)")
     _add_cable_args(p)
-    p.add_argument("--targets", type=int, default=10, help="how many of the cable's targets (default: %(default)s)")
-    p.add_argument("--bound", type=float, help="epsilon, the command bound of the minimisation (default: the MPC's)")
-    p.add_argument("--seed", type=int, default=0, help="DE seed (default: %(default)s)")
+    p.add_argument("--targets", type=_int_in(1, 10), default=10,
+                   help="how many of the cable's 10 targets, 1..10 (default: %(default)s)")
+    p.add_argument("--bound", type=_positive(math.pi), help="epsilon, the command bound of the minimisation, in "
+                   "(0, pi] rad/s (default: the MPC's)")
+    p.add_argument("--seed", type=_int_in(0), default=0, help="DE seed, >= 0 (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_stability)
 
     p = sub.add_parser("calibrate", help="stereo calibration from checkerboard image pairs (OpenCV)")
     p.add_argument("--first", required=True, help="glob of the first camera's images, e.g. 'calib/upper/*.png'")
     p.add_argument("--second", required=True, help="glob of the second camera's images, same order")
-    p.add_argument("--board", default="9x6", help="inner corners per row x per column (default: %(default)s)")
-    p.add_argument("--square", type=float, required=True, help="square side, m")
-    p.add_argument("--world-from-board", help=".npy 4x4 pose of the first pair's board in the robot frame")
+    p.add_argument("--board", default="9x6", help="inner corners per row x per column, each >= 2 (default: "
+                   "%(default)s)")
+    p.add_argument("--square", type=_positive(1.0), required=True, help="square side, m, in (0, 1]")
+    p.add_argument("--world-from-board", help=".npy 4x4 pose (a rigid transform) of the first pair's board in the "
+                   "robot frame")
     p.add_argument("--out", required=True, help="calibration file (.json)")
     p.set_defaults(func=_cmd_calibrate)
 
@@ -516,7 +679,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=["quick", "paper", "hard"], default="quick",
                    help="size (default: %(default)s; hard: table3 with targets further from the starts)")
     p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
-    p.add_argument("--workers", type=int, default=2, help="parallel workers (default: %(default)s)")
+    p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,
+                   help=f"parallel workers, 1..{MAX_WORKERS} (default: %(default)s)")
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="table3: where trials run")
     p.add_argument("--checkpoint", help="table3: the model (default: the bundled pretrained model); table4: a "
                    "model of the real cables (n = 7), required")
@@ -528,14 +692,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="speed benchmarks, JSON output with --json")
     p.add_argument("target", choices=["sim", "collect", "model", "mpc"], help="what to benchmark")
-    p.add_argument("--repeats", type=int, default=500, help="timed calls per case (model; default: %(default)s)")
+    p.add_argument("--repeats", type=_int_in(1), default=500,
+                   help="timed calls per case, >= 1 (model; default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--cable", default="original", help="cable preset (sim; default: %(default)s)")
-    p.add_argument("--steps", type=int, help="control steps to time (sim: 600, mpc: 5)")
+    p.add_argument("--steps", type=_int_in(1), help="control steps to time, >= 1 (default: sim 600, mpc 5)")
     p.add_argument("--checkpoint", help="model for the mpc benchmark (default: untrained weights; timing only)")
-    p.add_argument("--episodes", type=int, default=100, help="episodes to collect (collect; default: %(default)s)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (collect; default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    p.add_argument("--episodes", type=_int_in(1), default=100,
+                   help="episodes to collect, >= 1 (collect; default: %(default)s)")
+    p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,
+                   help=f"worker processes, 1..{MAX_WORKERS} (collect; default: %(default)s)")
+    p.add_argument("--seed", type=_int_in(0), default=0, help="random seed, >= 0 (default: %(default)s)")
     p.add_argument("--results", metavar="DIR", help="also publish the figures, stamped with date, machine and "
                    "command, into DIR (e.g. docs/results)")
     p.set_defaults(func=_cmd_bench)

@@ -19,20 +19,27 @@ __all__ = ["run_control_demo", "run_demo"]
 def run_control_demo(out: str | Path = "dloshape-demo", method: str = "mpc+ol", time_limit: float = 30.0,
                      video: bool = True, checkpoint: str | Path | None = None,
                      log: Any = print) -> dict[str, Any]:
-    """Closed-loop shape control with the bundled model; returns a summary."""
+    """Closed-loop shape control with the bundled model; returns a summary.
+
+    Every setting, the model and the renderer are checked before ``out`` is made.
+    """
     import time
 
     from dloshape.control.loop import TrialConfig, run_trial
     from dloshape.experiments.plots import plot_trial
     from dloshape.experiments.targets import start_trial
     from dloshape.models import load_model
+    from dloshape.models.fast import default_threads
     from dloshape.pretrained import default_checkpoint, demo_target
     from dloshape.sim import DualArmCableEnv
-    from dloshape.sim.render import CellRenderer, write_video
+    from dloshape.sim.render import CellRenderer, check_gl_backend, write_video
 
+    config = TrialConfig(method=method, time_limit=time_limit, fast_threads=default_threads())
+    model = load_model(checkpoint or default_checkpoint())
+    if video:
+        check_gl_backend()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    model = load_model(checkpoint or default_checkpoint())
     target = np.load(demo_target())
     env = DualArmCableEnv("original")
     start = start_trial(env, 0)
@@ -51,9 +58,6 @@ def run_control_demo(out: str | Path = "dloshape-demo", method: str = "mpc+ol", 
         if k % 10 == 0:
             log(f"  t = {k * env.config.control_period:5.2f} s   error {100 * error:5.2f} cm")
 
-    from dloshape.models.fast import default_threads
-
-    config = TrialConfig(method=method, time_limit=time_limit, fast_threads=default_threads())
     result = run_trial(env, model, target, config, start=start, on_step=on_step)
     summary: dict[str, Any] = result.to_dict()
     summary["wall_s"] = time.perf_counter() - wall
@@ -67,20 +71,32 @@ def run_control_demo(out: str | Path = "dloshape-demo", method: str = "mpc+ol", 
 
 def run_demo(out: str | Path = "dloshape-demo", duration: float = 6.0, cable: str = "original",
              width: int = 640, height: int = 480, video: bool = True) -> dict[str, Any]:
-    """Scripted motion of the cell, rendered; returns a summary (also printed by the CLI)."""
+    """Scripted motion of the cell, rendered; returns a summary (also printed by the CLI).
+
+    ``duration`` must hold at least 4 control periods (the picture shows 4 moments); it and the
+    renderer are checked before ``out`` is made.
+    """
+    import math
+
     from PIL import Image
 
+    from dloshape.errors import ConfigError
     from dloshape.sim import DualArmCableEnv
-    from dloshape.sim.render import CellRenderer, write_video
+    from dloshape.sim.render import CellRenderer, check_gl_backend, write_video
     from dloshape.sim.scripted import GripperPathFollower, wave_path
 
+    env = DualArmCableEnv(cable, seed=0)
+    period = env.config.control_period
+    if not (math.isfinite(duration) and round(duration / period) >= 4):
+        raise ConfigError(f"duration must be a finite number of seconds >= {4 * period:g} (4 control periods of "
+                          f"{period:g} s: the picture shows 4 moments), got {duration}")
+    check_gl_backend()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    env = DualArmCableEnv(cable, seed=0)
     obs = env.reset()
     follower = GripperPathFollower(env, wave_path(amplitude=0.08, frequency=0.4, spread=-0.1))
     frames, keyframes = [], []
-    steps = round(duration / env.config.control_period)
+    steps = round(duration / period)
     max_gap = 0.0
     failures: set[str] = set()
     with CellRenderer(env.model, width, height) as renderer:

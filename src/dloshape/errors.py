@@ -17,3 +17,12 @@ class SimulationDivergedError(DloShapeError, RuntimeError):
 
 class DataError(DloShapeError):
     """A dataset or checkpoint file is missing, truncated, corrupt or of another kind."""
+
+
+def first_line(exc: BaseException, limit: int = 200) -> str:
+    """The first non-empty line of ``exc``'s message (at most ``limit`` characters), or its type's name
+    when the message is empty (``EOFError()`` from an empty file): for one-line error messages."""
+    for line in str(exc).splitlines():
+        if line.strip():
+            return line.strip()[:limit]
+    return type(exc).__name__

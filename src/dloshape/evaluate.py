@@ -27,7 +27,7 @@ from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.checkpoint import load_model
 from dloshape.models.flops import count_flops
 
-__all__ = ["EvalResult", "evaluate", "latency_ms", "rollout_rmse_cm"]
+__all__ = ["EvalResult", "check_device", "evaluate", "latency_ms", "rollout_rmse_cm"]
 
 
 @dataclass
@@ -71,7 +71,11 @@ def rollout_rmse_cm(model: DynamicsModel, data: WindowDataset, horizons: list[in
 
 def latency_ms(model: DynamicsModel, device: torch.device | str = "cpu", repeats: int = 300, warmup: int = 30,
                fn: Any = None) -> float:
-    """Median milliseconds of one forward pass at batch 1."""
+    """Median milliseconds of one forward pass at batch 1 (``repeats`` >= 1 timed calls)."""
+    if repeats < 1 or warmup < 0:
+        from dloshape.errors import ConfigError
+
+        raise ConfigError(f"latency needs repeats >= 1 and warmup >= 0, got {repeats} and {warmup}")
     spec = model.spec
     states = torch.randn(1, spec.history, spec.nodes, spec.dim, device=device)
     commands = torch.randn(1, spec.history, N_COMMANDS, device=device)
@@ -103,12 +107,35 @@ def check_horizons(horizons: list[int]) -> None:
         raise ConfigError(f"horizons must be <= 1000 steps, got {max(horizons)}")
 
 
+def check_device(device: str | torch.device) -> torch.device:
+    """``device`` as a torch device after checking it names one this machine has (cpu, cuda, cuda:N, mps)."""
+    from dloshape.errors import ConfigError
+
+    try:
+        d = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ConfigError(f"unknown device {str(device)!r}; use cpu, cuda or cuda:N") from None
+    if d.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ConfigError(f"device {str(device)!r} requested but CUDA is not available")
+        if d.index is not None and d.index >= count:
+            raise ConfigError(f"device {str(device)!r} requested but this machine has {count} CUDA device(s)")
+    elif d.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise ConfigError(f"device {str(device)!r} requested but MPS is not available")
+    elif d.type != "cpu":
+        raise ConfigError(f"unsupported device {str(device)!r}; use cpu, cuda or cuda:N")
+    return d
+
+
 def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], device: str = "cpu",
              split: str = "val", val_fraction: float | None = None, split_seed: int | None = None) -> EvalResult:
     """Evaluate a checkpoint on the validation episodes of ``data`` (the same split it trained with)."""
     from dloshape.data.store import read_info
 
     check_horizons(horizons)  # before any loading (rollout_rmse_cm checks again for direct callers)
+    check_device(device)
     info = read_info(data)
     # Refuses data with another node count, naming the mismatch; both state types are in every file.
     model = load_model(checkpoint, nodes=info.nodes, device=device)

@@ -39,7 +39,7 @@ class TrainConfig:
         epochs: Passes over the training windows.
         batch_size: Windows per step.
         lr: Adam learning rate (fixed).
-        seed: Seed of the initial weights and the shuffling.
+        seed: Seed of the initial weights and the shuffling (>= 0).
         val_fraction: Share of episodes held out for validation.
         split_seed: Seed of the episode split.
         checkpoint_every: Epochs between checkpoints.
@@ -60,6 +60,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.checkpoint_every < 1:
             raise ConfigError("epochs, batch_size and checkpoint_every must be >= 1")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ConfigError(f"lr must be a positive number, got {self.lr}")
         if self.device not in ("cpu", "cuda", "auto"):

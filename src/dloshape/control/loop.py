@@ -51,8 +51,9 @@ class TrialConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
-        if not self.time_limit > 0 or not self.tolerance > 0:
-            raise ConfigError("time_limit and tolerance must be positive")
+        if not (0 < self.time_limit < np.inf and 0 < self.tolerance < np.inf):
+            raise ConfigError(f"time_limit and tolerance must be positive finite numbers, got {self.time_limit} "
+                              f"and {self.tolerance}")
         if self.fast_threads not in (1, 2):
             raise ConfigError(f"fast_threads must be 1 or 2, got {self.fast_threads}")
 
@@ -86,7 +87,11 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     ``target`` (n_env, 3). The arms are stopped when the trial ends, however it ends."""
     spec = model.spec
     n_env = env.n_nodes
-    target = np.asarray(target, dtype=float)
+    try:
+        target = np.asarray(target, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"target must be an ({n_env}, 3) array of numbers, got {np.asarray(target).dtype} "
+                          "values") from None
     if target.shape != (n_env, 3):
         raise ConfigError(f"target must have shape ({n_env}, 3) for the {env.cable.name!r} cable, got {target.shape}")
     if not np.isfinite(target).all():

@@ -22,7 +22,9 @@ from dloshape.errors import ConfigError
 from dloshape.models.base import rollout
 from dloshape.sim.env import DEFAULT_COMMAND_BOUND, N_JOINTS
 
-__all__ = ["MPC", "MPCConfig", "Predictor", "rollout"]
+__all__ = ["MAX_HORIZON", "MPC", "MPCConfig", "Predictor", "rollout"]
+
+MAX_HORIZON = 100  # predicted steps; 20 times the paper's H = 5 (each step of the horizon is one more rollout)
 
 Predictor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -32,7 +34,7 @@ class MPCConfig:
     """MPC settings (defaults as documented in the README).
 
     Attributes:
-        horizon: H, predicted steps.
+        horizon: H, predicted steps (1 to ``MAX_HORIZON``).
         command_bound: epsilon, |U| <= epsilon per joint, rad/s.
         stretch_ratio: d_L as a fraction of the largest node span of the cable.
         stretch_penalty: lambda, added to the cost when ||x_1 - x_n|| >= d_L.
@@ -40,7 +42,7 @@ class MPCConfig:
             H commands (12 H variables).
         warm_start: Seed DE with the previous step's solution.
         de: Differential evolution settings.
-        seed: Seed of DE's random generator.
+        seed: Seed of DE's random generator (>= 0).
     """
 
     horizon: int = 5
@@ -53,8 +55,10 @@ class MPCConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.horizon < 1:
-            raise ConfigError(f"horizon must be >= 1, got {self.horizon}")
+        if not 1 <= self.horizon <= MAX_HORIZON:
+            raise ConfigError(f"horizon must be in 1..{MAX_HORIZON} steps, got {self.horizon}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not 0 < self.command_bound <= np.pi:
             raise ConfigError(f"command_bound must be in (0, pi], got {self.command_bound}")
         if self.stretch_penalty < 0 or not 0 < self.stretch_ratio <= 1:

@@ -51,7 +51,13 @@ def spectral_radius(model: DynamicsModel, target_state: np.ndarray, commands: np
 
 def target_stability(model: DynamicsModel, target_state: np.ndarray, bound: float, de: DEConfig | None = None,
                      seed: int = 0) -> StabilityResult:
-    """min over |U| <= bound of the spectral radius of J(U), and whether it is below 1."""
+    """min over |U| <= bound of the spectral radius of J(U), and whether it is below 1.
+
+    Raises:
+        ConfigError: A bound outside (0, pi] rad/s (the joint-speed commands the MPC may send).
+    """
+    if not 0 < bound <= np.pi:  # NaN fails too
+        raise ConfigError(f"bound must be in (0, pi] rad/s, got {bound}")
     de = de or DEConfig(population=16, generations=8)
     rng = np.random.default_rng(seed)
     lower, upper = np.full(N_COMMANDS, -bound), np.full(N_COMMANDS, bound)

@@ -13,6 +13,7 @@ import dataclasses
 import datetime
 import functools
 import json
+import math
 import os
 import shutil
 import time
@@ -32,7 +33,9 @@ from dloshape.locks import output_lock
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 
-__all__ = ["CollectConfig", "CollectResult", "collect", "run_episode"]
+__all__ = ["MIN_FRAMES", "CollectConfig", "CollectResult", "collect", "run_episode"]
+
+MIN_FRAMES = 2  # the shortest useful episode: one state and the next (history 1, horizon 1)
 
 
 @dataclass(frozen=True)
@@ -42,9 +45,9 @@ class CollectConfig:
     Attributes:
         cable: The cable.
         episodes: Number of episodes in the dataset.
-        duration: Seconds per episode.
+        duration: Seconds per episode (at least ``MIN_FRAMES`` frames).
         fps: Frames per second (the control rate of the recorded commands).
-        seed: Root seed; episode i uses ``SeedSequence([seed, i, attempt])``.
+        seed: Root seed (>= 0); episode i uses ``SeedSequence([seed, i, attempt])``.
         perturb: Spread of the random start configurations (0: always the nominal start).
         max_attempts: Tries per episode; an attempt that ends in a failure status is dropped,
             counted by reason, and retried with the next attempt's seed.
@@ -63,11 +66,17 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
-        if not self.duration > 0 or not self.fps > 0:
-            raise ConfigError(f"duration and fps must be positive, got {self.duration} and {self.fps}")
+        if not (0 < self.duration < math.inf and 0 < self.fps < math.inf):
+            raise ConfigError(f"duration and fps must be positive finite numbers, got {self.duration} and {self.fps}")
         frames = self.duration * self.fps
         if abs(frames - round(frames)) > 1e-9:
             raise ConfigError(f"duration * fps must be a whole number of frames, got {frames}")
+        if round(frames) < MIN_FRAMES:
+            raise ConfigError(f"an episode of {self.duration:g} s at {self.fps:g} fps has {round(frames)} frame(s); "
+                              f"need at least {MIN_FRAMES} (a training window is a state and the next one), "
+                              f"i.e. a duration of at least {MIN_FRAMES / self.fps:g} s")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
         if self.max_attempts < 1:
             raise ConfigError(f"max_attempts must be >= 1, got {self.max_attempts}")
         self.env_config()  # checks that 1/fps is a multiple of the physics step

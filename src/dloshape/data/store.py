@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.errors import DataError
+from dloshape.errors import DataError, first_line
 
 __all__ = [
     "EPISODE_FIELDS",
@@ -165,7 +165,7 @@ def open_dataset(path: str | Path) -> Any:
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        raise _fail(path, f"not a readable HDF5 file (truncated or corrupt): {str(exc).splitlines()[0]}") from None
+        raise _fail(path, f"not a readable HDF5 file (truncated or corrupt): {first_line(exc)}") from None
     try:
         kind = f.attrs.get("kind")
         if kind != KIND:
@@ -197,19 +197,39 @@ def open_dataset(path: str | Path) -> Any:
     return f
 
 
+def _json_attr(path: Path, attrs: Any, name: str) -> dict[str, Any]:
+    """The JSON object stored in the attribute ``name``, or a DataError naming the file and the attribute."""
+    try:
+        value = json.loads(attrs[name])
+    except KeyError:
+        raise _fail(path, f"corrupt dataset (no '{name}' attribute)") from None
+    except (TypeError, ValueError) as exc:
+        raise _fail(path, f"corrupt dataset attribute '{name}' (not JSON: {first_line(exc)})") from None
+    if not isinstance(value, dict):
+        raise _fail(path, f"corrupt dataset attribute '{name}' (a JSON {type(value).__name__}, not an object)")
+    return value
+
+
 def read_info(path: str | Path) -> DatasetInfo:
     """Validate ``path`` and summarise it."""
     path = Path(path)
     with open_dataset(path) as f:
         a = f.attrs
-        episodes = int(a["episodes"])
-        frames = int(a["frames_per_episode"])
+        try:
+            episodes = int(a["episodes"])
+            frames = int(a["frames_per_episode"])
+            fps = float(a["fps"])
+            nodes, seed = int(a["nodes"]), int(a["seed"])
+            package_version, created = str(a["package_version"]), str(a["created"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise _fail(path, f"corrupt dataset attributes ({first_line(exc)})") from None
+        if not (fps > 0 and np.isfinite(fps)):
+            raise _fail(path, f"corrupt dataset attribute 'fps' ({fps})")
         return DatasetInfo(path=str(path), format_version=int(a["format_version"]), episodes=episodes,
-                           frames=episodes * frames, frames_per_episode=frames, fps=float(a["fps"]),
-                           nodes=int(a["nodes"]), cable=json.loads(a["cable"]), seed=int(a["seed"]),
-                           duration_s=frames / float(a["fps"]), dropped=json.loads(a["dropped"]),
-                           package_version=str(a["package_version"]), created=str(a["created"]),
-                           generator=json.loads(a["generator"]))
+                           frames=episodes * frames, frames_per_episode=frames, fps=fps, nodes=nodes,
+                           cable=_json_attr(path, a, "cable"), seed=seed, duration_s=frames / fps,
+                           dropped=_json_attr(path, a, "dropped"), package_version=package_version,
+                           created=created, generator=_json_attr(path, a, "generator"))
 
 
 def node_speed_stats(path: str | Path) -> dict[str, float]:
@@ -231,7 +251,7 @@ def load_episodes(path: str | Path, fields: tuple[str, ...] = EPISODE_FIELDS) ->
         try:
             return [{name: group[key][name][()] for name in fields} for key in sorted(group.keys())]
         except (OSError, KeyError) as exc:
-            raise _fail(Path(path), f"corrupt episode data ({str(exc).splitlines()[0]})") from None
+            raise _fail(Path(path), f"corrupt episode data ({first_line(exc)})") from None
 
 
 def load_stats(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:

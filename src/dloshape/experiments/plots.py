@@ -7,7 +7,23 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_trial"]
+from dloshape.errors import ConfigError
+
+__all__ = ["check_plot_path", "plot_trial"]
+
+
+def check_plot_path(path: str | Path) -> Path:
+    """``path`` as a Path if matplotlib writes its kind of file (PNG, PDF, SVG, ...; no suffix: PNG),
+    so that a trial is not run for a picture that cannot be saved."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    path = Path(path)
+    suffix = path.suffix.lower().lstrip(".")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if suffix and suffix not in formats:
+        raise ConfigError(f"plot path must end in one of {', '.join('.' + f for f in sorted(formats))}, "
+                          f"got {path.name!r}")
+    return path
 
 
 def plot_trial(shapes: Sequence[np.ndarray], target: np.ndarray, errors: Sequence[float], period: float,
@@ -16,7 +32,7 @@ def plot_trial(shapes: Sequence[np.ndarray], target: np.ndarray, errors: Sequenc
     (blue); right, RMSE to the target against time."""
     from matplotlib.figure import Figure  # no pyplot: no global backend, no figure registry
 
-    path = Path(path)
+    path = check_plot_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig = Figure(figsize=(11, 4.5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")

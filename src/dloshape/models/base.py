@@ -26,6 +26,9 @@ __all__ = ["N_COMMANDS", "DynamicsModel", "ModelSpec", "Normalization", "rollout
 
 N_COMMANDS = 12
 STATE_DIMS = {"pos": 3, "pos-vel": 6}
+# Upper ends of the sizes a ModelSpec accepts, far above every model here (n <= 28, m <= 10, 256 wide, 3 layers):
+# past them a model takes gigabytes before its first step.
+LIMITS = {"history": 100, "nodes": 1000, "hidden": 4096, "layers": 32}
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,8 @@ class ModelSpec:
         nodes: N, the number of cable nodes.
         hidden: Hidden size (model-specific default when ``None``).
         layers: Number of recurrent or encoder layers (model-specific default when ``None``).
+
+    Each size has an upper end (``LIMITS``).
     """
 
     model: str = "timeseries"
@@ -51,14 +56,10 @@ class ModelSpec:
     def __post_init__(self) -> None:
         if self.state not in STATE_DIMS:
             raise ConfigError(f"state must be 'pos' (Type 2) or 'pos-vel' (Type 1), got {self.state!r}")
-        if self.history < 1:
-            raise ConfigError(f"history must be >= 1, got {self.history}")
-        if self.nodes < 2:
-            raise ConfigError(f"nodes must be >= 2, got {self.nodes}")
-        for name in ("hidden", "layers"):
+        for name, lowest in (("history", 1), ("nodes", 2), ("hidden", 1), ("layers", 1)):
             value = getattr(self, name)
-            if value is not None and value < 1:
-                raise ConfigError(f"{name} must be >= 1, got {value}")
+            if value is not None and not lowest <= value <= LIMITS[name]:
+                raise ConfigError(f"{name} must be in {lowest}..{LIMITS[name]}, got {value}")
 
     @property
     def dim(self) -> int:

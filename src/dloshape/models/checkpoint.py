@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from dloshape.errors import DataError
+from dloshape.errors import DataError, first_line
 from dloshape.models.base import DynamicsModel, ModelSpec
 from dloshape.models.registry import build_model
 
@@ -40,10 +40,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no such checkpoint")
+    if path.is_dir():
+        raise DataError(f"{path}: a folder, not a checkpoint file")
+    if path.stat().st_size == 0:
+        raise DataError(f"{path}: an empty file (0 bytes), not a checkpoint")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds for a broken file
-        raise DataError(f"{path}: not a readable checkpoint ({str(exc).splitlines()[0][:200]})") from None
+        raise DataError(f"{path}: not a readable checkpoint ({first_line(exc)})") from None
     if not isinstance(payload, dict) or payload.get("kind") != CHECKPOINT_KIND:
         raise DataError(f"{path}: not a dloshape checkpoint")
     if payload.get("format_version") != CHECKPOINT_VERSION:
@@ -62,7 +66,10 @@ def load_model(path: str | Path, nodes: int | None = None, state: str | None = N
         device: Where to put the model.
     """
     payload = load_checkpoint(path)
-    spec = ModelSpec(**payload["spec"])
+    try:
+        spec = ModelSpec(**payload["spec"])
+    except (KeyError, TypeError, ValueError) as exc:  # ConfigError is a ValueError
+        raise DataError(f"{path}: the checkpoint's model spec is missing or invalid ({first_line(exc)})") from None
     if nodes is not None and nodes != spec.nodes:
         raise DataError(f"{path}: the checkpoint is for {spec.nodes} nodes, the data has {nodes} "
                         "(use interpolation to control a cable of another node count)")
@@ -72,7 +79,7 @@ def load_model(path: str | Path, nodes: int | None = None, state: str | None = N
     try:
         model.load_state_dict(payload["weights"])
     except RuntimeError as exc:
-        raise DataError(f"{path}: weights do not fit the {spec.model} model ({str(exc).splitlines()[0]})") from None
+        raise DataError(f"{path}: weights do not fit the {spec.model} model ({first_line(exc)})") from None
     model.meta = {k: v for k, v in payload.items() if k not in ("weights", "optimizer")}  # type: ignore[assignment]
     return model.to(device).eval()
 

@@ -16,7 +16,7 @@ from dloshape.errors import ConfigError, DataError
 from dloshape.perception.camera import CameraModel, StereoRig
 from dloshape.perception.stereo import _cv2
 
-__all__ = ["board_points", "check_board", "find_corners", "stereo_calibrate"]
+__all__ = ["board_points", "check_board", "check_world_from_board", "find_corners", "stereo_calibrate"]
 
 
 def board_points(board: tuple[int, int], square: float) -> np.ndarray:
@@ -49,6 +49,25 @@ def check_board(board: tuple[int, int], square: float) -> None:
         raise ConfigError(f"the board needs at least 2x2 inner corners, got {'x'.join(map(str, board))}")
 
 
+def check_world_from_board(pose: object) -> np.ndarray:
+    """``pose`` as a float (4, 4) array if it is a rigid transform (a rotation, a translation, last row
+    0 0 0 1; rotation within 1e-3 of orthonormal); a ConfigError saying what is wrong otherwise."""
+    a = np.asarray(pose)
+    if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+        raise ConfigError(f"world_from_board must be a 4x4 matrix of real numbers, got {a.dtype} values")
+    if a.shape != (4, 4):
+        raise ConfigError(f"world_from_board must be a 4x4 matrix, got shape {a.shape}")
+    a = a.astype(float)
+    if not np.isfinite(a).all():
+        raise ConfigError("world_from_board contains NaN or inf")
+    r = a[:3, :3]
+    if not (np.allclose(a[3], [0, 0, 0, 1]) and np.allclose(r.T @ r, np.eye(3), atol=1e-3)
+            and np.linalg.det(r) > 0):
+        raise ConfigError("world_from_board must be a rigid transform: a rotation (orthonormal, det +1) and a "
+                          "translation, last row 0 0 0 1")
+    return a
+
+
 def stereo_calibrate(first: Sequence[np.ndarray], second: Sequence[np.ndarray], board: tuple[int, int],
                      square: float, world_from_board: np.ndarray | None = None,
                      min_pairs: int = 5) -> tuple[StereoRig, float]:
@@ -66,6 +85,8 @@ def stereo_calibrate(first: Sequence[np.ndarray], second: Sequence[np.ndarray], 
         The rig and the stereo RMS reprojection error in pixels.
     """
     check_board(board, square)
+    if world_from_board is not None:
+        world_from_board = check_world_from_board(world_from_board)
     cv2 = _cv2()
     if len(first) != len(second):
         raise ConfigError(f"got {len(first)} images from the first camera and {len(second)} from the second")

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.errors import ConfigError, DataError
+from dloshape.errors import ConfigError, DataError, first_line
 
 __all__ = ["CameraModel", "StereoRig", "mujoco_camera"]
 
@@ -90,7 +90,29 @@ class StereoRig:
             raise DataError(f"{path}: not a readable calibration file ({exc})") from None
         if not isinstance(d, dict) or d.get("kind") != "dloshape-stereo-calibration":
             raise DataError(f"{path}: not a dloshape stereo calibration")
-        return cls(CameraModel.from_dict(d["first"]), CameraModel.from_dict(d["second"]))
+        cameras = []
+        for name in ("first", "second"):
+            camera = d.get(name)
+            if not isinstance(camera, dict):
+                raise DataError(f"{path}: no '{name}' camera")
+            missing = [key for key in ("K", "R", "t", "width", "height") if key not in camera]
+            if missing:
+                raise DataError(f"{path}: the '{name}' camera lacks {', '.join(repr(k) for k in missing)}")
+            try:
+                model = CameraModel.from_dict(camera)
+            except (TypeError, ValueError) as exc:
+                raise DataError(f"{path}: the '{name}' camera is not valid ({first_line(exc)})") from None
+            shapes = {"K": (3, 3), "R": (3, 3), "t": (3,)}
+            for key, shape in shapes.items():
+                value = getattr(model, key)
+                if value.shape != shape or not np.isfinite(value).all():
+                    raise DataError(f"{path}: the '{name}' camera's {key!r} must be {shape} finite numbers, got "
+                                    f"shape {value.shape}")
+            cameras.append(model)
+        try:
+            return cls(cameras[0], cameras[1])
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
 
 
 def mujoco_camera(model: object, data: object, name: str, width: int, height: int) -> CameraModel:

@@ -11,7 +11,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from dloshape.errors import ConfigError
+from dloshape.errors import ConfigError, DataError, first_line
 
 __all__ = ["ArmDriver", "RB5Driver", "URDriver"]
 
@@ -48,8 +48,11 @@ class URDriver:
     def __init__(self, host: str, stop_acceleration: float = 2.0):
         control = _require("rtde_control", "ur")
         receive = _require("rtde_receive", "ur")
-        self._control = control.RTDEControlInterface(host)
-        self._receive = receive.RTDEReceiveInterface(host)
+        try:
+            self._control = control.RTDEControlInterface(host)
+            self._receive = receive.RTDEReceiveInterface(host)
+        except Exception as exc:  # the vendor's connection errors (RuntimeError, boost errors) in one line
+            raise DataError(f"UR5e at {host}: cannot connect ({first_line(exc)})") from None
         self._stop_acc = stop_acceleration
 
     def joint_positions(self) -> np.ndarray:
@@ -68,8 +71,11 @@ class RB5Driver:
     def __init__(self, host: str, gain: float = 1.0, alpha: float = 0.5):
         rb = _require("rbpodo", "rb5")
         self._rb = rb
-        self._robot = rb.Cobot(host)
-        self._data = rb.CobotData(host)
+        try:
+            self._robot = rb.Cobot(host)
+            self._data = rb.CobotData(host)
+        except Exception as exc:  # the vendor's connection errors in one line
+            raise DataError(f"RB5 at {host}: cannot connect ({first_line(exc)})") from None
         self._rc = rb.ResponseCollector()
         self._gain, self._alpha = gain, alpha
 

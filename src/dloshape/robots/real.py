@@ -45,22 +45,67 @@ class RealCellConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
+_KEYS = ("ur_host", "rb5_host", "calibration", "cameras", "control_period", "safety")
+
+
 def load_real_config(path: str | Path) -> RealCellConfig:
+    """Read ``real_cell.json`` and check it: every key known, every value of its kind (the calibration
+    file itself is read by :func:`build_real_cell`).
+
+    Raises:
+        DataError: The file is missing or not a JSON object.
+        ConfigError: An unknown or missing key, or a value of the wrong kind, named with the file.
+    """
     path = Path(path)
     try:
         d = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise DataError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(d, dict):
+        raise DataError(f"{path}: not a real-cell file (a JSON {type(d).__name__}, not an object)")
+    unknown = sorted(set(d) - set(_KEYS))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {', '.join(map(repr, unknown))}; known: {', '.join(_KEYS)}")
     missing = {"ur_host", "rb5_host", "calibration"} - set(d)
     if missing:
         raise ConfigError(f"{path}: missing {', '.join(sorted(missing))}")
+    for key in ("ur_host", "rb5_host", "calibration"):
+        if not isinstance(d[key], str) or not d[key]:
+            raise ConfigError(f"{path}: {key} must be a non-empty string, got {d[key]!r}")
     calibration = Path(d["calibration"])
     if not calibration.is_absolute():
         calibration = path.parent / calibration
+    control_period = _number(d.get("control_period", 0.2), "control_period", path)
+    if not 0 < control_period <= 10:
+        raise ConfigError(f"{path}: control_period must be in (0, 10] s, got {control_period}")
     return RealCellConfig(ur_host=d["ur_host"], rb5_host=d["rb5_host"], calibration=str(calibration),
-                          cameras=_cameras(d.get("cameras", [0, 1]), path),
-                          control_period=float(d.get("control_period", 0.2)),
-                          safety=SafetyConfig(**d.get("safety", {})))
+                          cameras=_cameras(d.get("cameras", [0, 1]), path), control_period=control_period,
+                          safety=_safety(d.get("safety", {}), path))
+
+
+def _number(value: Any, key: str, path: Path) -> float:
+    import math
+
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{path}: {key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _safety(entry: Any, path: Path) -> SafetyConfig:
+    import dataclasses
+
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{path}: safety must be an object of settings, got {entry!r}")
+    known = [f.name for f in dataclasses.fields(SafetyConfig)]
+    unknown = sorted(set(entry) - set(known))
+    if unknown:
+        raise ConfigError(f"{path}: unknown safety setting(s) {', '.join(map(repr, unknown))}; known: "
+                          f"{', '.join(known)}")
+    values = {key: _number(value, f"safety.{key}", path) for key, value in entry.items()}
+    try:
+        return SafetyConfig(**values)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 def _cameras(spec: Any, path: Path) -> Any:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import math
+import numbers
 import threading
 import time
 from dataclasses import dataclass
@@ -36,6 +38,10 @@ class SafetyConfig:
     command_duration: float = 0.2
 
     def __post_init__(self) -> None:
+        for name in ("max_speed", "limit_margin", "watchdog_timeout", "acceleration", "command_duration"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                raise ConfigError(f"{name} must be a finite number, got {value!r}")
         if not 0 < self.max_speed <= np.pi:
             raise ConfigError(f"max_speed must be in (0, pi] rad/s, got {self.max_speed}")
         if self.limit_margin < 0 or self.watchdog_timeout <= 0 or self.acceleration <= 0 or self.command_duration <= 0:

@@ -15,7 +15,27 @@ import numpy as np
 
 from dloshape.errors import ConfigError
 
-__all__ = ["CellRenderer", "write_video"]
+__all__ = ["VIDEO_SUFFIXES", "CellRenderer", "check_gl_backend", "check_video_path", "write_video"]
+
+VIDEO_SUFFIXES = (".mp4", ".gif")
+
+
+def check_gl_backend() -> None:
+    """Refuse, in one line, a ``MUJOCO_GL`` that MuJoCo does not know (``dloshape.sim`` imported MuJoCo
+    without OpenGL then, so that the commands that do not render still work)."""
+    from dloshape.sim import BAD_MUJOCO_GL
+
+    if BAD_MUJOCO_GL is not None:
+        raise ConfigError(f"MUJOCO_GL={BAD_MUJOCO_GL!r} is not an OpenGL backend MuJoCo knows, so nothing can be "
+                          "rendered; set MUJOCO_GL=egl or osmesa (or unset it)")
+
+
+def check_video_path(path: str | Path) -> Path:
+    """``path`` as a Path if :func:`write_video` can write that kind of file (checked before a long run)."""
+    path = Path(path)
+    if path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ConfigError(f"video path must end in .mp4 or .gif, got {path.name!r}")
+    return path
 
 
 class CellRenderer:
@@ -32,6 +52,7 @@ class CellRenderer:
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
             raise ConfigError(f"image size {width}x{height} exceeds the model's offscreen buffer "
                               f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}")
+        check_gl_backend()
         try:
             self._renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as exc:  # the GL backend's own errors are long and varied
@@ -68,10 +89,8 @@ def write_video(frames: Iterable[np.ndarray], path: str | Path, fps: float = 20.
     """
     import imageio.v2 as imageio  # optional dependency, imported only when a video is written
 
-    path = Path(path)
+    path = check_video_path(path)
     suffix = path.suffix.lower()
-    if suffix not in (".mp4", ".gif"):
-        raise ConfigError(f"video path must end in .mp4 or .gif, got {path.name!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
     frame_list = list(frames)
     if not frame_list:

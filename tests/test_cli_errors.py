@@ -1,0 +1,244 @@
+"""Bad input to any command ends in one line, ``dloshape: error: ...`` (or argparse's usage error), status 2.
+
+Every row runs the real command line in a subprocess, in an empty folder holding small fixture files,
+and checks the promise: status 2, no traceback, the last line of stderr is the error, a fragment of
+the message, and that the folder is exactly as it was (nothing written, nothing half-made). Every
+check here happens before any long work: no row simulates more than a reset of the cell.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dloshape
+
+ERROR_LINE = re.compile(r"^dloshape(?: [\w-]+)?: error: ")  # ours, or argparse's "dloshape <command>: error:"
+
+# Fixture files (made once), linked into each row's folder. file.txt and ro/ are made per row.
+CABLE_24 = "original"
+
+
+def _write_fixtures(root: Path) -> None:
+    import h5py
+
+    from dloshape.data.store import write_dataset
+    from dloshape.models import ModelSpec, build_model
+    from dloshape.models.checkpoint import save_checkpoint
+    from dloshape.sim import CABLES
+
+    cable = CABLES[CABLE_24]
+    n, frames = cable.n_nodes, 12
+    rng = np.random.default_rng(0)
+    episodes = [{"positions": 0.01 * rng.normal(size=(frames, n, 3)),
+                 "velocities": 0.01 * rng.normal(size=(frames, n, 3)),
+                 "commands": 0.01 * rng.normal(size=(frames, 12)), "joint_positions": np.zeros((frames, 12)),
+                 "joint_velocities": np.zeros((frames, 12)), "time": np.arange(frames) / 20.0, "index": i,
+                 "seed_entropy": 1, "attempt": 0} for i in range(4)]
+    attrs = {"cable": cable.to_dict(), "fps": 20.0, "seed": 0, "generator": {}, "package_version": "test",
+             "created": "test", "nodes": n, "frames_per_episode": frames, "dropped": {}, "episodes_requested": 4}
+    write_dataset(root / "tiny.h5", attrs, iter(episodes), 4)
+    for name, cable_attr in (("corrupt.h5", "{not json"), ("no_length.h5", json.dumps({"name": "x"}))):
+        (root / name).write_bytes((root / "tiny.h5").read_bytes())
+        with h5py.File(root / name, "a") as f:
+            f.attrs["cable"] = cable_attr
+    (root / "empty.pt").write_bytes(b"")
+    save_checkpoint(root / "tiny.pt", build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval(),
+                    fps=20.0)
+    save_checkpoint(root / "tiny5.pt", build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(),
+                    fps=5.0)
+    np.save(root / "strings.npy", np.full((n, 3), "abc"))
+    np.save(root / "zeros7.npy", np.zeros((7, 3)))
+    np.save(root / "world3.npy", np.eye(3))
+    (root / "world.txt").write_text("1 0 0 0\n")
+
+    def camera(t: list[float], drop: str = "") -> dict[str, object]:
+        cam = {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "R": np.eye(3).tolist(), "t": t, "width": 640,
+               "height": 480}
+        return {k: v for k, v in cam.items() if k != drop}
+
+    for name, second in (("stereo.json", camera([0.1, 0, 1])), ("no_r.json", camera([0.1, 0, 1], drop="R"))):
+        (root / name).write_text(json.dumps({"kind": "dloshape-stereo-calibration", "first": camera([0, 0, 1]),
+                                             "second": second}))
+    cell = {"ur_host": "192.0.2.1", "rb5_host": "192.0.2.2", "calibration": "stereo.json", "cameras": [0, 1],
+            "control_period": 0.2}  # TEST-NET addresses: nothing answers there
+    for name, entry in (("cell_ok.json", cell), ("cell_key.json", {**cell, "safety": {"max_speed": 0.3, "bogus": 1}}),
+                        ("cell_fast.json", {**cell, "control_period": "fast"}),
+                        ("cell_no_r.json", {**cell, "calibration": "no_r.json"})):
+        (root / name).write_text(json.dumps(entry))
+
+
+@pytest.fixture(scope="module")
+def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("cli-fixtures")
+    _write_fixtures(root)
+    return root
+
+
+def _row(name: str, args: str, message: str, *, env: dict[str, str] | None = None, needs: str = "") -> object:
+    """One probe: the arguments (split on spaces), a fragment of the message, extra environment, and
+    what it needs (``readonly``: a folder the user cannot write; ``cv2``; ``no-ur-rtde``)."""
+    return pytest.param(args.split(), message, env or {}, needs, id=name)
+
+
+ROWS = [
+    # 1. an empty checkpoint file, wherever a model is loaded
+    _row("evaluate-empty-checkpoint", "evaluate --data tiny.h5 --checkpoint empty.pt", "empty.pt: an empty file"),
+    _row("control-empty-checkpoint", "control --checkpoint empty.pt", "empty.pt: an empty file"),
+    _row("stability-empty-checkpoint", "stability --checkpoint empty.pt", "empty.pt: an empty file"),
+    _row("bench-mpc-empty-checkpoint", "bench mpc --checkpoint empty.pt", "empty.pt: an empty file"),
+    _row("demo-empty-checkpoint", "demo --checkpoint empty.pt --out d", "empty.pt: an empty file"),
+    _row("reproduce-empty-checkpoint", "reproduce online --checkpoint empty.pt --out r", "empty.pt: an empty file"),
+    # 2. an output that cannot be written: under a file, in a read-only folder
+    _row("collect-out-under-file", "collect --out file.txt/x.h5", "--out file.txt/x.h5: file.txt is a file"),
+    _row("train-out-under-file", "train --data tiny.h5 --out file.txt/x.pt", "--out file.txt/x.pt: file.txt is a file"),
+    _row("reproduce-out-under-file", "reproduce table1 --out file.txt/r", "--out file.txt/r: file.txt is a file"),
+    _row("demo-out-under-file", "demo --out file.txt/d", "--out file.txt/d: file.txt is a file"),
+    _row("demo-scripted-out-under-file", "demo --scripted --out file.txt/d", "--out file.txt/d: file.txt is a file"),
+    _row("collect-out-read-only", "collect --out ro/x.h5", "--out ro/x.h5: cannot write in ro", needs="readonly"),
+    _row("train-out-read-only", "train --data tiny.h5 --out ro/x.pt", "--out ro/x.pt: cannot write in ro",
+         needs="readonly"),
+    _row("reproduce-out-read-only", "reproduce table1 --out ro/r", "--out ro/r: cannot write in ro", needs="readonly"),
+    _row("demo-out-read-only", "demo --scripted --out ro/d", "--out ro/d: cannot write in ro", needs="readonly"),
+    # 3. times: inf, nan, 0, negative; episodes too short for one training window
+    _row("control-time-limit-inf", "control --time-limit inf", "argument --time-limit: must be a finite number > 0"),
+    _row("control-time-limit-nan", "control --time-limit nan", "argument --time-limit: must be a finite number > 0"),
+    _row("control-time-limit-0", "control --time-limit 0", "argument --time-limit: must be a finite number > 0"),
+    _row("control-time-limit-negative", "control --time-limit -1", "argument --time-limit: must be a finite number"),
+    _row("demo-time-limit-nan", "demo --time-limit nan --out d", "argument --time-limit: must be a finite number"),
+    _row("demo-time-limit-0", "demo --time-limit 0 --out d", "argument --time-limit: must be a finite number"),
+    _row("collect-duration-inf", "collect --duration inf", "argument --duration: must be a finite number > 0"),
+    _row("collect-duration-nan", "collect --duration nan", "argument --duration: must be a finite number > 0"),
+    _row("collect-duration-0", "collect --duration 0", "argument --duration: must be a finite number > 0"),
+    _row("collect-duration-negative", "collect --duration -2", "argument --duration: must be a finite number > 0"),
+    _row("collect-one-frame", "collect --duration 0.05 --episodes 1 --workers 1 --out c.h5",
+         "has 1 frame(s); need at least 2"),
+    _row("demo-scripted-duration-inf", "demo --scripted --duration inf --out d", "argument --duration"),
+    _row("demo-scripted-duration-negative", "demo --scripted --duration -1 --out d", "argument --duration"),
+    _row("demo-scripted-too-short", "demo --scripted --duration 0.1 --out d", "duration must be a finite number of "
+         "seconds >= 0.2"),
+    # 4. seeds and devices
+    _row("collect-seed-negative", "collect --seed -1 --out c.h5", "argument --seed: must be an integer >= 0"),
+    _row("control-seed-negative", "control --seed -1", "argument --seed: must be an integer >= 0"),
+    _row("train-seed-negative", "train --data tiny.h5 --seed -1 --out t.pt", "argument --seed: must be an integer"),
+    _row("train-device-unknown", "train --data tiny.h5 --device gpu7 --out t.pt", "argument --device: invalid choice"),
+    _row("evaluate-device-unknown", "evaluate --data tiny.h5 --checkpoint tiny.pt --device gpu7",
+         "unknown device 'gpu7'"),
+    # 5. stability
+    _row("stability-bound-negative", "stability --bound -1", "argument --bound: must be a finite number in (0, 3.14"),
+    _row("stability-bound-nan", "stability --bound nan", "argument --bound: must be a finite number in (0, 3.14"),
+    _row("stability-targets-0", "stability --targets 0", "argument --targets: must be an integer in 1..10"),
+    # 6. calibration
+    _row("calibrate-square-0", "calibrate --first a/* --second b/* --square 0 --out c.json",
+         "argument --square: must be a finite number in (0, 1]"),
+    _row("calibrate-board-0x0", "calibrate --first a/* --second b/* --square 0.02 --board 0x0 --out c.json",
+         "at least 2x2 inner corners", needs="cv2"),
+    _row("calibrate-world-missing", "calibrate --first a/* --second b/* --square 0.02 --world-from-board w.npy "
+         "--out c.json", "--world-from-board w.npy: no such file", needs="cv2"),
+    _row("calibrate-world-not-npy", "calibrate --first a/* --second b/* --square 0.02 --world-from-board world.txt "
+         "--out c.json", "--world-from-board world.txt: not a .npy file", needs="cv2"),
+    _row("calibrate-world-shape", "calibrate --first a/* --second b/* --square 0.02 --world-from-board world3.npy "
+         "--out c.json", "world3.npy: world_from_board must be a 4x4 matrix, got shape (3, 3)", needs="cv2"),
+    # 7. benchmarks and the scripted demo
+    _row("bench-sim-steps-negative", "bench sim --steps -5", "argument --steps: must be an integer >= 1"),
+    _row("bench-model-repeats-0", "bench model --repeats 0", "argument --repeats: must be an integer >= 1"),
+    _row("demo-scripted-duration-0", "demo --scripted --duration 0 --out d", "argument --duration: must be a finite"),
+    # 8. the real cell's file
+    _row("real-unknown-safety-key", "control --real cell_key.json --cable real_original --checkpoint tiny5.pt",
+         "cell_key.json: unknown safety setting(s) 'bogus'"),
+    _row("real-control-period-string", "control --real cell_fast.json --cable real_original --checkpoint tiny5.pt",
+         "cell_fast.json: control_period must be a finite number, got 'fast'"),
+    _row("real-calibration-without-r", "control --real cell_no_r.json --cable real_original --checkpoint tiny5.pt",
+         "no_r.json: the 'second' camera lacks 'R'"),
+    _row("real-robot-unreachable", "control --real cell_ok.json --cable real_original --checkpoint tiny5.pt "
+         "--target zeros7.npy", "rtde_control", needs="no-ur-rtde"),
+    # 9. corrupt files
+    _row("info-corrupt-cable", "info corrupt.h5", "corrupt.h5: corrupt dataset attribute 'cable' (not JSON"),
+    _row("info-cable-without-fields", "info no_length.h5", "no_length.h5: corrupt dataset attribute 'cable'"),
+    _row("train-corrupt-cable", "train --data corrupt.h5 --out t.pt", "corrupt dataset attribute 'cable'"),
+    _row("evaluate-corrupt-cable", "evaluate --data corrupt.h5 --checkpoint tiny.pt",
+         "corrupt dataset attribute 'cable'"),
+    _row("control-target-strings", "control --target strings.npy", "strings.npy: the target must hold real numbers"),
+    # 10. a MUJOCO_GL that MuJoCo does not know, for commands that render
+    _row("demo-bad-mujoco-gl", "demo --scripted --duration 0.5 --out d", "MUJOCO_GL='nonsense' is not an OpenGL",
+         env={"MUJOCO_GL": "nonsense"}),
+    _row("control-video-bad-mujoco-gl", "control --video v.mp4", "MUJOCO_GL='nonsense' is not an OpenGL",
+         env={"MUJOCO_GL": "nonsense"}),
+    # 11. unbounded sizes and counts
+    _row("control-horizon-huge", "control --horizon 100000", "argument --horizon: must be an integer in 1..100"),
+    _row("model-info-nodes-huge", "model-info --nodes 1000000", "argument --nodes: must be an integer in 2..1000"),
+    _row("reproduce-workers-0", "reproduce table1 --workers 0 --out r", "argument --workers: must be an integer in 1"),
+    _row("collect-workers-0", "collect --workers 0 --out c.h5", "argument --workers: must be an integer in 1"),
+    _row("collect-episodes-0", "collect --episodes 0 --out c.h5", "argument --episodes: must be an integer >= 1"),
+    # 12. outputs that would only fail after the trial
+    _row("control-plot-extension", "control --plot p.xyz", "--plot p.xyz: plot path must end in one of"),
+    _row("control-plot-read-only", "control --plot ro/p.png", "--plot ro/p.png: cannot write in ro", needs="readonly"),
+    _row("control-video-extension", "control --video v.txt", "--video v.txt: video path must end in .mp4 or .gif"),
+]
+
+
+def _env(extra: dict[str, str]) -> dict[str, str]:
+    """This process's environment, with the dloshape it imported first on PYTHONPATH."""
+    env = dict(os.environ)
+    source = str(Path(dloshape.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (source, env.get("PYTHONPATH", "")) if p)
+    env.update(extra)
+    return env
+
+
+def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
+
+
+def _run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "dloshape.cli", *args], cwd=cwd, env=_env(env), capture_output=True,
+                          text=True, timeout=120)
+
+
+@pytest.mark.parametrize(("args", "message", "env", "needs"), ROWS)
+def test_bad_input_is_one_line_before_any_work(args: list[str], message: str, env: dict[str, str], needs: str,
+                                               fixtures: Path, tmp_path: Path) -> None:
+    if needs == "cv2":
+        pytest.importorskip("cv2", reason="the perception extra is not installed")
+    if needs == "no-ur-rtde" and importlib.util.find_spec("rtde_control") is not None:
+        pytest.skip("ur_rtde is installed: the driver would really try to reach the robot")
+    for item in fixtures.iterdir():
+        (tmp_path / item.name).symlink_to(item)
+    (tmp_path / "file.txt").write_text("a file, not a folder\n")
+    (tmp_path / "ro").mkdir()
+    (tmp_path / "ro").chmod(0o555)
+    try:
+        if needs == "readonly":
+            try:
+                (tmp_path / "ro" / "probe").touch()
+            except OSError:
+                pass
+            else:
+                pytest.skip("this user (root?) can write in a read-only folder")
+        before = _snapshot(tmp_path)
+        result = _run(args, tmp_path, env)
+        after = _snapshot(tmp_path)
+    finally:
+        (tmp_path / "ro").chmod(0o755)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr, result.stderr
+    assert lines and ERROR_LINE.match(lines[-1]), result.stderr
+    if lines[-1].startswith("dloshape: error: "):
+        assert len(lines) == 1, result.stderr  # ours: exactly one line
+    assert message in lines[-1], lines[-1]
+    assert after == before, "the failed command changed its folder"
+
+
+def test_a_bad_mujoco_gl_leaves_commands_that_do_not_render_working(tmp_path: Path) -> None:
+    result = _run(["cables", "--json", "--no-pluck"], tmp_path, {"MUJOCO_GL": "nonsense"})
+    assert result.returncode == 0, result.stderr
+    assert "original" in json.loads(result.stdout)
