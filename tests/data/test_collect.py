@@ -136,8 +136,9 @@ def test_custom_cable(tmp_path: Path) -> None:
 def test_bad_settings_are_one_line_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     assert main(["collect", "--fps", "30", "--out", str(tmp_path / "a.h5")]) == 2
     assert "multiple" in capsys.readouterr().err
-    assert main(["collect", "--segments", "0", "--out", str(tmp_path / "a.h5")]) == 2
-    assert "segments" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # argparse checks the range: its own one-line usage error
+        main(["collect", "--segments", "0", "--out", str(tmp_path / "a.h5")])
+    assert exit_.value.code == 2 and "--segments: must be an integer in 3..200" in capsys.readouterr().err
 
 
 def test_ray_backend_gives_the_same_data(reference: Path, tmp_path: Path) -> None:
