@@ -192,12 +192,13 @@ def end_map(eq: Equilibrium, omega2: float, upto: float | None = None) -> tuple[
     return np.vstack([p[:3] / rod.length, p[3:6]]), p
 
 
-def natural_frequencies(eq: Equilibrium, fmax: float, *, samples: int = 400) -> list[float]:
-    """Natural frequencies (Hz) below ``fmax``: sign changes of det of the end map, refined by Brent's method."""
+def natural_frequencies(eq: Equilibrium, fmax: float, *, fmin: float = 0.02, samples: int = 400) -> list[float]:
+    """Natural frequencies (Hz) in [fmin, fmax]: sign changes of det of the end map on ``samples`` points,
+    refined by Brent's method."""
     def det(freq: float) -> float:
         return float(np.linalg.det(end_map(eq, (2 * np.pi * freq) ** 2)[0]))
 
-    grid = np.linspace(0.02, fmax, samples)
+    grid = np.linspace(fmin, fmax, samples)
     values = [det(f) for f in grid]
     roots = []
     for a, b, da, db in zip(grid[:-1], grid[1:], values[:-1], values[1:], strict=True):
