@@ -64,6 +64,9 @@ def test_table4_in_the_simulator_runs_at_the_models_rate_on_perceived_shapes(tmp
 
     assert set(TABLE4_PRESETS["paper"].rows) == set(PAPER_TABLE4) and TABLE4_PRESETS["paper"].tolerance == 0.03
     ckpt = tmp_path / "five.pt"
+    import torch
+
+    torch.manual_seed(0)  # the untrained model's commands, so the trials, must not depend on earlier tests
     save_checkpoint(ckpt, build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(), fps=5.0)
     tiny = Table3Preset(rows=(("real_original", "mpc"), ("real_less_nodes", "mpc+i")), targets=1, trials=1,
                         time_limit=0.4, tolerance=0.03)

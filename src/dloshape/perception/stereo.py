@@ -65,6 +65,7 @@ def _split_merged(blobs: list[np.ndarray], expected: int, cv2: Any, max_fill: fl
         worst = int(np.argmin(fill))
         if fill[worst] >= max_fill or len(blobs[worst]) < 4:
             break  # nothing looks like two balls: leave the shortfall to the caller's status
+        cv2.setRNGSeed(0)  # k-means++ draws from OpenCV's global generator: the same image, the same split
         _, labels, _ = cv2.kmeans(blobs[worst], 2, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
         halves = [blobs[worst][labels.ravel() == k] for k in (0, 1)]
         if min(len(h) for h in halves) == 0:
