@@ -12,7 +12,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from typing import Any, TypeVar
@@ -73,11 +73,7 @@ def _run_pool(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R],
     queue = iter(tasks)
     try:
         while True:
-            while len(pending) < in_flight * workers:
-                task = next(queue, _END)
-                if task is _END:
-                    break
-                pending.add(pool.submit(fn, task))
+            pending.update(_submit_up_to(queue, in_flight * workers - len(pending), lambda t: pool.submit(fn, t)))
             if not pending:
                 break
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -90,6 +86,17 @@ def _run_pool(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R],
 
 
 _END: Any = object()
+
+
+def _submit_up_to(queue: Iterator[T], count: int, submit: Callable[[T], Any]) -> list[Any]:
+    """Submit up to ``count`` more tasks from ``queue`` (fewer when it runs out); returns their handles."""
+    handles = []
+    for _ in range(count):
+        task = next(queue, _END)
+        if task is _END:
+            break
+        handles.append(submit(task))
+    return handles
 
 
 def _call(fn: Callable[[T], R], task: T) -> R:
@@ -125,11 +132,8 @@ def _run_ray(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], 
         pending: list[Any] = []
         try:
             while True:
-                while len(pending) < in_flight * max(workers, 1):
-                    task = next(queue, _END)
-                    if task is _END:
-                        break
-                    pending.append(remote.remote(fn_ref, task))
+                pending.extend(_submit_up_to(queue, in_flight * workers - len(pending),
+                                             lambda t: remote.remote(fn_ref, t)))
                 if not pending:
                     break
                 ready, pending = ray.wait(pending, num_returns=1)
