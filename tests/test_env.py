@@ -228,6 +228,20 @@ def test_env_config_validation() -> None:
         EnvConfig(control_period=0.0512)
 
 
+@pytest.mark.parametrize("name", sorted(CABLES))
+def test_held_end_is_a_clamp_at_rest(name: str) -> None:
+    # The weld holds the right end's tip site on the gripper's site, frames aligned: at rest the
+    # error must be far below the 1 mm and 1 deg a clamp allows (issue 10).
+    env = DualArmCableEnv(name)
+    obs = env.reset()
+    m, d = env.model, env.data
+    tip = d.site_xmat[m.site("cable/tip").id].reshape(3, 3)
+    grip = d.site_xmat[m.site("right/grip_site").id].reshape(3, 3)
+    turn = np.degrees(np.arccos(np.clip((np.trace(tip.T @ grip) - 1) / 2, -1.0, 1.0)))
+    assert obs.end_gap < 1e-3
+    assert turn < 1.0
+
+
 @pytest.mark.parametrize("name", ["original", "shorter", "real_original", "real_longer"])
 def test_held_ends_stay_in_their_grippers_in_fast_motion(name: str) -> None:
     # Random joint velocities up to the 180 deg/s limit, re-drawn every 2 steps, until a failure.

@@ -23,14 +23,6 @@ from tests.sim import kirchhoff
 pytestmark = pytest.mark.slow
 NYQUIST = 0.5 / EnvConfig().control_period
 
-# Known disagreement (measured 2026-12-15; issue 10 stays open on it). The stubby, stiff `shorter`
-# cable's first out-of-plane mode is extremely sensitive to its end conditions: in this rod, turning
-# the right clamp by +-3 mrad moves it by -+6 %, while 2 mm of chord moves it by under 1 %. Ours
-# (12 and 24 segments agree within 0.3 %) is 14 % low at dt = 1 ms and 4 % low at dt = 0.25 ms with
-# its smaller armature, so the armature that dt = 1 ms needs is part of the gap.
-_F1_KNOWN = {"shorter": "ours 2.04 Hz, Kirchhoff 2.38 Hz (-14 %)"}
-
-
 def test_straight_clamped_beam_without_gravity_is_euler_bernoulli() -> None:
     rod = kirchhoff.Rod(length=0.5, radius=0.02, mass=0.03, bend_stiffness=0.02, gravity=0.0)
     arcs = np.linspace(0.0, rod.length, 5)
@@ -89,8 +81,7 @@ def test_settled_shape_is_a_kirchhoff_equilibrium(name: str) -> None:
     assert eq.deviation < 0.02 * CABLES[name].length, f"{name}: {100 * eq.deviation / CABLES[name].length:.2f} % of L"
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(reason=_F1_KNOWN[n], strict=True))
-                                  if n in _F1_KNOWN else n for n in CABLES])
+@pytest.mark.parametrize("name", list(CABLES))
 def test_first_out_of_plane_mode_matches_kirchhoff(name: str) -> None:
     ours = pluck(name)
     if ours.f1 >= NYQUIST:

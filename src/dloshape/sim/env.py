@@ -110,7 +110,7 @@ class DualArmCableEnv:
         self.config = config or EnvConfig()
         self.model, self.index = build_scene(cable, self.config.scene)
         self.data = mujoco.MjData(self.model)
-        self._timestep = float(self.model.opt.timestep)  # the cable's step (SceneConfig.timestep_for)
+        self._timestep = float(self.model.opt.timestep)  # SceneConfig.timestep
         self.substeps = round(self.config.control_period / self._timestep)
         self._chunk = max(1, round(0.005 / self.model.opt.timestep))  # steps between taut checks (~5 ms)
         self._seed = seed

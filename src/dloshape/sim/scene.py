@@ -24,8 +24,9 @@ __all__ = ["ARMS", "PHYSICS_VERSION", "STEREO_CAMERAS", "CellIndex", "SceneConfi
 # Raised whenever the simulated physics changes in code (not only in config values), so that stored
 # datasets and campaign journals made on other physics are never resumed into: 1 the creeping chain
 # up to 2026-12-14; 2 the ringing cable of issue 10 (stub ends, stiff weld, Kelvin-Voigt damping);
-# 3 stiff arm servos (2026-12-15).
-PHYSICS_VERSION = 3
+# 3 stiff arm servos (2026-12-15); 4 a ten times stiffer weld regularisation (d = 0.9999), whose
+# rest error had turned the right end by 0.3 deg, enough to move shorter's f1 referee by 6 % (2026-12-15).
+PHYSICS_VERSION = 4
 
 ARMS: tuple[tuple[str, ArmSpec], ...] = (("left", UR5E), ("right", RB5_850E))
 STEREO_CAMERAS = ("stereo_upper", "stereo_lower")
@@ -43,8 +44,9 @@ class SceneConfig:
         weld_timeconst: Time constant of the weld that holds the cable's right end, seconds (>= 2 dt).
         weld_solimp: The weld's impedance (MuJoCo ``solimp``). A cable segment weighs grams, so the
             constraint's regularisation (proportional to 1 - d) would let the bending moment turn
-            the held end tens of degrees out of its gripper at MuJoCo's default d = 0.9-0.95; at
-            d = 0.999 the held end sits within 0.01 mm and 0.5 deg of its gripper.
+            the held end tens of degrees out of its gripper at MuJoCo's default d = 0.9-0.95. At
+            d = 0.999 it sat 0.01 mm and 0.3 deg off, and that turn alone moved the Kirchhoff rod's
+            f1 for the stubby ``shorter`` cable by 6 %; at d = 0.9999 it sits within 0.001 mm.
         taut_timestep: Physics step used while a cable joint turns faster than ``taut_joint_speed``
             (a cable snapped straight; see ``DualArmCableEnv``), seconds.
         taut_joint_speed: That joint speed, rad/s. Ordinary motion stays far below it.
@@ -75,7 +77,7 @@ class SceneConfig:
     gripper_length: float = 0.07
     timestep: float = 0.001
     weld_timeconst: float = 0.002
-    weld_solimp: tuple[float, float, float] = (0.999, 0.999, 0.001)
+    weld_solimp: tuple[float, float, float] = (0.9999, 0.9999, 0.001)
     taut_timestep: float = 0.00025
     taut_joint_speed: float = 40.0
     servo_kp: tuple[float, float] = (80000.0, 16000.0)
