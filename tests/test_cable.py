@@ -3,6 +3,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 
+import numpy as np
 import pytest
 
 from dloshape import CABLES, CableSpec, ConfigError
@@ -36,11 +37,18 @@ def test_real_presets_state_physical_and_observed_discretisation() -> None:
     assert spec.nodes == 7 and spec.segments > spec.nodes
 
 
-def test_replace_makes_a_new_cable() -> None:
-    heavy = dataclasses.replace(CABLES["original"], mass=0.06)
-    assert heavy.mass == 0.06 and CABLES["original"].mass == 0.03
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        heavy.mass = 1.0  # type: ignore[misc]
+def test_derived_joint_properties_follow_the_spec() -> None:
+    # Joint stiffness is E*I over the distance between the joined segment centres, and damping keeps
+    # the preset's retardation time: both scale with E*I, for any segment layout.
+    for spec in CABLES.values():
+        lengths = np.asarray(spec.segment_lengths)
+        assert lengths.sum() == pytest.approx(spec.length) and spec.segment_ends[-1] == pytest.approx(spec.length)
+        centres = 0.5 * (lengths[1:] + lengths[:-1])
+        np.testing.assert_allclose(np.asarray(spec.joint_stiffnesses) * centres, spec.bend_stiffness)
+        stiffer = dataclasses.replace(spec, bend_stiffness=2 * spec.bend_stiffness,
+                                      bend_damping=2 * spec.bend_damping)
+        np.testing.assert_allclose(stiffer.joint_stiffnesses, 2 * np.asarray(spec.joint_stiffnesses))
+        np.testing.assert_allclose(stiffer.joint_dampings, 2 * np.asarray(spec.joint_dampings))
 
 
 @pytest.mark.parametrize(("field", "value"), [("length", -0.5), ("length", float("nan")), ("segments", 0),

@@ -26,8 +26,12 @@ def test_cables_json(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bench_sim_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "sim", "--json", "--steps", "20"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert result["real_time_factor"] > 0 and result["steps_per_second"] > 0
-    assert result["steps"] == 20
+    assert result["steps"] == 20 and result["cable"] == "original"
+    # One figure three ways: simulated seconds per wall second, from control steps and physics steps.
+    rtf = result["real_time_factor"]
+    assert rtf == pytest.approx(result["steps_per_second"] * result["control_period_s"])
+    assert rtf == pytest.approx(result["physics_steps_per_second"] * result["timestep_s"])
+    assert 0 < rtf < 1e4
 
 
 def test_bad_input_is_one_line_error(capsys: pytest.CaptureFixture[str]) -> None:
@@ -47,27 +51,36 @@ def test_demo_writes_picture_and_video(tmp_path: Path, capsys: pytest.CaptureFix
 def test_bench_collect_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "collect", "--json", "--episodes", "2", "--workers", "1"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert result["episodes"] == 2 and result["projected_seconds_1000"] > 0 and result["peak_rss_parent_mb"] > 0
+    assert result["episodes"] == 2 and result["workers"] == 1
+    assert result["episodes_per_second"] == pytest.approx(2 / result["seconds"])
+    assert result["projected_seconds_1000"] == pytest.approx(500 * result["seconds"])
+    assert 0 < result["file_mb"] < 10 and 10 < result["peak_rss_parent_mb"] < 24 * 1024
 
 
 def test_bench_model_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "model", "--json", "--repeats", "20"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert {"eager", "fast"} <= set(result["latency_ms"]) and result["speedup"] > 0
-    if result["backend"] == "native":  # two cores here: the two-thread kernel is timed as well
-        assert {"eager_2threads", "fast_2threads"} <= set(result["latency_ms"]) and result["speedup_2threads"] > 0
-    assert result["max_abs_diff"] < 1e-5
+    for key in ("", "_batch32"):
+        latency = result[f"latency_ms{key}"]
+        assert result[f"speedup{key}"] == pytest.approx(latency["eager"] / latency["fast"])
+    if "speedup_2threads" in result:  # native backend with two cores: the two-thread kernel is timed as well
+        latency = result["latency_ms"]
+        assert result["speedup_2threads"] == pytest.approx(min(latency["eager"], latency["eager_2threads"])
+                                                           / latency["fast_2threads"])
+    assert result["max_abs_diff"] < 1e-5  # the fast path computes the same function
 
 
 def test_bundled_model_loads_and_matches_its_card() -> None:
     import numpy as np
+    import torch
 
     from dloshape.models import load_model
     from dloshape.pretrained import default_checkpoint, demo_target
 
     model = load_model(default_checkpoint(), nodes=24, state="pos")
     assert model.spec.history == 5 and sum(p.numel() for p in model.parameters()) == 933672
-    assert model.meta["fps"] == 20.0 and "optimizer" not in model.meta  # type: ignore[attr-defined]
+    assert model.checkpoint is not None and model.checkpoint.fps == 20.0
+    assert "optimizer" not in torch.load(default_checkpoint(), weights_only=True)
     assert np.load(demo_target()).shape == (24, 3)
 
 

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 from dloshape.errors import ConfigError, DloShapeError, first_line
@@ -273,7 +275,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
         load_checkpoint(args.checkpoint)  # a broken file is named before the folder is locked
     with output_lock(out):  # one campaign per folder at a time
         if args.table == "online":
-            from dloshape.experiments.online import online_ablation, write_online_ablation
+            from dloshape.experiments.online_study import online_ablation, write_online_ablation
             from dloshape.pretrained import default_checkpoint
 
             ckpt = args.checkpoint or default_checkpoint()
@@ -332,83 +334,42 @@ def _load_target(spec: str, cable: CableSpec) -> Any:
 def _cmd_control(args: argparse.Namespace) -> None:
     import dataclasses
 
-    import numpy as np
-
-    from dloshape.control.loop import TrialConfig, run_trial
+    from dloshape.control.loop import Method, TrialConfig
     from dloshape.control.mpc import MPCConfig
-    from dloshape.experiments.plots import check_plot_path, plot_trial
-    from dloshape.experiments.targets import trial_cell
+    from dloshape.experiments.harness import TrialOutputs, run_shape_trial
+    from dloshape.experiments.plots import check_plot_path
     from dloshape.models import load_model
-    from dloshape.models.checkpoint import model_fps
     from dloshape.models.fast import default_threads
     from dloshape.pretrained import default_checkpoint
 
-    # Everything that can be refused is refused before the trial: outputs, the real cell's file, the
-    # model, the target and the settings.
+    # Outputs are refused here, named by their option; everything else by the harness, before the arms move.
+    video = plot = None
     if args.video:
-        from dloshape.sim.render import check_gl_backend, check_video_path
+        from dloshape.sim.render import check_video_path
 
-        _check_output(_named("--video", check_video_path, args.video), "--video")
-        check_gl_backend()
+        video = _check_output(_named("--video", check_video_path, args.video), "--video")
     if args.plot:
-        _check_output(_named("--plot", check_plot_path, args.plot), "--plot")
-    cable = _cable_from_args(args)
-    real_config = None
+        plot = _check_output(_named("--plot", check_plot_path, args.plot), "--plot")
+    real = None
     if args.real:
+        from dloshape.cells.real import load_real_config
         from dloshape.perception.camera import StereoRig
-        from dloshape.robots.real import load_real_config
 
-        real_config = load_real_config(args.real)
-        StereoRig.load(real_config.calibration)
+        real = load_real_config(args.real)
+        StereoRig.load(real.calibration)
+    cable = _cable_from_args(args)
     model = load_model(args.checkpoint or default_checkpoint())
-    fps = model_fps(model)
-    if real_config is not None and abs(real_config.control_period - 1 / fps) > 1e-9:
-        raise DloShapeError(f"the real cell runs at {1 / real_config.control_period:g} Hz but the model was trained "
-                            f"at {fps:g} fps; use a model trained at the cell's rate")
     target = _load_target(args.target, cable)
-    mpc = dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon)
-    config = TrialConfig(method=args.method, time_limit=args.time_limit, tolerance=args.tolerance,
-                         interpolation=args.interpolation, mpc=mpc, fast_threads=args.threads or default_threads())
-    # The cell runs at the rate the model was trained at (the paper's real system: 5 Hz).
-    perception = args.perception == "stereo" and not args.real
-    env, cell, start = trial_cell(cable, fps, args.seed, perception=perception)
-    if real_config is not None:
-        from dloshape.robots.real import build_real_cell
-
-        real = build_real_cell(real_config, cable)
-        cell, start = real, real.observe()
-        if start.status.perception_lost:
-            raise DloShapeError("the cameras do not see all markers at the start; check lighting and markers")
-    elif perception and start.status.perception_lost:
-        result = getattr(cell, "last_result", None)
-        raise DloShapeError(f"the cameras do not see all {cable.n_nodes} markers at the start "
-                            f"({result.status if result else 'no result'})")
-    frames: list[np.ndarray] = []
-    renderer = None
-    if args.video:
-        from dloshape.sim.render import CellRenderer
-
-        renderer = CellRenderer(env.model, 480, 360)
-        frames.append(renderer.render(env.data))
-
-    def on_step(k: int, obs: object, error: float) -> None:
-        if renderer is not None:
-            frames.append(renderer.render(env.data))
-        if not args.json and k % 20 == 0:
-            print(f"  t = {k * env.control_period:5.1f} s  error {100 * error:6.2f} cm", flush=True)
-
-    result = run_trial(cell, model, target, config, start=start, on_step=on_step)
-    if renderer is not None:
-        renderer.close()
-        from dloshape.sim.render import write_video
-
-        write_video(frames, args.video, fps=1 / env.config.control_period)
-    if args.plot:
-        plot_trial(result.shapes, target, result.errors, env.config.control_period, args.plot,
-                   title=f"{cable.name}, {args.method}", tolerance=args.tolerance)
-    out = result.to_dict()
+    config = TrialConfig(method=Method.parse(args.method), time_limit=args.time_limit, tolerance=args.tolerance,
+                         interpolation=args.interpolation,
+                         mpc=dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon),
+                         fast_threads=args.threads or default_threads())
+    run = run_shape_trial(model, cable, target, config, start=args.seed, perception=args.perception == "stereo",
+                          real=real, outputs=TrialOutputs(video=video, plot=plot,
+                                                          progress_every=None if args.json else 1.0))
+    result = run.result
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(result.to_dict()))
     else:
         verdict = "success" if result.success else f"failed ({result.failure})"
         print(f"{verdict}: error {100 * result.final_error_m:.2f} cm after {result.time_s:.2f} s "
@@ -543,8 +504,15 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from dloshape import __version__
-    from dloshape.control.mpc import MAX_HORIZON
+    from dloshape.control.loop import METHODS, TrialConfig
+    from dloshape.control.mpc import MAX_HORIZON, MPCConfig
+    from dloshape.data.collect import CollectConfig
+    from dloshape.demo import DEMO_METHODS, DEMO_TIME_LIMIT
     from dloshape.models.base import LIMITS
+
+    # The defaults of the options below are the dataclasses' own.
+    trial, mpc = TrialConfig(), MPCConfig()
+    collect = SimpleNamespace(**{f.name: f.default for f in dataclasses.fields(CollectConfig)})
 
     parser = argparse.ArgumentParser(prog="dloshape", description="Data-driven 3D shape control of cables held by "
                                      "a dual-arm robot (UR5e + RB5-850E).")
@@ -558,8 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="run the main job on built-in defaults and write results to ./dloshape-demo/")
     p.add_argument("--out", default="dloshape-demo", help="output folder (default: %(default)s)")
-    p.add_argument("--method", default="mpc+ol", choices=["mpc", "mpc+ol"], help="controller (default: %(default)s)")
-    p.add_argument("--time-limit", type=_positive(), default=30.0,
+    p.add_argument("--method", default=DEMO_METHODS[-1], choices=DEMO_METHODS,
+                   help="controller (default: %(default)s)")
+    p.add_argument("--time-limit", type=_positive(), default=DEMO_TIME_LIMIT,
                    help="seconds of simulated time, > 0 (default: %(default)s)")
     p.add_argument("--checkpoint", help="model (default: the bundled pretrained model)")
     p.add_argument("--scripted", action="store_true", help="run the scripted arm motion instead (no model)")
@@ -571,13 +540,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("collect", help="record random dual-arm trajectories into an HDF5 dataset (resumable)")
     _add_cable_args(p)
-    p.add_argument("--episodes", type=_int_in(1), default=1000, help="number of episodes, >= 1 (default: "
+    p.add_argument("--episodes", type=_int_in(1), default=collect.episodes, help="number of episodes, >= 1 (default: "
                    "%(default)s)")
-    p.add_argument("--duration", type=_positive(), default=9.0, help="seconds per episode: at least 2 frames, and "
-                   "duration * fps a whole number (default: %(default)s)")
-    p.add_argument("--fps", type=_positive(), default=20.0, help="frames per second, > 0; 1/fps a multiple of the "
-                   "physics step (default: %(default)s)")
-    p.add_argument("--seed", type=_int_in(0), default=0, help="root seed, >= 0 (default: %(default)s)")
+    p.add_argument("--duration", type=_positive(), default=collect.duration,
+                   help="seconds per episode: at least 2 frames, and duration * fps a whole number (default: "
+                   "%(default)s)")
+    p.add_argument("--fps", type=_positive(), default=collect.fps,
+                   help="frames per second, > 0; 1/fps a multiple of the physics step (default: %(default)s)")
+    p.add_argument("--seed", type=_int_in(0), default=collect.seed, help="root seed, >= 0 (default: %(default)s)")
     p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,
                    help=f"parallel workers, 1..{MAX_WORKERS} (default: %(default)s)")
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="where episodes run")
@@ -628,13 +598,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", help="model checkpoint (default: the bundled pretrained model)")
     _add_cable_args(p)
     p.add_argument("--target", default="0", help="index 0..9 into the cable's target set, or an (n, 3) .npy file")
-    p.add_argument("--method", default="mpc", choices=["mpc", "mpc+ol", "mpc+i", "mpc+ol+i"],
+    p.add_argument("--method", default=str(trial.method), choices=METHODS,
                    help="MPC, + online learning, + interpolation (default: %(default)s)")
-    p.add_argument("--interpolation", default="index", choices=["index", "arclength"], help="node-count mapping")
-    p.add_argument("--time-limit", type=_positive(), default=70.0, help="seconds, > 0 (default: %(default)s)")
-    p.add_argument("--tolerance", type=_positive(), default=0.04,
+    p.add_argument("--interpolation", default=trial.interpolation, choices=["index", "arclength"],
+                   help="node-count mapping (default: %(default)s)")
+    p.add_argument("--time-limit", type=_positive(), default=trial.time_limit,
+                   help="seconds, > 0 (default: %(default)s)")
+    p.add_argument("--tolerance", type=_positive(), default=trial.tolerance,
                    help="success threshold e, m, > 0 (default: %(default)s)")
-    p.add_argument("--horizon", type=_int_in(1, MAX_HORIZON), default=5,
+    p.add_argument("--horizon", type=_int_in(1, MAX_HORIZON), default=mpc.horizon,
                    help=f"MPC horizon h, 1..{MAX_HORIZON} steps (default: %(default)s)")
     p.add_argument("--seed", type=_int_in(0), default=0, help="start configuration and DE seed, >= 0 (default: "
                    "%(default)s)")

@@ -1,7 +1,9 @@
 """The vocabulary every part shares: what a cell reports, how a command is laid out, its bound.
 
 The simulated cell, the perceived cell, the real cell, the data collector and the controller all
-speak in these terms, so none of them needs the simulator to describe an observation.
+speak in these terms, so none of them needs the simulator to describe an observation. ``Cell`` is
+the one interface the controller drives: the simulated cell (``dloshape.sim.DualArmCableEnv``), the
+perceived cell and the real cell (``dloshape.cells``) all are one.
 
 Glossary: N cable nodes, A = 12 command entries (the left arm's 6 joint velocities, then the
 right's).
@@ -10,10 +12,20 @@ right's).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["ARM_NAMES", "DEFAULT_COMMAND_BOUND", "JOINTS_PER_ARM", "N_JOINTS", "Observation", "Status", "split_arms"]
+if TYPE_CHECKING:  # a type only: the controller, which drives any cell, does not import the simulator
+    from dloshape.sim.cable import CableSpec
+
+__all__ = ["ARM_NAMES", "DEFAULT_COMMAND_BOUND", "D_L_RATIO", "JOINTS_PER_ARM", "N_JOINTS", "Cell", "Observation",
+           "Status", "split_arms"]
+
+D_L_RATIO = 0.97
+"""d_L, the distance at which the cable counts as overextended, as a fraction of how far it reaches:
+its length L between the grippers (the simulator), the span L (n - 1) / n between its end nodes (the
+MPC's stretch penalty, the real cell)."""
 
 ARM_NAMES = ("left", "right")
 """The two arms in command order: the UR5e (left) and the RB5-850E (right)."""
@@ -92,3 +104,32 @@ class Observation:
     time: float
     status: Status
     end_gap: float
+
+
+@runtime_checkable
+class Cell(Protocol):
+    """What ``run_trial`` needs from a cell."""
+
+    cable: CableSpec
+
+    @property
+    def n_nodes(self) -> int:
+        """n, the number of observed nodes."""
+        ...
+
+    @property
+    def control_period(self) -> float:
+        """Seconds one ``step`` lasts."""
+        ...
+
+    @property
+    def last_observation(self) -> Observation | None:
+        ...
+
+    def step(self, command: np.ndarray) -> Observation:
+        """Apply (12,) joint velocities for one control period and return the next observation."""
+        ...
+
+    def stop(self) -> None:
+        """Bring both arms to rest."""
+        ...

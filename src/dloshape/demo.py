@@ -13,59 +13,41 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["run_control_demo", "run_demo"]
+__all__ = ["DEMO_METHODS", "DEMO_TIME_LIMIT", "run_control_demo", "run_demo"]
+
+DEMO_METHODS = ("mpc", "mpc+ol")  # the bundled model is of the demo cable's own 24 nodes: no interpolation
+DEMO_TIME_LIMIT = 30.0  # seconds of simulated time
 
 
-def run_control_demo(out: str | Path = "dloshape-demo", method: str = "mpc+ol", time_limit: float = 30.0,
-                     video: bool = True, checkpoint: str | Path | None = None,
-                     log: Any = print) -> dict[str, Any]:
+def run_control_demo(out: str | Path = "dloshape-demo", method: str = DEMO_METHODS[-1],
+                     time_limit: float = DEMO_TIME_LIMIT, video: bool = True,
+                     checkpoint: str | Path | None = None, log: Any = print) -> dict[str, Any]:
     """Closed-loop shape control with the bundled model; returns a summary.
 
     Every setting, the model and the renderer are checked before ``out`` is made.
     """
-    import time
-
-    from dloshape.control.loop import TrialConfig, run_trial
-    from dloshape.experiments.plots import plot_trial
-    from dloshape.experiments.targets import start_trial
+    from dloshape.control.loop import Method, TrialConfig
+    from dloshape.experiments.harness import TrialOutputs, run_shape_trial
     from dloshape.models import load_model
     from dloshape.models.fast import default_threads
     from dloshape.pretrained import default_checkpoint, demo_target
-    from dloshape.sim import DualArmCableEnv
-    from dloshape.sim.render import CellRenderer, check_gl_backend, write_video
+    from dloshape.sim import CABLES
+    from dloshape.sim.render import check_gl_backend
 
-    config = TrialConfig(method=method, time_limit=time_limit, fast_threads=default_threads())
+    config = TrialConfig(method=Method.parse(method), time_limit=time_limit, fast_threads=default_threads())
     model = load_model(checkpoint or default_checkpoint())
     if video:
         check_gl_backend()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     target = np.load(demo_target())
-    env = DualArmCableEnv("original")
-    start = start_trial(env, 0)
-    frames: list[np.ndarray] = []
-    renderer = CellRenderer(env.model, 480, 360) if video else None
-    if renderer is not None:
-        frames.append(renderer.render(env.data))
-    log(f"dloshape demo: {method} drives the original cable to the bundled target "
-        f"(start error {100 * float(np.sqrt(((start.positions - target) ** 2).sum(-1).mean())):.1f} cm, "
-        f"tolerance 4 cm, limit {time_limit:g} s)")
-    wall = time.perf_counter()
-
-    def on_step(k: int, _obs: object, error: float) -> None:
-        if renderer is not None:
-            frames.append(renderer.render(env.data))
-        if k % 10 == 0:
-            log(f"  t = {k * env.config.control_period:5.2f} s   error {100 * error:5.2f} cm")
-
-    result = run_trial(env, model, target, config, start=start, on_step=on_step)
-    summary: dict[str, Any] = result.to_dict()
-    summary["wall_s"] = time.perf_counter() - wall
-    summary["picture"] = str(plot_trial(result.shapes, target, result.errors, env.config.control_period,
-                                        out / "control.png", title=f"original cable, {method}", tolerance=0.04))
-    if renderer is not None:
-        renderer.close()
-        summary["video"] = str(write_video(frames, out / "control.mp4", fps=1 / env.config.control_period))
+    outputs = TrialOutputs(video=out / "control.mp4" if video else None, plot=out / "control.png", progress_every=0.5)
+    log(f"dloshape demo: {method} drives the original cable to the bundled target (tolerance "
+        f"{100 * config.tolerance:g} cm, limit {time_limit:g} s)")
+    run = run_shape_trial(model, CABLES["original"], target, config, start=0, outputs=outputs, log=log)
+    summary = run.summary()
+    summary["start_error_m"] = run.result.errors[0]
+    summary["picture"] = summary.pop("plot")
     return summary
 
 

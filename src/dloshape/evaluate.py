@@ -140,7 +140,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], devi
     # Refuses data with another node count, naming the mismatch; both state types are in every file.
     model = load_model(checkpoint, nodes=info.nodes, device=device)
     spec = model.spec
-    tc = getattr(model, "meta", {}).get("train_config", {})
+    tc = model.checkpoint.train_config if model.checkpoint is not None else {}
     vf = val_fraction if val_fraction is not None else tc.get("val_fraction", 0.3)
     ss = split_seed if split_seed is not None else tc.get("split_seed", 0)
     windows = WindowDataset(data, spec.history, spec.state, max(horizons), split, vf, ss)

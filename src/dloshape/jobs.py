@@ -1,13 +1,15 @@
 """One runner for resumable batch jobs (episodes, trials): in this process, on worker processes, or on Ray.
 
-The caller keeps the journal; the runner hands each result to ``on_result`` in the parent as soon as
-it exists, in completion order, so an interruption loses only the tasks still running. Ctrl-C (or any
+The caller keeps the journal (a :class:`Journal` of JSON records, or the collector's episode files);
+the runner hands each result to ``on_result`` in the parent as soon as it exists, in completion
+order, so an interruption loses only the tasks still running. Ctrl-C (or any
 error in ``on_result``) cancels the queued tasks and terminates the running workers at once, and a
 worker whose parent dies exits by itself within a second, so no orphan keeps a core busy.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
@@ -15,11 +17,12 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from multiprocessing import get_context
+from pathlib import Path
 from typing import Any, TypeVar
 
-from dloshape.errors import ConfigError
+from dloshape.errors import ConfigError, DataError
 
-__all__ = ["BACKENDS", "run_jobs"]
+__all__ = ["BACKENDS", "Journal", "run_jobs"]
 
 BACKENDS = ("processes", "ray")
 T = TypeVar("T")
@@ -145,3 +148,45 @@ def _run_ray(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], 
     finally:
         if started:
             ray.shutdown()
+
+
+class Journal:
+    """Finished jobs as an append-only JSON-lines file, one record (a dict with a ``key``) per line.
+
+    A record is written as soon as its job ends, so a run resumes by skipping the keys already here.
+    A torn last line (an interrupted write) is dropped with a warning and that job is redone; a
+    corrupt line elsewhere is an error, never skipped in silence. Lines without a ``key`` (an older
+    format's) are kept in the file and left out.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def load(self) -> dict[str, dict[str, Any]]:
+        """The records by key (the last one wins)."""
+        import warnings
+
+        if not self.path.exists():
+            return {}
+        lines = [x for x in self.path.read_text().splitlines() if x.strip()]
+        rows: dict[str, dict[str, Any]] = {}
+        for i, line in enumerate(lines):
+            try:
+                row = json.loads(line)
+                if isinstance(row, dict) and "key" not in row:
+                    continue
+                rows[str(row["key"])] = row
+            except (json.JSONDecodeError, KeyError, TypeError):
+                if i < len(lines) - 1:
+                    raise DataError(f"{self.path}: line {i + 1} is not a journal entry; move the file away to start "
+                                    "afresh") from None
+                warnings.warn(f"{self.path}: dropped a torn last entry (an interrupted write); that job is redone",
+                              stacklevel=2)
+                self.path.write_text("".join(x + "\n" for x in lines[:-1]))
+        return rows
+
+    def append(self, record: dict[str, Any]) -> None:
+        if "key" not in record:
+            raise ConfigError("a journal record needs a 'key'")
+        with self.path.open("a") as f:
+            f.write(json.dumps(record) + "\n")

@@ -1,19 +1,16 @@
 from __future__ import annotations
 
-from dloshape.experiments.campaign import table3_markdown, trial_key
+from dloshape.experiments.campaign import TrialRecord, table3_markdown, trial_key
 from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset
 
 
 def test_table3_markdown_counts_targets_trials_and_successes() -> None:
     preset = Table3Preset(rows=(("original", "mpc"), ("shorter", "mpc+ol")), targets=2, trials=2, time_limit=5)
-    rows = [
-        {"cable": "original", "method": "mpc", "target": 0, "trial": 0, "success": True, "failure": None,
-         "final_error_m": 0.038, "time_s": 10.0},
-        {"cable": "original", "method": "mpc", "target": 0, "trial": 1, "success": True, "failure": None,
-         "final_error_m": 0.036, "time_s": 12.0},
-        {"cable": "original", "method": "mpc", "target": 1, "trial": 0, "success": False, "failure": "timeout",
-         "final_error_m": 0.09, "time_s": 5.0},
-    ]
+    def record(target: int, trial: int, success: bool, error: float, time_s: float) -> TrialRecord:
+        return TrialRecord(trial_key("original", "mpc", target, trial), "original", "mpc", target, trial, "index",
+                           success, None if success else "timeout", error, time_s, round(time_s / 0.05), 1.0)
+
+    rows = [record(0, 0, True, 0.038, 10.0), record(0, 1, True, 0.036, 12.0), record(1, 0, False, 0.09, 5.0)]
     md = table3_markdown(rows, preset, "test")
     assert "| original | mpc | 1/2 (9/10) | 2/3 (25/30) | 0.0370 (0.0381) | 11.00 (11.47) |" in md
     assert "| shorter | mpc+ol | 0/2 (7/10) | 0/0 (15/30) | — (0.0387) | — (19.51) |" in md
@@ -46,7 +43,9 @@ def test_table3_and_interpolation_campaigns_end_to_end(tmp_path, monkeypatch) ->
                                                quiet=True)
     text = md.read_text()
     assert "| more_nodes | 28 | index |" in text and "| less_nodes | arclength |" in text
-    with _pytest.raises(Exception, match="preset"):
+    from dloshape import ConfigError
+
+    with _pytest.raises(ConfigError, match="preset"):
         campaign.run_table3("huge", tmp_path)
 
 
@@ -124,7 +123,7 @@ def test_a_resumed_campaign_with_other_settings_never_reuses_their_trials(tmp_pa
         f.write(b"\0")
     calls: list[str] = []
     real = campaign._run_one
-    monkeypatch.setattr(campaign, "_run_one", lambda task: calls.append(task["key"]) or real(task))
+    monkeypatch.setattr(campaign, "_run_one", lambda job: calls.append(job[0]) or real(job))
     # (workers=1 runs in-process, so the patched _run_one is what runs)
     campaign.run_table3("quick", out, checkpoint=default_checkpoint(), workers=1, quiet=True)
     assert calls == []  # same settings: resumed, nothing rerun
@@ -143,14 +142,25 @@ def test_a_torn_last_journal_line_is_dropped_and_redone(tmp_path) -> None:  # ty
     import pytest as _pytest
 
     from dloshape import DataError
-    from dloshape.experiments.campaign import _load_results
+    from dloshape.jobs import Journal
 
     path = tmp_path / "results.jsonl"
     path.write_text('{"key": "a", "success": true}\n{"key": "b", "succ')
     with _pytest.warns(UserWarning, match="torn last entry"):
-        rows = _load_results(path)
+        rows = Journal(path).load()
     assert list(rows) == ["a"]
     assert path.read_text() == '{"key": "a", "success": true}\n'
+    Journal(path).append({"key": "c", "success": False})
+    assert list(Journal(path).load()) == ["a", "c"]
     path.write_text('{"key": "a"\n{"key": "b", "success": true}\n')
     with _pytest.raises(DataError, match="line 1 is not a journal entry"):
-        _load_results(path)
+        Journal(path).load()
+
+
+def test_a_journal_line_that_is_not_a_trial_record_is_named(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import pytest as _pytest
+
+    from dloshape import DataError
+
+    with _pytest.raises(DataError, match="'x' is not a trial record"):
+        TrialRecord.from_json({"key": "x", "cable": "original"}, tmp_path / "results.jsonl")

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dloshape.experiments.online import online_ablation, write_online_ablation
+from dloshape.experiments.online_study import online_ablation, write_online_ablation
 from dloshape.models import ModelSpec, build_model
 from dloshape.models.checkpoint import save_checkpoint
 

@@ -7,7 +7,7 @@ import h5py
 import numpy as np
 import pytest
 
-from dloshape import DataError
+from dloshape import ConfigError, DataError
 from dloshape.cli import main
 from dloshape.data.store import read_info, write_dataset
 from dloshape.data.windows import WindowDataset, split_episodes
@@ -72,9 +72,9 @@ def test_train_and_val_windows_come_from_their_episodes(tmp_path: Path) -> None:
 
 def test_window_errors(tmp_path: Path) -> None:
     path = _synthetic(tmp_path / "s.h5")
-    with pytest.raises(Exception, match="exceeds"):
+    with pytest.raises(ConfigError, match="exceeds"):
         WindowDataset(path, history=10, horizon=5)
-    with pytest.raises(Exception, match="Type 2"):
+    with pytest.raises(ConfigError, match="Type 2"):
         WindowDataset(path, history=1, state="velocity")
 
 

@@ -137,3 +137,17 @@ def test_native_kernel_is_built_once_into_the_cache(monkeypatch: pytest.MonkeyPa
     stamp = built[0].stat().st_mtime_ns
     assert native.load.__wrapped__() is not None
     assert built[0].stat().st_mtime_ns == stamp  # reused, not rebuilt
+
+
+def test_every_model_has_a_predictor_and_the_eager_one_reads_live_weights() -> None:
+    from dloshape.models.fast import EagerPredictor, Predictor, make_fast
+
+    chain = build_model(ModelSpec("chain-bilstm", "pos", 1, 24)).eval()
+    predictor = make_fast(chain)
+    assert isinstance(predictor, EagerPredictor) and isinstance(predictor, Predictor) and predictor.threads == 1
+    states, commands = torch.randn(3, 1, 24, 3), torch.randn(3, 1, 12)
+    with torch.no_grad():
+        torch.testing.assert_close(predictor(states, commands), chain(states, commands))
+        chain.head.bias.add_(1.0)  # weights changed (as online learning does): no refresh needed
+        torch.testing.assert_close(predictor(states, commands), chain(states, commands))
+    assert isinstance(make_fast(_model("pos", 2)), Predictor)

@@ -77,7 +77,7 @@ def test_unknown_model() -> None:
 def test_timeseries_parameters_match_table1(state: str, history: int) -> None:
     model = build_model(ModelSpec("timeseries", state, history, 24))
     params = sum(p.numel() for p in model.parameters()) / 1e6
-    paper = PAPER_TABLE1[("timeseries", state, history)][5]
+    paper = PAPER_TABLE1[("timeseries", state, history)].params_m
     assert abs(params - paper) / paper < 0.01, (params, paper)
 
 

@@ -31,9 +31,11 @@ def test_training_writes_checkpoint_and_metrics(trained: Path) -> None:
     assert [r["epoch"] for r in rows] == [1, 2]
     assert all(np.isfinite(r["train_loss"]) and r["val_rmse_cm_h1"] > 0 for r in rows)
     model = load_model(trained)
-    meta = model.meta  # type: ignore[attr-defined]
-    assert meta["epoch"] == 2 and meta["fps"] == 20.0 and meta["spec"]["nodes"] == 24
-    assert meta["cable"]["name"] == "original" and meta["train_config"]["lr"] == CFG.lr
+    info = model.checkpoint
+    assert info is not None and info.path == str(trained)
+    assert info.epoch == 2 and info.epochs == 2 and info.fps == 20.0 and model.spec.nodes == 24
+    assert info.cable is not None and info.cable["name"] == "original" and info.train_config["lr"] == CFG.lr
+    assert info.data["episodes"] > 0
     assert float(model.state_std.min()) > 0  # normalisation travels with the weights
 
 
@@ -78,10 +80,14 @@ def test_wrong_data_for_a_checkpoint(trained: Path, tmp_path: Path) -> None:
 
 
 def test_evaluate_keys_and_horizons(tiny_data: Path, trained: Path) -> None:
+    from dloshape.models.flops import count_flops
+
     result = evaluate(tiny_data, trained, [1, 2, 5]).to_dict()
     assert set(result["rmse_cm"]) == {"1", "2", "5"}
     assert result["rmse_cm"]["5"] > result["rmse_cm"]["1"] > 0
-    assert result["latency_ms"] > 0 and result["params"] > 0 and result["flops_per_sample"] > 0
+    model = load_model(trained)
+    assert result["params"] == sum(p.numel() for p in model.parameters())
+    assert result["flops_per_sample"] == count_flops(model) and result["latency_ms"] > 0
 
 
 def test_rollout_rmse_definition(tiny_data: Path) -> None:
@@ -125,7 +131,10 @@ def test_every_model_trains_through_the_same_loop(tiny_data: Path, tmp_path: Pat
     out = tmp_path / f"{name}.pt"
     spec = ModelSpec(name, "pos", 1, hidden=16, layers=1)
     train(tiny_data, spec, dataclasses.replace(CFG, epochs=1), out, progress=False)
-    assert evaluate(tiny_data, out, [1, 2]).rmse_cm[2] > 0
+    # The training loop's validation figure and evaluate's h = 1 rollout are one definition on one split.
+    rows = [json.loads(x) for x in out.with_name(out.name + ".metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 1
+    assert evaluate(tiny_data, out, [1]).rmse_cm[1] == pytest.approx(rows[0]["val_rmse_cm_h1"], rel=1e-4)
 
 
 @pytest.mark.parametrize("horizons", [[0, 5], [-1, 5], [], [2, 1001]])

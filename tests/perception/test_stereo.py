@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from dloshape import CABLES, ConfigError, DataError
+from dloshape.cells.perceived import PerceivedCell
 from dloshape.perception import StereoPerception, StereoRig, detect_markers
 from dloshape.perception.camera import CameraModel, mujoco_camera
-from dloshape.perception.cell import PerceivedCell
 from dloshape.sim import DualArmCableEnv, EnvConfig, SceneConfig
 from dloshape.sim.scene import STEREO_CAMERAS
 from dloshape.sim.scripted import GripperPathFollower, wave_path
@@ -131,10 +131,14 @@ def test_calibration_file_round_trip(tmp_path: Path) -> None:
 def test_perception_in_the_loop_cell_steps() -> None:
     cell = _cell("real_less_nodes")
     assert cell.reset(seed=2, perturb=0.5).status.ok
+    before = cell.last_observation
     obs = cell.step(np.full(12, 0.1))
-    assert obs.positions.shape == (5, 3) and obs.status.ok
-    assert np.abs(obs.velocities).max() > 0
-    assert dataclasses.is_dataclass(obs)
+    assert obs.positions.shape == (5, 3) and obs.status.ok and before is not None
+    truth = cell.env.last_observation
+    assert truth is not None and np.abs(obs.positions - truth.positions).max() < 0.005  # perceived, within 5 mm
+    assert not np.array_equal(obs.positions, truth.positions)  # seen through the cameras, not copied
+    # Perceived velocities are finite differences of perceived positions over the control period.
+    np.testing.assert_allclose(obs.velocities, (obs.positions - before.positions) / cell.control_period, atol=1e-9)
 
 
 def test_cell_built_before_the_first_reset_has_a_real_rig() -> None:

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from dloshape import ConfigError, DataError
+from dloshape.cells.real import load_real_config
 from dloshape.robots.cameras import BaslerCameraPair, OpenCVCameraPair, open_camera_pair
-from dloshape.robots.real import load_real_config
 
 
 class _Result:

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 from dloshape import ConfigError, DualArmCableEnv
-from dloshape.cell import Cell
+from dloshape.cells.real import RealCell
 from dloshape.control.loop import TrialConfig, run_trial
+from dloshape.core import Cell
 from dloshape.experiments.targets import make_target
 from dloshape.models import load_model
 from dloshape.pretrained import default_checkpoint
 from dloshape.robots import SafeArm, SafetyConfig, SafetyStop
-from dloshape.robots.cell import RealCell
 from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
-from dloshape.robots.sim_driver import SimArms
 from dloshape.sim import CABLES
+from tests.robots.sim_arms import SimArms
 
 
 @pytest.fixture
@@ -60,16 +60,27 @@ def test_joints_near_a_limit_only_move_away(arms: SimArms) -> None:
 
 
 def test_watchdog_stops_a_silent_controller(arms: SimArms) -> None:
-    with _safe(arms, watchdog_timeout=0.4) as arm:
+    now = [100.0]  # the watchdog's clock, driven by the test: no timing assumptions
+    arm = SafeArm(arms.driver("left"), arms.env.index.joint_range[:6], SafetyConfig(watchdog_timeout=0.4), "left",
+                  clock=lambda: now[0])
+    with arm:
         arm.command(np.full(6, 0.1))
-        for _ in range(6):  # commands keep coming (8x faster than the timeout): no trip
-            time.sleep(0.05)
+        for _ in range(6):  # commands keep coming, 0.3 s apart (within the timeout): no trip
+            now[0] += 0.3
+            assert not arm.check_watchdog()
             arm.command(np.full(6, 0.1))
         assert arm.watchdog_trips == 0 and np.all(arms.pending[:6] == 0.1)
+        now[0] += 0.39
+        assert not arm.check_watchdog() and arm.watchdog_trips == 0
+        now[0] += 0.02  # 0.41 s without a command: the controller went quiet
         deadline = time.monotonic() + 5.0
-        while arm.watchdog_trips == 0 and time.monotonic() < deadline:  # the controller went quiet
-            time.sleep(0.05)
-        assert arm.watchdog_trips >= 1 and np.all(arms.pending[:6] == 0)
+        while arm.watchdog_trips == 0 and time.monotonic() < deadline:  # the watchdog's own thread stops it
+            time.sleep(0.01)
+        assert arm.watchdog_trips == 1 and np.all(arms.pending[:6] == 0)
+        assert not arm.check_watchdog() and arm.watchdog_trips == 1  # stopped: nothing more to stop
+        arm.command(np.zeros(6))  # a standing arm is never tripped, however long it waits
+        now[0] += 10.0
+        assert not arm.check_watchdog()
 
 
 def test_driver_errors_and_bad_commands_stop_the_arm(arms: SimArms) -> None:
@@ -108,21 +119,22 @@ def test_controller_runs_unchanged_against_a_real_cell_on_simulated_arms(arms: S
     right.close()
 
 
-def test_hardware_drivers_need_their_extras() -> None:
+@pytest.mark.parametrize(("driver", "module", "extra"),
+                         [(URDriver, "rtde_control", "ur"), (RB5Driver, "rbpodo", "rb5")])
+def test_hardware_drivers_need_their_extras(driver: type, module: str, extra: str) -> None:
     import importlib.util
 
-    for driver, module, extra in ((URDriver, "rtde_control", "ur"), (RB5Driver, "rbpodo", "rb5")):
-        if importlib.util.find_spec(module) is not None:
-            continue  # installed: constructing it would try to reach a robot
-        with pytest.raises(ConfigError, match=f"dloshape\\[{extra}\\]"):
-            driver("192.0.2.1")
+    if importlib.util.find_spec(module) is not None:
+        pytest.skip(f"{module} is installed: constructing the driver would try to reach a robot")
+    with pytest.raises(ConfigError, match=f"dloshape\\[{extra}\\]"):
+        driver("192.0.2.1")
 
 
 def test_real_cell_assembly_with_simulated_robots_and_cameras(tmp_path) -> None:  # type: ignore[no-untyped-def]
     import json
 
+    from dloshape.cells.real import build_real_cell, load_real_config
     from dloshape.perception.camera import StereoRig, mujoco_camera
-    from dloshape.robots.real import build_real_cell, load_real_config
     from dloshape.sim import EnvConfig, SceneConfig
     from dloshape.sim.render import CellRenderer
     from dloshape.sim.scene import STEREO_CAMERAS

@@ -6,23 +6,50 @@ an arm-table collision, arm-arm contact, cable overextension, a joint limit or d
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 
-from dloshape.cell import Cell
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
 from dloshape.control.mpc import MPC, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
-from dloshape.core import N_JOINTS, Observation
+from dloshape.core import N_JOINTS, Cell, Observation
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
 from dloshape.models.fast import make_fast
+from dloshape.runtime import torch_threads
 
-__all__ = ["METHODS", "TrialConfig", "TrialResult", "run_trial"]
+__all__ = ["METHODS", "Method", "TrialConfig", "TrialResult", "run_trial"]
+
+
+@dataclass(frozen=True)
+class Method:
+    """A row of Table III: MPC, with or without online learning (OL) and node-count interpolation (I).
+
+    Written as in the paper (``mpc``, ``mpc+ol``, ``mpc+i``, ``mpc+ol+i``): :meth:`parse` reads that
+    name, ``str`` gives it back.
+    """
+
+    online: bool = False
+    interpolate: bool = False
+
+    @classmethod
+    def parse(cls, name: str | Method) -> Method:
+        if isinstance(name, Method):
+            return name
+        parts = str(name).split("+")
+        known = {"ol": "online", "i": "interpolate"}
+        if parts[0] != "mpc" or any(p not in known for p in parts[1:]) or len(set(parts)) != len(parts) \
+                or parts[1:] != sorted(parts[1:], key=["ol", "i"].index):
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {name!r}")
+        return cls(online="ol" in parts, interpolate="i" in parts)
+
+    def __str__(self) -> str:
+        return "mpc" + "+ol" * self.online + "+i" * self.interpolate
+
 
 METHODS = ("mpc", "mpc+ol", "mpc+i", "mpc+ol+i")
 
@@ -30,7 +57,7 @@ METHODS = ("mpc", "mpc+ol", "mpc+i", "mpc+ol+i")
 @dataclass(frozen=True)
 class TrialConfig:
     """Attributes:
-        method: ``mpc``, ``mpc+ol``, ``mpc+i`` or ``mpc+ol+i``.
+        method: A :class:`Method`, or its name (``mpc``, ``mpc+ol``, ``mpc+i`` or ``mpc+ol+i``).
         time_limit: Seconds before the trial counts as failed (the paper's T = 70 s in simulation).
         tolerance: e, metres: success when RMSE(X_d, X_k) < e (the paper's 4 cm).
         interpolation: ``index`` (Eq. 8) or ``arclength``.
@@ -40,7 +67,7 @@ class TrialConfig:
             parallel trials).
     """
 
-    method: str = "mpc"
+    method: Method = Method()
     time_limit: float = 70.0
     tolerance: float = 0.04
     interpolation: str = "index"
@@ -49,8 +76,7 @@ class TrialConfig:
     fast_threads: int = 1
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        object.__setattr__(self, "method", Method.parse(self.method))
         if not (0 < self.time_limit < np.inf and 0 < self.tolerance < np.inf):
             raise ConfigError(f"time_limit and tolerance must be positive finite numbers, got {self.time_limit} "
                               f"and {self.tolerance}")
@@ -96,8 +122,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         raise ConfigError(f"target must have shape ({n_env}, 3) for the {env.cable.name!r} cable, got {target.shape}")
     if not np.isfinite(target).all():
         raise ConfigError("target contains NaN or inf")
-    interpolate = config.method.endswith("+i")
-    if n_env != spec.nodes and not interpolate:
+    if n_env != spec.nodes and not config.method.interpolate:
         raise ConfigError(f"the cable has {n_env} nodes and the model {spec.nodes}: use --method mpc+i or mpc+ol+i")
     if spec.state == "pos-vel":
         state_of = lambda o: np.concatenate([o.positions, o.velocities], axis=-1)  # noqa: E731
@@ -107,13 +132,8 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     def to_model(x: np.ndarray) -> np.ndarray:
         return resample_nodes(x, spec.nodes, config.interpolation) if n_env != spec.nodes else x
 
-    learner = OnlineLearner(model, config.online) if "+ol" in config.method else None
+    learner = OnlineLearner(model, config.online) if config.method.online else None
     predictor = make_fast(model, threads=config.fast_threads)
-    torch_threads = torch.get_num_threads()
-    if getattr(predictor, "threads", 1) == 2:
-        # The fast path's two threads take both cores; PyTorch's own pool (the small tensor work
-        # around each call) would spin on the same cores and make every step slower.
-        torch.set_num_threads(1)
     to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
     n = env.cable.n_nodes
     span = env.cable.length * (n - 1) / n
@@ -131,7 +151,12 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     success = errors[-1] < config.tolerance
     failure: str | None = None
     steps = 0
-    try:
+    with contextlib.ExitStack() as stack:
+        stack.callback(env.stop)  # however the trial ends, the arms come to rest
+        if predictor.threads == 2:
+            # The fast path's two threads take both cores; PyTorch's own pool (the small tensor work
+            # around each call) would spin on the same cores and make every step slower.
+            stack.enter_context(torch_threads(1))
         while not success and steps < max_steps:
             u = mpc.step(np.stack(states[-m:]), np.stack(commands[-(m - 1):]) if m > 1 else np.zeros((0, N_JOINTS)))
             solve_ms.append(mpc.last_solve_ms)
@@ -146,9 +171,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             new_state = to_model(state_of(obs))
             if learner is not None:
                 learner.update(history_states, np.stack(commands[-m:]), new_state)
-                refresh = getattr(predictor, "refresh_head", None)
-                if callable(refresh):
-                    refresh()  # the fast path keeps its own (scaled) copy of the head
+                predictor.refresh(head_only=True)  # a compiled path keeps its own copy of the head
             states.append(new_state)
             errors.append(_error(obs.positions, target))
             shapes.append(obs.positions.copy())
@@ -159,9 +182,6 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                 break
             success = errors[-1] < config.tolerance
             del states[:-m], commands[:-m]  # only the last m entries are ever read
-    finally:
-        env.stop()  # however the trial ends, the arms come to rest
-        torch.set_num_threads(torch_threads)
     if not success and failure is None:
         failure = "timeout"
     return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],

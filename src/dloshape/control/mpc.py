@@ -18,7 +18,7 @@ import torch
 
 from dloshape.control.cost import mpc_cost
 from dloshape.control.differential_evolution import DEConfig, differential_evolution
-from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS
+from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
 from dloshape.models.base import rollout
 
@@ -47,7 +47,7 @@ class MPCConfig:
 
     horizon: int = 5
     command_bound: float = DEFAULT_COMMAND_BOUND
-    stretch_ratio: float = 0.97
+    stretch_ratio: float = D_L_RATIO
     stretch_penalty: float = 1.0
     hold: bool = True
     warm_start: bool = True

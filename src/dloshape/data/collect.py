@@ -127,8 +127,28 @@ def _env_for(config: CollectConfig) -> DualArmCableEnv:
     return env
 
 
-def run_episode(config: CollectConfig, index: int) -> dict[str, Any]:
-    """Record episode ``index``: a dict of arrays (see ``store``), or ``{"dropped": [...]}``."""
+@dataclass
+class EpisodeRecord:
+    """What a worker returns for episode ``index``: its arrays (``store.EPISODE_FIELDS``), or ``None``
+    when every attempt was dropped; ``dropped`` lists the reasons of the attempts dropped on the way.
+
+    Attributes:
+        index: The episode.
+        arrays: Positions, velocities, joints, commands and times, or ``None`` (failed).
+        attempt: The attempt that was kept.
+        seed_entropy: Its seed, for the record.
+        dropped: Why earlier attempts (or, failed, all of them) were dropped.
+    """
+
+    index: int
+    arrays: dict[str, np.ndarray] | None
+    attempt: int = -1
+    seed_entropy: int = 0
+    dropped: list[str] = field(default_factory=list)
+
+
+def run_episode(config: CollectConfig, index: int) -> EpisodeRecord:
+    """Record episode ``index`` (the job of one worker)."""
     env = _env_for(config)
     reasons: list[str] = []
     for attempt in range(config.max_attempts):
@@ -142,9 +162,8 @@ def run_episode(config: CollectConfig, index: int) -> dict[str, Any]:
         if isinstance(episode, str):
             reasons.append(episode)
             continue
-        episode.update(index=index, attempt=attempt, seed_entropy=int(seq.generate_state(1)[0]), dropped=reasons)
-        return episode
-    return {"index": index, "dropped": reasons, "failed": True}
+        return EpisodeRecord(index, episode, attempt, int(seq.generate_state(1)[0]), reasons)
+    return EpisodeRecord(index, None, dropped=reasons)
 
 
 def _record(env: DualArmCableEnv, rng: np.random.Generator, config: CollectConfig) -> dict[str, Any] | str:
@@ -223,15 +242,15 @@ class _Journal:
     def done(self, index: int) -> bool:
         return self._episode(index).exists() or self._dropped(index).exists()
 
-    def save(self, result: dict[str, Any]) -> None:
-        index = int(result["index"])
-        if result.get("failed"):
-            _atomic_write(self._dropped(index), json.dumps(result["dropped"]).encode())
+    def save(self, result: EpisodeRecord) -> None:
+        index = result.index
+        if result.arrays is None:
+            _atomic_write(self._dropped(index), json.dumps(result.dropped).encode())
             return
-        arrays = {name: np.asarray(result[name], dtype=np.float64 if name == "time" else np.float32)
+        arrays = {name: np.asarray(result.arrays[name], dtype=np.float64 if name == "time" else np.float32)
                   for name in EPISODE_FIELDS}
-        arrays["meta"] = np.array([result["index"], result["attempt"], result["seed_entropy"]], dtype=np.int64)
-        arrays["dropped"] = np.array(json.dumps(result["dropped"]))
+        arrays["meta"] = np.array([index, result.attempt, result.seed_entropy], dtype=np.int64)
+        arrays["dropped"] = np.array(json.dumps(result.dropped))
         tmp = self._episode(index).with_suffix(".tmp.npz")
         np.savez(tmp, **arrays)  # type: ignore[arg-type]
         os.replace(tmp, self._episode(index))
@@ -320,7 +339,7 @@ def _collect(config: CollectConfig, out: Path, workers: int, backend: str, addre
     bar = tqdm(total=config.episodes, initial=resumed, unit="ep", desc=f"collect {config.cable.name}",
                disable=not progress, smoothing=0.1)
 
-    def on_result(result: dict[str, Any]) -> None:  # journal first: a result is never lost
+    def on_result(result: EpisodeRecord) -> None:  # journal first: a result is never lost
         journal.save(result)
         bar.update(1)
 

@@ -8,7 +8,10 @@ stopped. Trials run in worker processes (one PyTorch thread each) or on Ray.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,18 +25,91 @@ from dloshape.experiments.presets import (
     Table3Preset,
     pick,
 )
-from dloshape.jobs import run_jobs
+from dloshape.jobs import Journal, run_jobs
 
-__all__ = ["run_interpolation_comparison", "run_table3", "run_table4", "table3_markdown", "trial_key"]
+__all__ = ["TrialRecord", "TrialTask", "run_interpolation_comparison", "run_table3", "run_table4",
+           "table3_markdown", "trial_key"]
 
 
 def trial_key(cable: str, method: str, target: int, trial: int) -> str:
     return f"{cable}|{method}|t{target}|s{trial}"
 
 
-def _file_digest(path: str | Path) -> str:
-    import hashlib
+@dataclass(frozen=True)
+class TrialTask:
+    """One closed-loop trial of a campaign: cable, method, target k and start configuration j.
 
+    Attributes:
+        cable, method, target, trial: The row and the (target, start) pair.
+        checkpoint: The model file.
+        time_limit, tolerance: T and e.
+        target_motion: Seconds of random motion that make the targets (the presets' difficulty).
+        perception: Observe through the stereo cameras (Table IV's protocol).
+        interpolation: Node-count mapping of ``+i`` methods.
+        label: Tells apart trials of the same row run with other settings in one journal (the
+            interpolation study runs each trial twice).
+    """
+
+    cable: str
+    method: str
+    target: int
+    trial: int
+    checkpoint: str
+    time_limit: float
+    tolerance: float
+    target_motion: tuple[float, float] = (2.0, 5.0)
+    perception: bool = False
+    interpolation: str = "index"
+    label: str = ""
+
+    def key(self, model_sha256: str) -> str:
+        """The journal key: the trial, and a digest of everything else that changes its result (the
+        model file's contents, T, e, the target motion, perception, interpolation, the cable's spec and
+        the physics version). A journal resumed with other settings then never mixes in their trials."""
+        from dloshape.sim.cable import CABLES
+        from dloshape.sim.scene import PHYSICS_VERSION
+
+        settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("checkpoint", "label")}
+        settings.update(model_sha256=model_sha256, cable_spec=CABLES[self.cable].to_dict(),
+                        physics_version=PHYSICS_VERSION)
+        digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
+        base = trial_key(self.cable, self.method, self.target, self.trial)
+        return f"{base}|{self.label}|{digest}" if self.label else f"{base}|{digest}"
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """A finished trial, as its journal line holds it."""
+
+    key: str
+    cable: str
+    method: str
+    target: int
+    trial: int
+    interpolation: str
+    success: bool
+    failure: str | None
+    final_error_m: float
+    time_s: float
+    steps: int
+    mpc_step_ms_mean: float
+    online_restorations: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, row: dict[str, Any], path: Path) -> TrialRecord:
+        from dloshape.errors import DataError
+
+        names = {f.name for f in dataclasses.fields(cls)}
+        try:
+            return cls(**{k: v for k, v in row.items() if k in names})
+        except TypeError as exc:
+            raise DataError(f"{path}: entry {row.get('key')!r} is not a trial record ({exc})") from None
+
+
+def _file_digest(path: str | Path) -> str:
     digest = hashlib.sha256()
     with Path(path).open("rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -41,59 +117,66 @@ def _file_digest(path: str | Path) -> str:
     return digest.hexdigest()[:16]
 
 
-def _with_settings_keys(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Append to every task's key a digest of everything that changes its result besides the key's own
-    fields: the model file's contents, the time limit, the tolerance, the target motion, perception,
-    interpolation, the cable's spec and the physics version. A journal resumed with other settings
-    then never mixes in their trials."""
-    import hashlib
-
-    from dloshape.sim.cable import CABLES
-    from dloshape.sim.scene import PHYSICS_VERSION
-
+def _keyed(tasks: list[TrialTask]) -> list[tuple[str, TrialTask]]:
     hashes: dict[str, str] = {}
-    keyed = []
     for task in tasks:
-        ckpt = str(task["checkpoint"])
-        if ckpt not in hashes:
-            hashes[ckpt] = _file_digest(ckpt)
-        settings = {k: v for k, v in task.items() if k not in ("key", "checkpoint")}
-        settings["model_sha256"] = hashes[ckpt]
-        settings["cable_spec"] = CABLES[task["cable"]].to_dict()
-        settings["physics_version"] = PHYSICS_VERSION
-        digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
-        keyed.append({**task, "key": f"{task['key']}|{digest}"})
-    return keyed
+        if task.checkpoint not in hashes:
+            hashes[task.checkpoint] = _file_digest(task.checkpoint)
+    return [(task.key(hashes[task.checkpoint]), task) for task in tasks]
 
 
-def _run_one(task: dict[str, Any]) -> dict[str, Any]:
+def _run_one(job: tuple[str, TrialTask]) -> TrialRecord:
     from dloshape.runtime import torch_threads
 
     with torch_threads(1):  # one trial per core
-        return _trial(task)
+        return _trial(*job)
 
 
-def _trial(task: dict[str, Any]) -> dict[str, Any]:
-    from dloshape.control.loop import TrialConfig, run_trial
-    from dloshape.experiments.targets import make_target, trial_cell
+def _trial(key: str, task: TrialTask) -> TrialRecord:
+    from dloshape.control.loop import Method, TrialConfig
+    from dloshape.experiments.harness import PerceptionLostError, run_shape_trial
+    from dloshape.experiments.targets import make_target
     from dloshape.models import load_model
-    from dloshape.models.checkpoint import model_fps
     from dloshape.sim import CABLES
 
-    cable = CABLES[task["cable"]]
-    model = load_model(task["checkpoint"])
-    target = make_target(cable, task["target"], motion_seconds=tuple(task.get("target_motion", (2.0, 5.0)))).positions
-    # The cell runs at the rate the model was trained at (a 5 fps model: the paper's 5 Hz loop).
-    _, cell, start = trial_cell(cable, model_fps(model), task["trial"], perception=bool(task.get("perception")))
-    keys = ("key", "cable", "method", "target", "trial", "interpolation")
-    head = {k: task[k] for k in keys if k in task}
-    if start.status.perception_lost:
-        return {**head, "success": False, "failure": "perception_lost", "final_error_m": float("nan"),
-                "time_s": 0.0, "steps": 0, "mpc_step_ms_mean": 0.0, "online_restorations": 0}
-    config = TrialConfig(method=task["method"], time_limit=task["time_limit"], tolerance=task["tolerance"],
-                         interpolation=task.get("interpolation", "index"))
-    result = run_trial(cell, model, target, config, start=start)
-    return {**head, **result.to_dict()}
+    cable = CABLES[task.cable]
+    model = load_model(task.checkpoint)
+    target = make_target(cable, task.target, motion_seconds=task.target_motion).positions
+    config = TrialConfig(method=Method.parse(task.method), time_limit=task.time_limit, tolerance=task.tolerance,
+                         interpolation=task.interpolation)
+    try:
+        run = run_shape_trial(model, cable, target, config, start=task.trial, perception=task.perception)
+    except PerceptionLostError:
+        return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation, success=False,
+                           failure="perception_lost", final_error_m=float("nan"), time_s=0.0, steps=0,
+                           mpc_step_ms_mean=0.0)
+    r = run.result
+    return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation,
+                       success=r.success, failure=r.failure, final_error_m=r.final_error_m, time_s=r.time_s,
+                       steps=r.steps, mpc_step_ms_mean=r.mpc_step_ms_mean, online_restorations=r.online_restorations)
+
+
+def _campaign(tasks: list[TrialTask], out: Path, workers: int, backend: str, quiet: bool,
+              label: str) -> list[TrialRecord]:
+    """Run (or resume) ``tasks``, journalled in ``out/results.jsonl``; their records, in task order."""
+    from tqdm import tqdm
+
+    journal = Journal(out / "results.jsonl")
+    done = {k: TrialRecord.from_json(row, journal.path) for k, row in journal.load().items()}
+    keyed = _keyed(tasks)
+    todo = [(k, t) for k, t in keyed if k not in done]
+    bar = tqdm(total=len(keyed), initial=len(keyed) - len(todo), unit="trial", desc=label, disable=quiet)
+
+    def keep(record: TrialRecord) -> None:
+        journal.append(record.to_json())
+        done[record.key] = record
+        bar.update(1)
+
+    try:
+        run_jobs(_run_one, todo, keep, workers=workers, backend=backend, in_flight=1)
+    finally:
+        bar.close()
+    return [done[k] for k, _ in keyed if k in done]
 
 
 def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
@@ -105,15 +188,11 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
-    results_path = out / "results.jsonl"
-    done = _load_results(results_path)
-    tasks = [{"key": trial_key(c, m, t, j), "cable": c, "method": m, "target": t, "trial": j, "checkpoint": ckpt,
-              "time_limit": p.time_limit, "tolerance": p.tolerance, "target_motion": p.target_motion}
+    tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion)
              for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
-    tasks = _with_settings_keys(tasks)
-    _run_tasks(tasks, done, results_path, workers, backend, quiet, "table3")
+    records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"
-    md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset))
+    md.write_text(table3_markdown(records, p, preset))
     return md
 
 
@@ -135,85 +214,33 @@ def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = Non
         raise ConfigError(f"table4 needs a model of the real cables' 7 nodes; {checkpoint} has {spec.nodes}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results_path = out / "results.jsonl"
-    done = _load_results(results_path)
-    tasks = [{"key": trial_key(c, m, t, j), "cable": c, "method": m, "target": t, "trial": j,
-              "checkpoint": str(checkpoint), "time_limit": p.time_limit, "tolerance": p.tolerance,
-              "target_motion": p.target_motion, "perception": True}
+    tasks = [TrialTask(c, m, t, j, str(checkpoint), p.time_limit, p.tolerance, p.target_motion, perception=True)
              for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
-    tasks = _with_settings_keys(tasks)
-    _run_tasks(tasks, done, results_path, workers, backend, quiet, "table4")
+    records = _campaign(tasks, out, workers, backend, quiet, "table4")
     md = out / "table4.md"
-    md.write_text(table3_markdown([done[t["key"]] for t in tasks if t["key"] in done], p, preset, table=4))
+    md.write_text(table3_markdown(records, p, preset, table=4))
     return md
 
 
-def _load_results(path: Path) -> dict[str, dict[str, Any]]:
-    """The journal's finished trials by key. A torn last line (an interrupted write) is dropped with a
-    warning, and that trial is redone; a corrupt line elsewhere is an error."""
-    import warnings
-
-    from dloshape.errors import DataError
-
-    if not path.exists():
-        return {}
-    lines = [x for x in path.read_text().splitlines() if x.strip()]
-    rows: dict[str, dict[str, Any]] = {}
-    for i, line in enumerate(lines):
-        try:
-            row = json.loads(line)
-            if isinstance(row, dict) and "key" not in row:
-                continue  # a row of an older journal format: another run's settings, kept apart
-            rows[row["key"]] = row
-        except (json.JSONDecodeError, KeyError, TypeError):
-            if i < len(lines) - 1:
-                raise DataError(f"{path}: line {i + 1} is not a journal entry; move the file away to start "
-                                "afresh") from None
-            warnings.warn(f"{path}: dropped a torn last entry (an interrupted write); that trial is redone",
-                          stacklevel=2)
-            path.write_text("".join(x + "\n" for x in lines[:-1]))
-    return rows
-
-
-def _run_tasks(tasks: list[dict[str, Any]], done: dict[str, dict[str, Any]], results_path: Path, workers: int,
-               backend: str, quiet: bool, label: str) -> None:
-    """Run the tasks not in ``done``, appending each result to ``results_path`` as it finishes."""
-    from tqdm import tqdm
-
-    todo = [t for t in tasks if t["key"] not in done]
-    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="trial", desc=label, disable=quiet)
-
-    def keep(row: dict[str, Any]) -> None:
-        with results_path.open("a") as f:
-            f.write(json.dumps(row) + "\n")
-        done[row["key"]] = row
-        bar.update(1)
-
-    try:
-        run_jobs(_run_one, todo, keep, workers=workers, backend=backend, in_flight=1)
-    finally:
-        bar.close()
-
-
-def table3_markdown(rows: list[dict[str, Any]], preset: Table3Preset, name: str, table: int = 3) -> str:
+def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, table: int = 3) -> str:
     """Achieved targets, success rate, mean error and time of successful trials, beside the paper's
     (Table III, or Table IV with ``table=4``)."""
     paper_table, paper_targets, paper_trials = (PAPER_TABLE3, 10, 30) if table == 3 else (PAPER_TABLE4, 5, 15)
     lines = ["| cable | method | achieved targets | success rate | error [m] | time [s] |", "|---|---|---|---|---|---|"]
     for cable, method in preset.rows:
-        mine = [r for r in rows if r["cable"] == cable and r["method"] == method]
-        ok = [r for r in mine if r["success"]]
-        achieved = len({r["target"] for r in ok})
+        mine = [r for r in rows if r.cable == cable and r.method == method]
+        ok = [r for r in mine if r.success]
+        achieved = len({r.target for r in ok})
         paper = paper_table[(cable, method)]
-        err = f"{np.mean([r['final_error_m'] for r in ok]):.4f}" if ok else "—"
-        tim = f"{np.mean([r['time_s'] for r in ok]):.2f}" if ok else "—"
-        lines.append(f"| {cable} | {method} | {achieved}/{preset.targets} ({paper[0]}/{paper_targets}) | "
-                     f"{len(ok)}/{len(mine)} ({paper[1]}/{paper_trials}) | {err} ({paper[2]:.4f}) | {tim} "
-                     f"({paper[3]:.2f}) |")
+        err = f"{np.mean([r.final_error_m for r in ok]):.4f}" if ok else "—"
+        tim = f"{np.mean([r.time_s for r in ok]):.2f}" if ok else "—"
+        lines.append(f"| {cable} | {method} | {achieved}/{preset.targets} ({paper.achieved_targets}/{paper_targets}) | "
+                     f"{len(ok)}/{len(mine)} ({paper.successes}/{paper_trials}) | {err} ({paper.error_m:.4f}) | {tim} "
+                     f"({paper.time_s:.2f}) |")
     failures: dict[str, int] = {}
     for r in rows:
-        if r["failure"]:
-            failures[r["failure"]] = failures.get(r["failure"], 0) + 1
+        if r.failure:
+            failures[r.failure] = failures.get(r.failure, 0) + 1
     title = ("Table III, reproduced" if table == 3 else
              "Table IV's protocol in the simulator, perception in the loop (paper: real world)")
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
@@ -248,22 +275,16 @@ def run_interpolation_comparison(preset: str, out: str | Path, checkpoint: str |
             errs = [1000 * float(np.sqrt(((back @ resample_nodes(s, 24, method) - s) ** 2).sum(-1).mean()))
                     for s in shapes]
             lines.append(f"| {c} | {n} | {method} | {np.mean(errs):.2f} / {np.max(errs):.2f} |")
-    results_path = out / "results.jsonl"
-    done = _load_results(results_path)
-    tasks = [{"key": f"{trial_key(c, 'mpc+ol+i', t, j)}|{method}", "cable": c, "method": "mpc+ol+i", "target": t,
-              "trial": j, "interpolation": method, "checkpoint": ckpt, "time_limit": p.time_limit,
-              "tolerance": p.tolerance}
+    tasks = [TrialTask(c, "mpc+ol+i", t, j, ckpt, p.time_limit, p.tolerance, interpolation=method, label=method)
              for c in cables for method in methods for t in range(p.targets) for j in range(p.trials)]
-    tasks = _with_settings_keys(tasks)
-    _run_tasks(tasks, done, results_path, workers, backend, quiet, "interpolation")
+    records = _campaign(tasks, out, workers, backend, quiet, "interpolation")
     lines += ["", "| cable | interpolation | success rate | error [m] | time [s] |", "|---|---|---|---|---|"]
     for c in cables:
         for method in methods:
-            mine = [done[t["key"]] for t in tasks if t["key"] in done and t["cable"] == c
-                    and t["interpolation"] == method]
-            ok = [r for r in mine if r["success"]]
-            err = f"{np.mean([r['final_error_m'] for r in ok]):.4f}" if ok else "—"
-            tim = f"{np.mean([r['time_s'] for r in ok]):.2f}" if ok else "—"
+            mine = [r for r in records if r.cable == c and r.interpolation == method]
+            ok = [r for r in mine if r.success]
+            err = f"{np.mean([r.final_error_m for r in ok]):.4f}" if ok else "—"
+            tim = f"{np.mean([r.time_s for r in ok]):.2f}" if ok else "—"
             lines.append(f"| {c} | {method} | {len(ok)}/{len(mine)} | {err} | {tim} |")
     md = out / "interpolation.md"
     md.write_text(f"# Interpolation: index-based (Eq. 8) vs arc-length ({preset} preset)\n\n" + "\n".join(lines)

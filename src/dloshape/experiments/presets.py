@@ -1,9 +1,10 @@
-"""The paper's Tables I and II as data: which models to train on what, and the paper's numbers."""
+"""The paper's Tables I to IV as data: what each reproduction runs (models, cables, methods, sizes)
+and the paper's own numbers, beside which ours are printed."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import NamedTuple, TypeVar
 
 from dloshape.errors import ConfigError
 
@@ -18,6 +19,8 @@ __all__ = [
     "TABLE2_PRESETS",
     "TABLE3_PRESETS",
     "TABLE4_PRESETS",
+    "PaperModel",
+    "PaperTrials",
     "Row",
     "Table1Preset",
     "Table2Preset",
@@ -39,8 +42,29 @@ class Row:
         return f"{self.model}_{self.state}_m{self.history}"
 
 
-# Paper Table I: (model, state, m) -> (RMSE cm at h = 1, 2, 5, 10; inference ms; params M; FLOPs M).
-PAPER_TABLE1: dict[tuple[str, str, int], tuple[float, ...]] = {
+class PaperModel(NamedTuple):
+    """A row of the paper's Table I."""
+
+    rmse_h1: float  # cm, rollout horizon h = 1
+    rmse_h2: float
+    rmse_h5: float
+    rmse_h10: float
+    latency_ms: float  # inference, batch 1, the paper's RTX 3070
+    params_m: float  # millions of parameters
+    flops_m: float  # millions of FLOPs per sample
+
+
+class PaperTrials(NamedTuple):
+    """A row of the paper's Table III or IV."""
+
+    achieved_targets: int  # of 10 (Table III) or 5 (Table IV)
+    successes: int  # of 30 or 15 trials
+    error_m: float  # mean final error of successful trials
+    time_s: float  # mean time of successful trials
+
+
+# Paper Table I: (model, state, m) -> its row.
+_PAPER_TABLE1 = {
     ("timeseries", "pos-vel", 1): (0.71, 2.03, 5.79, 11.3, 0.22, 0.96, 1.91),
     ("timeseries", "pos-vel", 2): (0.52, 0.86, 2.14, 4.95, 0.26, 1.00, 3.81),
     ("timeseries", "pos-vel", 3): (0.36, 0.58, 1.62, 3.85, 0.29, 1.04, 5.72),
@@ -62,6 +86,7 @@ PAPER_TABLE1: dict[tuple[str, str, int], tuple[float, ...]] = {
     ("transformer", "pos-vel", 1): (0.71, 1.20, 5.92, 12.4, 0.92, 2.39, 38.9),
     ("transformer", "pos", 1): (0.78, 1.61, 3.81, 6.89, 0.91, 2.38, 38.9),
 }
+PAPER_TABLE1: dict[tuple[str, str, int], PaperModel] = {k: PaperModel(*v) for k, v in _PAPER_TABLE1.items()}
 # Paper Table II: n -> RMSE cm (time-series model, Type 2, m = 5).
 PAPER_TABLE2 = {4: 0.789, 6: 0.708, 8: 0.593, 12: 0.597, 24: 0.570}
 
@@ -107,7 +132,7 @@ TABLE2_PRESETS = {
 
 
 # Paper Table III: (cable preset, method) -> (achieved targets of 10, successes of 30, error m, time s).
-PAPER_TABLE3: dict[tuple[str, str], tuple[int, int, float, float]] = {
+_PAPER_TABLE3 = {
     ("original", "mpc"): (9, 25, 0.03812, 11.47),
     ("original", "mpc+ol"): (8, 21, 0.03843, 13.14),
     ("original", "mpc+ol+i"): (8, 21, 0.03831, 12.11),
@@ -125,6 +150,7 @@ PAPER_TABLE3: dict[tuple[str, str], tuple[int, int, float, float]] = {
     ("less_nodes", "mpc+i"): (6, 8, 0.03771, 44.89),
     ("less_nodes", "mpc+ol+i"): (8, 19, 0.03825, 31.02),
 }
+PAPER_TABLE3: dict[tuple[str, str], PaperTrials] = {k: PaperTrials(*v) for k, v in _PAPER_TABLE3.items()}
 
 
 @dataclass(frozen=True)
@@ -150,7 +176,7 @@ TABLE3_PRESETS = {
 
 
 # Paper Table IV (real world): (cable, method) -> (achieved targets of 5, successes of 15, error m, time s).
-PAPER_TABLE4: dict[tuple[str, str], tuple[int, int, float, float]] = {
+_PAPER_TABLE4 = {
     ("real_original", "mpc"): (4, 12, 0.0287, 29.49),
     ("real_original", "mpc+ol"): (4, 10, 0.0292, 33.45),
     ("real_lighter", "mpc"): (3, 7, 0.0292, 30.97),
@@ -160,6 +186,7 @@ PAPER_TABLE4: dict[tuple[str, str], tuple[int, int, float, float]] = {
     ("real_less_nodes", "mpc+i"): (4, 7, 0.0295, 22.12),
     ("real_less_nodes", "mpc+ol+i"): (4, 10, 0.0289, 24.41),
 }
+PAPER_TABLE4: dict[tuple[str, str], PaperTrials] = {k: PaperTrials(*v) for k, v in _PAPER_TABLE4.items()}
 
 # Table IV's protocol in the simulator, on what the two virtual cameras see (perception in the loop,
 # at the rate the model was trained at: the paper's 5 Hz with a 5 fps model).

@@ -13,6 +13,7 @@ from typing import Any
 from dloshape.data.collect import CollectConfig, collect
 from dloshape.evaluate import evaluate
 from dloshape.experiments.presets import PAPER_TABLE1, PAPER_TABLE2, TABLE1_PRESETS, TABLE2_PRESETS, Row, pick
+from dloshape.jobs import Journal
 from dloshape.models.base import ModelSpec
 from dloshape.sim.cable import CABLES
 from dloshape.train import PRESETS, train
@@ -33,16 +34,13 @@ def _stamp(preset: object) -> str:
 
 def _results(path: Path, stamp: str) -> dict[str, dict[str, Any]]:
     """Evaluated rows made with these settings (``stamp``); rows of other settings stay in the file,
-    apart. A torn last line is dropped and redone (the journal's rules: campaign._load_results)."""
-    from dloshape.experiments.campaign import _load_results
-
-    rows = _load_results(path)  # keyed by "key"
+    apart (a :class:`~dloshape.jobs.Journal`)."""
+    rows = Journal(path).load()
     return {row["name"]: row for row in rows.values() if row.get("settings") == stamp}
 
 
 def _append(path: Path, row: dict[str, Any], stamp: str) -> None:
-    with path.open("a") as f:
-        f.write(json.dumps({**row, "key": f"{row['name']}|{stamp}", "settings": stamp}) + "\n")
+    Journal(path).append({**row, "key": f"{row['name']}|{stamp}", "settings": stamp})
 
 
 def _log(message: str, quiet: bool) -> None:

@@ -12,14 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dloshape.cell import Cell
 from dloshape.core import N_JOINTS, Observation
 from dloshape.data.motion import WaypointMotion
 from dloshape.errors import ConfigError
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv
 
-__all__ = ["Target", "make_target", "start_trial", "trial_cell"]
+__all__ = ["Target", "make_target", "start_trial"]
 
 
 @dataclass(frozen=True)
@@ -62,22 +61,3 @@ def start_trial(env: DualArmCableEnv, trial: int, seed: int = 0) -> Observation:
     """Reset ``env`` to start configuration ``trial`` (a perturbed start, reproducible by seed)."""
     rng = np.random.default_rng([seed, trial, 11])
     return env.reset(seed=int(rng.integers(2**31)), perturb=0.5)
-
-
-def trial_cell(cable: CableSpec, fps: float, trial: int, perception: bool = False,
-               seed: int = 0) -> tuple[DualArmCableEnv, Cell, Observation]:
-    """The simulated cell of a trial, at ``fps`` (the model's rate), reset to start configuration
-    ``trial``: the simulator, the cell the controller drives (the simulator itself, or with
-    ``perception`` the simulator seen through its two stereo cameras, one marker per node) and the
-    start observation as that cell sees it. With perception, check ``start.status.perception_lost``."""
-    from dloshape.sim import EnvConfig, SceneConfig
-
-    scene = SceneConfig(markers=cable.n_nodes if perception else 0)
-    env = DualArmCableEnv(cable, config=EnvConfig(control_period=1.0 / fps, scene=scene))
-    start = start_trial(env, trial, seed)
-    if not perception:
-        return env, env, start
-    from dloshape.perception.cell import PerceivedCell
-
-    perceived = PerceivedCell(env)
-    return env, perceived, perceived.perceive(start)

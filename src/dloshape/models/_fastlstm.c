@@ -3,17 +3,17 @@
  * Compiled on first use by dloshape.models.native (gcc/cc -O3 -march=native -ffast-math) and loaded
  * with ctypes. Plain C loops written so the compiler vectorises them: every inner loop runs over a
  * contiguous row of weights, four weight rows at a time, so the accumulators are read and written
- * a quarter as often. Weights come packed in one float32 buffer (see native.py for the layout):
+ * a quarter as often. Weights come packed in one float32 buffer (packed by FastTimeSeries.refresh):
  * per layer  w_ih forward (K_l, 4H) | w_ih backward (K_l, 4H) | bias (8H, forward first) |
  *            w_hh forward (H, 4H) | w_hh backward (H, 4H),
  * then       w_head (M * 2H, O) | b_head (O); every matrix panelled (below), a bias plain.
  * Gate order is PyTorch's (i, f, g, o). Normalisation is folded into the first projection and the
  * head by the caller.
  *
- * With two threads (dlo_set_threads(2)) the two directions of every layer run on two cores at
- * once — each core then keeps its half of the weights in its own L2 cache — and meet at a barrier
- * after each layer; the head is split by output columns. The second thread is started once and
- * spins briefly between calls before it sleeps.
+ * With two threads (dlo_forward's last argument 2, after dlo_start_worker) the two directions of
+ * every layer run on two cores at once (each core then keeps its half of the weights in its own L2
+ * cache) and meet at a barrier after each layer; the head is split by output columns. The second
+ * thread is started once and spins briefly between calls before it sleeps.
  */
 #define _GNU_SOURCE
 #include <pthread.h>

@@ -14,13 +14,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from dloshape.errors import ConfigError
+
+if TYPE_CHECKING:
+    from dloshape.models.checkpoint import CheckpointInfo
 
 __all__ = ["N_COMMANDS", "DynamicsModel", "ModelSpec", "Normalization", "rollout"]
 
@@ -116,6 +119,7 @@ class DynamicsModel(nn.Module):
     def __init__(self, spec: ModelSpec):
         super().__init__()
         self.spec = spec
+        self.checkpoint: CheckpointInfo | None = None  # set by load_model
         n, d = spec.nodes, spec.dim
         self.register_buffer("state_mean", torch.zeros(n, d))
         self.register_buffer("state_std", torch.ones(n, d))

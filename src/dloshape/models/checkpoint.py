@@ -9,6 +9,7 @@ resuming the optimizer state.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,10 +19,47 @@ from dloshape.errors import DataError, first_line
 from dloshape.models.base import DynamicsModel, ModelSpec
 from dloshape.models.registry import build_model
 
-__all__ = ["CHECKPOINT_KIND", "load_checkpoint", "load_model", "model_fps", "save_checkpoint"]
+__all__ = ["CHECKPOINT_KIND", "CheckpointInfo", "load_checkpoint", "load_model", "model_fps", "save_checkpoint"]
 
 CHECKPOINT_KIND = "dloshape-checkpoint"
 CHECKPOINT_VERSION = 1
+DEFAULT_FPS = 20.0  # the dataset default: the rate of a model that did not come from a checkpoint
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """What a loaded model's checkpoint says besides its weights (``model.checkpoint``).
+
+    Attributes:
+        path: The file it was loaded from.
+        fps: The rate of the data it was trained on; a control loop for the model runs at this rate.
+        cable: The training data's cable (``CableSpec.to_dict()``), ``None`` if not recorded.
+        train_config: The ``TrainConfig`` it was trained with, as a dict.
+        data: The training data: path, episodes, seed.
+        epoch: Epochs done when it was saved.
+        epochs: Epochs planned.
+    """
+
+    path: str
+    fps: float = DEFAULT_FPS
+    cable: dict[str, Any] | None = None
+    train_config: dict[str, Any] = field(default_factory=dict)
+    data: dict[str, Any] = field(default_factory=dict)
+    epoch: int | None = None
+    epochs: int | None = None
+
+    @classmethod
+    def from_payload(cls, path: str | Path, payload: dict[str, Any]) -> CheckpointInfo:
+        try:
+            fps = float(payload.get("fps", DEFAULT_FPS))
+        except (TypeError, ValueError):
+            raise DataError(f"{path}: the checkpoint's fps is not a number ({payload.get('fps')!r})") from None
+        if not 0 < fps < float("inf"):
+            raise DataError(f"{path}: the checkpoint's fps must be positive, got {fps}")
+        epoch, epochs = payload.get("epoch"), payload.get("epochs")
+        return cls(path=str(path), fps=fps, cable=payload.get("cable"),
+                   train_config=dict(payload.get("train_config") or {}), data=dict(payload.get("data") or {}),
+                   epoch=None if epoch is None else int(epoch), epochs=None if epochs is None else int(epochs))
 
 
 def save_checkpoint(path: str | Path, model: DynamicsModel, **meta: Any) -> None:
@@ -80,11 +118,11 @@ def load_model(path: str | Path, nodes: int | None = None, state: str | None = N
         model.load_state_dict(payload["weights"])
     except RuntimeError as exc:
         raise DataError(f"{path}: weights do not fit the {spec.model} model ({first_line(exc)})") from None
-    model.meta = {k: v for k, v in payload.items() if k not in ("weights", "optimizer")}  # type: ignore[assignment]
+    model.checkpoint = CheckpointInfo.from_payload(path, payload)
     return model.to(device).eval()
 
 
 def model_fps(model: DynamicsModel) -> float:
     """The rate the model was trained at: its checkpoint's fps (20, the dataset default, for a model
     that did not come from a checkpoint). A control loop for the model runs at this rate."""
-    return float(getattr(model, "meta", {}).get("fps", 20.0))
+    return model.checkpoint.fps if model.checkpoint is not None else DEFAULT_FPS

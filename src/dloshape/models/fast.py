@@ -16,6 +16,8 @@ same tensors as the model and is tested against it to 1e-5. Measured speed-up: s
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import numpy as np
 import torch
 
@@ -24,7 +26,7 @@ from dloshape.models import native
 from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.timeseries import TimeSeriesBiLSTM
 
-__all__ = ["FastTimeSeries", "default_threads", "fast_available", "make_fast"]
+__all__ = ["EagerPredictor", "FastTimeSeries", "Predictor", "default_threads", "fast_available", "make_fast"]
 
 try:  # Numba is a dependency, but the package keeps working (eager) without it.
     import numba
@@ -143,6 +145,39 @@ def _panelled(w: np.ndarray, width: int = PANEL) -> np.ndarray:
     return np.ascontiguousarray(padded.reshape(k, -1, width).transpose(1, 0, 2)).ravel()
 
 
+@runtime_checkable
+class Predictor(Protocol):
+    """What the MPC calls: the one-step prediction of a model, maybe compiled.
+
+    ``predictor(states (B, M, N, D), commands (B, >=M, A))`` gives X_k (B, N, D), as the model does.
+    ``refresh`` re-reads the model's weights after they change (``head_only``: only the last layer
+    changed, as in online learning). ``threads`` is how many cores one call keeps busy.
+    """
+
+    threads: int
+
+    def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor: ...
+
+    def refresh(self, head_only: bool = False) -> None: ...
+
+
+class EagerPredictor:
+    """A model as a :class:`Predictor`, through its own PyTorch forward pass (reads live weights)."""
+
+    threads = 1
+
+    def __init__(self, model: DynamicsModel):
+        self.model = model
+        self.spec = model.spec
+
+    def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.model(states, commands)
+
+    def refresh(self, head_only: bool = False) -> None:
+        """Nothing to do: the forward pass reads the model's weights as they are."""
+
+
 class FastTimeSeries:
     """Compiled forward pass of a :class:`TimeSeriesBiLSTM`, same call signature as the model.
 
@@ -180,8 +215,11 @@ class FastTimeSeries:
         self(torch.zeros(1, self.spec.history, self.spec.nodes, self.spec.dim),
              torch.zeros(1, self.spec.history, 12))  # compile now, not in the first control step
 
-    def refresh(self) -> None:
-        """Re-read the model's weights and normalisation."""
+    def refresh(self, head_only: bool = False) -> None:
+        """Re-read the model's weights and normalisation (``head_only``: only the head's)."""
+        if head_only:
+            self.refresh_head()
+            return
         m = self.model
         lstm = m.lstm
 
@@ -275,14 +313,14 @@ class FastTimeSeries:
             return self.forward_unchecked(states.detach().cpu().float(), commands.detach().cpu().float())
 
 
-def make_fast(model: DynamicsModel, threads: int = 1) -> FastTimeSeries | DynamicsModel:
+def make_fast(model: DynamicsModel, threads: int = 1) -> Predictor:
     """The fast path where one exists for ``model`` (timeseries, with a C compiler or numba), else
-    the model itself. ``threads=2`` asks for the two-core native kernel and falls back to one thread
-    where it cannot run."""
+    the model's own forward pass (:class:`EagerPredictor`). ``threads=2`` asks for the two-core
+    native kernel and falls back to one thread where it cannot run."""
     if isinstance(model, TimeSeriesBiLSTM) and (numba is not None or native.load() is not None):
         two = threads >= 2 and native.load() is not None
         return FastTimeSeries(model, threads=2 if two else 1)
-    return model
+    return EagerPredictor(model)
 
 
 def default_threads() -> int:

@@ -7,6 +7,7 @@ import math
 import numbers
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,17 +57,19 @@ class SafeArm:
         joint_range: (6, 2) joint limits, rad.
         config: Safety settings.
         name: For messages.
+        clock: The watchdog's clock, seconds (``time.monotonic``; tests drive their own).
     """
 
     def __init__(self, driver: ArmDriver, joint_range: np.ndarray, config: SafetyConfig | None = None,
-                 name: str = "arm"):
+                 name: str = "arm", clock: Callable[[], float] = time.monotonic):
         self.driver = driver
         self.range = np.asarray(joint_range, dtype=float).reshape(6, 2)
         self.config = config or SafetyConfig()
         self.name = name
         self.watchdog_trips = 0
         self.last_clipped = False
-        self._last_command = time.monotonic()
+        self._clock = clock
+        self._last_command = clock()
         self._moving = False
         self._lock = threading.Lock()
         self._closed = threading.Event()
@@ -94,7 +97,7 @@ class SafeArm:
             self.last_clipped = bool(np.any(safe != qd))
             with self._lock:
                 self.driver.speed_joints(safe, cfg.acceleration, cfg.command_duration)
-                self._last_command = time.monotonic()
+                self._last_command = self._clock()
                 self._moving = bool(np.any(safe != 0))
         except SafetyStop:
             raise
@@ -125,12 +128,19 @@ class SafeArm:
         self.close()
 
     # ----------------------------------------------------------------------------------------
+    def check_watchdog(self) -> bool:
+        """One watchdog check (its thread runs one every ``watchdog_timeout / 4``): stop the arm if it
+        has moved without a new command for longer than ``watchdog_timeout``. Returns whether it did."""
+        with self._lock:
+            if not (self._moving and self._clock() - self._last_command > self.config.watchdog_timeout):
+                return False
+            self.watchdog_trips += 1
+            self._moving = False
+            with contextlib.suppress(Exception):  # stopping must never raise
+                self.driver.stop()
+        return True
+
     def _watch(self) -> None:
         period = self.config.watchdog_timeout / 4
         while not self._closed.wait(period):
-            with self._lock:
-                stale = time.monotonic() - self._last_command > self.config.watchdog_timeout
-                moving = self._moving
-            if stale and moving:
-                self.watchdog_trips += 1
-                self.stop()
+            self.check_watchdog()

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS, Observation, Status
+from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS, Observation, Status
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.sim.cable import CABLES, CableSpec
 from dloshape.sim.kinematics import rot_y, sag_shape, solve_ik
@@ -55,7 +55,7 @@ class EnvConfig:
     control_period: float = 0.05
     max_joint_speed: float = math.pi
     joint_limit_margin: float = 0.05
-    overextension_ratio: float = 0.97
+    overextension_ratio: float = D_L_RATIO
     max_end_gap: float = 0.02
     settle_time: float = 1.5
     settle_damping: float = 10.0
@@ -208,7 +208,7 @@ class DualArmCableEnv:
     def _start_pose(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """Joint angles, segment pitches and IK error of the start pose for perturbation ``r`` (4,)."""
         cfg, cable, m, d, idx = self.config, self.cable, self.model, self.data, self.index
-        chord = min(cfg.start_chord * (1 + 0.15 * r[0]), 0.97) * cable.length
+        chord = min(cfg.start_chord * (1 + 0.15 * r[0]), D_L_RATIO) * cable.length
         chord = min(chord, cfg.start_chord_max * (1 + 0.1 * r[0]))
         lengths = np.asarray(cable.segment_lengths)
         pitches = sag_shape(lengths, chord)

@@ -1,11 +1,11 @@
 """UR5e and RB5-850E: kinematic tree, limits, masses and capsule collision geometry as data, and
 the MJCF builder that turns an :class:`ArmSpec` into a prefixed ``<body>`` tree.
 
-Sources are in ``shared/reference/robots_and_cable.md``: the UR5e tree follows MuJoCo Menagerie
-(checked against UR's DH table to 1.5 mm), with UR's published link masses; the RB5-850E tree,
-masses and centres of mass follow Rainbow's ``rb5_850e.urdf``, with capsules fitted to its collision
+Sources: the UR5e tree follows MuJoCo Menagerie's ``universal_robots_ur5e`` (checked against UR's
+published DH table to 1.5 mm), with UR's published link masses; the RB5-850E tree, masses and
+centres of mass follow Rainbow Robotics' ``rb5_850e.urdf``, with capsules fitted to its collision
 meshes. Inertia tensors are those of a solid cylinder the size of each link's main capsule (the
-published tensors are not in the sheet); the servos are stiff enough that this hardly matters.
+published tensors were not at hand); the servos are stiff enough that this hardly matters.
 """
 
 from __future__ import annotations

@@ -43,9 +43,9 @@ def _motion(cable: Any, steps: int, seed: int, index: int, fps: float) -> tuple[
 
     config = CollectConfig(cable=cable, episodes=index + 1, duration=steps / fps, fps=fps, seed=seed, perturb=0.5)
     episode = run_episode(config, index)
-    if episode.get("failed"):
-        raise ConfigError(f"could not move the {cable.name!r} cable for {steps} steps: {episode['dropped']}")
-    return episode["positions"], episode["commands"]
+    if episode.arrays is None:
+        raise ConfigError(f"could not move the {cable.name!r} cable for {steps} steps: {episode.dropped}")
+    return episode.arrays["positions"], episode.arrays["commands"]
 
 
 def online_ablation(checkpoint: str | Path, cable: str, lrs: tuple[float, ...] = (0.0, 5e-7, 1e-5, 1e-4, 1e-3),

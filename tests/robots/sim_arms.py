@@ -1,5 +1,5 @@
-"""The simulated arms as :class:`ArmDriver` s, so the safety layer and ``RealCell`` run against the
-simulator exactly as they would against the hardware (used by the tests and for dry runs)."""
+"""A test double: the simulated arms as :class:`ArmDriver` s, so the safety layer and ``RealCell`` run
+against the simulator exactly as they would against the hardware."""
 
 from __future__ import annotations
 

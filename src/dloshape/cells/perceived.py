@@ -24,7 +24,7 @@ __all__ = ["PerceivedCell"]
 
 
 class PerceivedCell:
-    """A :class:`~dloshape.cell.Cell` whose node positions come from stereo perception.
+    """A :class:`~dloshape.core.Cell` whose node positions come from stereo perception.
 
     Args:
         env: A simulated cell built with ``SceneConfig(markers=n)`` (one marker per observed node).
