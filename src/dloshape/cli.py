@@ -262,7 +262,7 @@ def _add_model_args(p: argparse.ArgumentParser, history_default: int = 5) -> Non
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
-    from dloshape.experiments.reproduce import reproduce_table1, reproduce_table2
+    from dloshape.experiments.reproduce import reproduce
     from dloshape.locks import output_lock
     from dloshape.results import default_results_dir, publish
 
@@ -274,24 +274,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
 
         load_checkpoint(args.checkpoint)  # a broken file is named before the folder is locked
     with output_lock(out):  # one campaign per folder at a time
-        if args.table == "online":
-            from dloshape.experiments.online_study import online_ablation, write_online_ablation
-            from dloshape.pretrained import default_checkpoint
-
-            ckpt = args.checkpoint or default_checkpoint()
-            steps, episodes = (200, 3) if args.preset == "quick" else (1400, 10)  # paper: T = 70 s at 20 fps
-            result = online_ablation(ckpt, args.cable, steps=steps, episodes=episodes, quiet=args.quiet)
-            md = write_online_ablation(result, out)
-        elif args.table in ("table3", "table4", "interpolation"):
-            from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
-
-            campaigns = {"table3": run_table3, "table4": run_table4, "interpolation": run_interpolation_comparison}
-            campaign = campaigns[args.table]
-            md = campaign(args.preset, out, checkpoint=args.checkpoint, workers=args.workers, backend=args.backend,
-                          quiet=args.quiet)
-        else:
-            run = {"table1": reproduce_table1, "table2": reproduce_table2}[args.table]
-            md = run(args.preset, out, workers=args.workers, quiet=args.quiet)
+        md = reproduce(args.table, args.preset, out, checkpoint=args.checkpoint, workers=args.workers,
+                       backend=args.backend, cable=args.cable, quiet=args.quiet)
     print(md.read_text())
     print(f"written: {md}")
     # A canonical run (the default --out) is published into docs/results/ of a checkout.
@@ -377,29 +361,20 @@ def _cmd_control(args: argparse.Namespace) -> None:
 
 
 def _cmd_stability(args: argparse.Namespace) -> None:
-    import numpy as np
+    import dataclasses
 
-    from dloshape.control.interpolate import resample_nodes
-    from dloshape.control.stability import target_stability
-    from dloshape.experiments.targets import make_target
+    from dloshape.experiments.stability import target_set_stability
     from dloshape.models import load_model
     from dloshape.pretrained import default_checkpoint
-    from dloshape.sim import DEFAULT_COMMAND_BOUND
 
     cable = _cable_from_args(args)
     model = load_model(args.checkpoint or default_checkpoint())
-    spec = model.spec
     rows = []
-    for k in range(args.targets):
-        target = make_target(cable, k).positions
-        if cable.n_nodes != spec.nodes:
-            target = resample_nodes(target, spec.nodes)
-        state = target if spec.dim == 3 else np.concatenate([target, np.zeros_like(target)], axis=-1)
-        result = target_stability(model, state, args.bound or DEFAULT_COMMAND_BOUND, seed=args.seed)
-        rows.append({"target": k, "spectral_radius": result.spectral_radius, "stable": result.stable})
+    for row in target_set_stability(model, cable, args.targets, args.bound, args.seed):
+        rows.append(dataclasses.asdict(row))
         if not args.json:
-            verdict = "locally asymptotically stable" if result.stable else "not shown stable"
-            print(f"target {k}: min |lambda|_max = {result.spectral_radius:.4f}  ({verdict})", flush=True)
+            verdict = "locally asymptotically stable" if row.stable else "not shown stable"
+            print(f"target {row.target}: min |lambda|_max = {row.spectral_radius:.4f}  ({verdict})", flush=True)
     if args.json:
         print(json.dumps({"cable": cable.name, "targets": rows}))
 

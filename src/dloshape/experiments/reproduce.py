@@ -18,7 +18,40 @@ from dloshape.models.base import ModelSpec
 from dloshape.sim.cable import CABLES
 from dloshape.train import PRESETS, train
 
-__all__ = ["reproduce_table1", "reproduce_table2", "table1_markdown", "table2_markdown"]
+__all__ = ["TABLES", "reproduce", "reproduce_table1", "reproduce_table2", "table1_markdown", "table2_markdown"]
+
+TABLES = ("table1", "table2", "table3", "table4", "interpolation", "online")
+ONLINE_SIZES = {"quick": (200, 3), "paper": (1400, 10)}  # (steps, episodes); the paper's T = 70 s at 20 fps
+
+
+def reproduce(table: str, preset: str, out: str | Path, *, checkpoint: str | Path | None = None, workers: int = 2,
+              backend: str = "processes", cable: str = "shorter", quiet: bool = False) -> Path:
+    """Run (or resume) one of :data:`TABLES` into ``out``; returns the Markdown file written.
+
+    ``checkpoint``: the model of table3, interpolation and online (default: the bundled one) and of
+    table4 (required); ``cable``: the cable online learning is replayed on.
+    """
+    from dloshape.errors import ConfigError
+
+    if table in ("table3", "table4", "interpolation"):
+        from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
+
+        campaign = {"table3": run_table3, "table4": run_table4, "interpolation": run_interpolation_comparison}[table]
+        return campaign(preset, out, checkpoint=checkpoint, workers=workers, backend=backend, quiet=quiet)
+    if table == "online":
+        from dloshape.experiments.online_study import online_ablation, write_online_ablation
+        from dloshape.pretrained import default_checkpoint
+
+        if preset not in ONLINE_SIZES:
+            raise ConfigError(f"online has the presets {', '.join(ONLINE_SIZES)}, not {preset!r}")
+        steps, episodes = ONLINE_SIZES[preset]
+        result = online_ablation(checkpoint or default_checkpoint(), cable, steps=steps, episodes=episodes,
+                                 quiet=quiet)
+        return write_online_ablation(result, out)
+    if table in ("table1", "table2"):
+        run = reproduce_table1 if table == "table1" else reproduce_table2
+        return run(preset, out, workers=workers, quiet=quiet)
+    raise ConfigError(f"unknown table {table!r}; choose one of {', '.join(TABLES)}")
 
 
 def _stamp(preset: object) -> str:
