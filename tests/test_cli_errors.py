@@ -115,6 +115,10 @@ ROWS = [
     _row("control-time-limit-negative", "control --time-limit -1", "argument --time-limit: must be a finite number"),
     _row("demo-time-limit-nan", "demo --time-limit nan --out d", "argument --time-limit: must be a finite number"),
     _row("demo-time-limit-0", "demo --time-limit 0 --out d", "argument --time-limit: must be a finite number"),
+    _row("collect-ray-unreachable", "collect --backend ray --address 127.0.0.1:1 --out r.h5",
+         "cannot reach the Ray cluster at 127.0.0.1:1 (connection refused within 5 s)"),
+    _row("collect-address-without-ray", "collect --address 127.0.0.1:1 --out r.h5",
+         "an address is for the ray backend"),
     _row("collect-duration-inf", "collect --duration inf", "argument --duration: must be a finite number > 0"),
     _row("collect-duration-nan", "collect --duration nan", "argument --duration: must be a finite number > 0"),
     _row("collect-duration-0", "collect --duration 0", "argument --duration: must be a finite number > 0"),
@@ -194,6 +198,16 @@ def _env(extra: dict[str, str]) -> dict[str, str]:
     return env
 
 
+def _writable(folder: Path) -> bool:
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
 def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
     return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
 
@@ -221,13 +235,19 @@ def test_bad_input_is_one_line_before_any_work(args: list[str], message: str, en
                 (tmp_path / "ro" / "probe").touch()
             except OSError:
                 pass
-            else:
-                pytest.skip("this user (root?) can write in a read-only folder")
+            else:  # root writes through permission bits: take a folder of a read-only file system instead
+                (tmp_path / "ro" / "probe").unlink()
+                (tmp_path / "ro").rmdir()
+                unwritable = next((d for d in ("/sys", "/proc/self") if not _writable(Path(d))), None)
+                if unwritable is None:
+                    pytest.skip("no folder here refuses this user's writes")
+                (tmp_path / "ro").symlink_to(unwritable)
         before = _snapshot(tmp_path)
         result = _run(args, tmp_path, env)
         after = _snapshot(tmp_path)
     finally:
-        (tmp_path / "ro").chmod(0o755)
+        if not (tmp_path / "ro").is_symlink():
+            (tmp_path / "ro").chmod(0o755)
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert result.returncode == 2, result.stderr
     assert "Traceback" not in result.stderr, result.stderr

@@ -102,3 +102,32 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
         assert _wait_gone(workers, 10), "orphaned workers kept running"
     finally:
         parent.kill()
+
+
+def test_an_unreachable_ray_cluster_is_refused_within_the_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
+    import socket
+
+    from dloshape.jobs import check_backend
+
+    with socket.socket() as probe:  # a local port nobody listens on: refused at once
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with pytest.raises(ConfigError, match=rf"cannot reach the Ray cluster at 127\.0\.0\.1:{port} \(connection refused"):
+        check_backend("ray", f"127.0.0.1:{port}")
+    seen: list[float] = []
+
+    def silent(address: tuple[str, int], timeout: float) -> socket.socket:  # a host that never answers
+        seen.append(timeout)
+        raise TimeoutError
+
+    monkeypatch.setattr(socket, "create_connection", silent)
+    with pytest.raises(ConfigError, match=r"ray://head:10001 \(no answer within 0\.3 s\)"):
+        check_backend("ray", "ray://head:10001", timeout=0.3)
+    assert seen == [0.3]
+    for bad in ("nohost", "host:port", ":6379"):
+        with pytest.raises(ConfigError, match="host:port"):
+            check_backend("ray", bad)
+    with pytest.raises(ConfigError, match="for the ray backend"):
+        check_backend("processes", "127.0.0.1:1")
+    check_backend("ray", "auto")  # Ray's own discovery: nothing to probe
+    check_backend("processes")

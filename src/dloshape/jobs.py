@@ -22,7 +22,9 @@ from typing import Any, TypeVar
 
 from dloshape.errors import ConfigError, DataError
 
-__all__ = ["BACKENDS", "Journal", "run_jobs"]
+__all__ = ["BACKENDS", "Journal", "check_backend", "run_jobs"]
+
+RAY_CONNECT_TIMEOUT = 5.0  # seconds to reach a Ray cluster's address before giving up
 
 BACKENDS = ("processes", "ray")
 T = TypeVar("T")
@@ -55,8 +57,7 @@ def run_jobs(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], 
         address: Ray cluster address (``None``: start a local instance).
         in_flight: Tasks queued per worker at a time (bounds the memory held by pending results).
     """
-    if backend not in BACKENDS:
-        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    check_backend(backend, address)
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
     if backend == "ray":
@@ -66,6 +67,29 @@ def run_jobs(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], 
             on_result(fn(task))
     else:
         _run_pool(fn, tasks, on_result, workers, in_flight)
+
+
+def check_backend(backend: str, address: str | None = None, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """Refuse, before any work, an unknown backend or a Ray cluster address that does not answer
+    within ``timeout`` seconds (``ray.init`` would wait minutes and ignore Ctrl-C)."""
+    import socket
+
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if address is None:
+        return
+    if backend != "ray":
+        raise ConfigError("an address is for the ray backend (--backend ray)")
+    if address == "auto":
+        return  # Ray finds the local cluster itself
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"Ray address must be host:port (or ray://host:port, or auto), got {address!r}")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or type(exc).__name__).lower()
+        raise ConfigError(f"cannot reach the Ray cluster at {address} ({reason} within {timeout:g} s)") from None
 
 
 def _run_pool(fn: Callable[[T], R], tasks: Iterable[T], on_result: Callable[[R], None], workers: int,

@@ -9,6 +9,7 @@ written atomically every ``checkpoint_every`` epochs and at the end, and trainin
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -177,31 +178,42 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     last: dict[str, float] = {}
     bar = tqdm(range(start_epoch, config.epochs), initial=start_epoch, total=config.epochs, unit="epoch",
                desc=f"train {spec.model} {spec.state} m={spec.history}", disable=not progress)
-    for epoch in bar:
-        t0 = time.perf_counter()
-        loader = train_set.batches(config.batch_size, shuffle=True, seed=config.seed * 100003 + epoch)
-        running, count = 0.0, 0
-        for batch in loader:
-            s, u, y = (batch[k].to(device) for k in ("states", "commands", "targets"))
-            pred = model.normalized_delta(s, u)
-            loss = (pred - model.target_delta(s, y[:, 0])).pow(2).mean().sqrt()  # RMSE loss
-            if not torch.isfinite(loss):
-                raise DataError(f"training diverged at epoch {epoch + 1} (loss is {float(loss)}); lower --lr")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            running += loss.item() * len(s)
-            count += len(s)
-        val_loss, val_cm = _evaluate_one_step(model, val_set, device)
-        last = {"epoch": epoch + 1, "train_loss": running / count, "val_loss": val_loss, "val_rmse_cm_h1": val_cm,
-                "seconds": time.perf_counter() - t0}
-        with metrics_path.open("a") as f:
-            f.write(json.dumps(last) + "\n")
-        bar.set_postfix(train=f"{last['train_loss']:.4f}", val_cm=f"{val_cm:.3f}")
-        if (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
-            save_checkpoint(out, model, optimizer=optimizer.state_dict(), epoch=epoch + 1, epochs=config.epochs,
-                            **meta)
-    bar.close()
+    finished: tuple[int, dict[str, Any], dict[str, Any]] | None = None  # the last finished epoch, not yet saved
+    try:
+        for epoch in bar:
+            t0 = time.perf_counter()
+            loader = train_set.batches(config.batch_size, shuffle=True, seed=config.seed * 100003 + epoch)
+            running, count = 0.0, 0
+            for batch in loader:
+                s, u, y = (batch[k].to(device) for k in ("states", "commands", "targets"))
+                pred = model.normalized_delta(s, u)
+                loss = (pred - model.target_delta(s, y[:, 0])).pow(2).mean().sqrt()  # RMSE loss
+                if not torch.isfinite(loss):
+                    raise DataError(f"training diverged at epoch {epoch + 1} (loss is {float(loss)}); lower --lr")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                running += loss.item() * len(s)
+                count += len(s)
+            val_loss, val_cm = _evaluate_one_step(model, val_set, device)
+            last = {"epoch": epoch + 1, "train_loss": running / count, "val_loss": val_loss, "val_rmse_cm_h1": val_cm,
+                    "seconds": time.perf_counter() - t0}
+            with metrics_path.open("a") as f:
+                f.write(json.dumps(last) + "\n")
+            bar.set_postfix(train=f"{last['train_loss']:.4f}", val_cm=f"{val_cm:.3f}")
+            if (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
+                save_checkpoint(out, model, optimizer=optimizer.state_dict(), epoch=epoch + 1, epochs=config.epochs,
+                                **meta)
+                finished = None
+            else:  # kept in memory, so that an interruption loses no finished epoch
+                finished = (epoch + 1, copy.deepcopy(model.state_dict()), copy.deepcopy(optimizer.state_dict()))
+    except KeyboardInterrupt:
+        if finished is not None:  # the weights of the epoch under way are half-updated: save the last whole one
+            model.load_state_dict(finished[1])
+            save_checkpoint(out, model, optimizer=finished[2], epoch=finished[0], epochs=config.epochs, **meta)
+        raise
+    finally:
+        bar.close()
     if start_epoch >= config.epochs:
         last = _last_metrics(metrics_path)
     return TrainResult(out, config.epochs - start_epoch, start_epoch, time.perf_counter() - started, last)

@@ -146,3 +146,35 @@ def test_evaluate_refuses_horizons_that_would_index_from_the_end(horizons: list[
 
     with pytest.raises(ConfigError, match="horizons"):
         evaluate(tiny_data, default_checkpoint(), horizons)
+
+
+def test_an_interrupted_training_keeps_every_finished_epoch(tiny_data: Path, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    import dloshape.train as training
+
+    spec = ModelSpec("timeseries", "pos", 2, hidden=16, layers=1)
+    cfg = dataclasses.replace(CFG, epochs=4, checkpoint_every=10)  # no checkpoint before the end
+    whole = tmp_path / "whole.pt"
+    train(tiny_data, spec, cfg, whole, progress=False)
+    real = training._evaluate_one_step
+    calls = [0]
+
+    def interrupted(*args, **kw):  # type: ignore[no-untyped-def]  # Ctrl-C during epoch 3's validation
+        calls[0] += 1
+        if calls[0] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    out = tmp_path / "cut.pt"
+    monkeypatch.setattr(training, "_evaluate_one_step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_data, spec, cfg, out, progress=False)
+    info = load_model(out).checkpoint
+    assert info is not None and info.epoch == 2  # epochs 1 and 2 finished and were kept
+    monkeypatch.setattr(training, "_evaluate_one_step", real)
+    result = train(tiny_data, spec, cfg, out, progress=False)
+    assert result.resumed_from == 2 and result.epochs_run == 2
+    rows = [json.loads(x) for x in out.with_name(out.name + ".metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2, 3, 4]
+    a, b = torch.load(whole, weights_only=True)["weights"], torch.load(out, weights_only=True)["weights"]
+    assert all(torch.equal(a[k], b[k]) for k in a)  # resumed: the same weights as an uninterrupted run

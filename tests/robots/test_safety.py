@@ -166,3 +166,26 @@ def test_real_cell_assembly_with_simulated_robots_and_cameras(tmp_path) -> None:
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(ConfigError, match="missing calibration, rb5_host, ur_host"):
         load_real_config(tmp_path / "bad.json")
+
+
+def test_an_unreachable_robot_is_one_line_naming_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The vendor libraries stand in as modules whose connection fails the way theirs do (RuntimeError
+    # with a multi-line message), so this runs whether or not the extras are installed.
+    import sys
+    import types
+
+    from dloshape import DataError
+
+    def refuse(host: str) -> None:
+        raise RuntimeError(f"Timeout connecting to {host}:30004\nboost::asio details")
+
+    fakes = {"rtde_control": types.SimpleNamespace(RTDEControlInterface=refuse),
+             "rtde_receive": types.SimpleNamespace(RTDEReceiveInterface=refuse),
+             "rbpodo": types.SimpleNamespace(Cobot=refuse, CobotData=refuse)}
+    for name, module in fakes.items():
+        monkeypatch.setitem(sys.modules, name, module)
+    for driver, label in ((URDriver, "UR5e"), (RB5Driver, "RB5")):
+        with pytest.raises(DataError) as err:
+            driver("192.0.2.1")
+        message = str(err.value)
+        assert message == f"{label} at 192.0.2.1: cannot connect (Timeout connecting to 192.0.2.1:30004)"

@@ -28,7 +28,7 @@ import numpy as np
 from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.data.store import EPISODE_FIELDS, read_info, write_dataset
 from dloshape.errors import ConfigError, DataError, SimulationDivergedError
-from dloshape.jobs import run_jobs
+from dloshape.jobs import check_backend, run_jobs
 from dloshape.locks import output_lock
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
@@ -309,8 +309,7 @@ def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: s
     Raises:
         DataError: If another process is writing ``out`` (see :mod:`dloshape.locks`).
     """
-    if backend not in ("processes", "ray"):
-        raise ConfigError(f"backend must be 'processes' or 'ray', got {backend!r}")
+    check_backend(backend, address)  # an unreachable Ray cluster is refused here, not after minutes
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
     out = Path(out)
