@@ -59,6 +59,22 @@ def _positive(highest: float = math.inf) -> Callable[[str], float]:
     return parse
 
 
+def _nonnegative(below: float = math.inf) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``[0, below)`` (NaN and inf are refused)."""
+    span = ">= 0" if below == math.inf else f"in [0, {below:g})"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text!r}") from None
+        if not (0 <= value < below and math.isfinite(value)):
+            raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text}")
+        return value
+
+    return parse
+
+
 def _named(option: str, check: Callable[[str], Path], value: str) -> Path:
     """``check(value)``, its ConfigError prefixed with the option and the value."""
     try:
@@ -286,7 +302,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
         print(f"published: {published}")
 
 
-def _load_target(spec: str, cable: CableSpec) -> Any:
+def _load_target(spec: str, cable: CableSpec) -> tuple[Any, Any]:
+    """The target's node positions, and its joint configuration where it has one (an index target)."""
     import numpy as np
 
     from dloshape.errors import DataError
@@ -305,14 +322,15 @@ def _load_target(spec: str, cable: CableSpec) -> Any:
                               f"({cable.n_nodes}, 3)")
         if not np.isfinite(target).all():
             raise ConfigError(f"{spec}: the target contains NaN or inf")
-        return target
+        return target, None
     try:
         index = int(spec)
     except ValueError:
         raise ConfigError(f"--target must be a target index or an .npy file, got {spec!r}") from None
     if not 0 <= index < 10:
         raise ConfigError(f"--target index must be in 0..9 (the cable's target set), got {index}")
-    return make_target(cable, index, seed=0).positions
+    made = make_target(cable, index, seed=0)
+    return made.positions, made.joint_positions
 
 
 def _cmd_control(args: argparse.Namespace) -> None:
@@ -343,14 +361,17 @@ def _cmd_control(args: argparse.Namespace) -> None:
         StereoRig.load(real.calibration)
     cable = _cable_from_args(args)
     model = load_model(args.checkpoint or default_checkpoint())
-    target = _load_target(args.target, cable)
-    config = TrialConfig(method=Method.parse(args.method), time_limit=args.time_limit, tolerance=args.tolerance,
-                         interpolation=args.interpolation,
+    target, target_joints = _load_target(args.target, cable)
+    method = Method.parse(args.method)
+    if method.controller == "oracle" and target_joints is None:
+        raise ConfigError("--method oracle needs a target with its joint configuration: a target index, not a .npy")
+    config = TrialConfig(method=method, time_limit=args.time_limit, tolerance=args.tolerance, hold=args.hold,
+                         latency=args.latency, noise=args.noise, interpolation=args.interpolation,
                          mpc=dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon),
                          fast_threads=args.threads or default_threads())
     run = run_shape_trial(model, cable, target, config, start=args.seed, perception=args.perception == "stereo",
-                          real=real, outputs=TrialOutputs(video=video, plot=plot,
-                                                          progress_every=None if args.json else 1.0))
+                          real=real, target_joints=target_joints,
+                          outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0))
     result = run.result
     if args.json:
         print(json.dumps(result.to_dict()))
@@ -579,6 +600,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="node-count mapping (default: %(default)s)")
     p.add_argument("--time-limit", type=_positive(), default=trial.time_limit,
                    help="seconds, > 0 (default: %(default)s)")
+    p.add_argument("--hold", type=_nonnegative(), default=trial.hold,
+                   help="seconds the error must stay below the tolerance for success (default: %(default)s: once)")
+    p.add_argument("--latency", type=_int_in(0, 100), default=trial.latency,
+                   help="K, 0..100: act on the measurement K control steps old (default: %(default)s)")
+    p.add_argument("--noise", type=_nonnegative(1.0), default=trial.noise,
+                   help="Gaussian noise on every observed node, m, in [0, 1) (default: %(default)s)")
     p.add_argument("--tolerance", type=_positive(), default=trial.tolerance,
                    help="success threshold e, m, > 0 (default: %(default)s)")
     p.add_argument("--horizon", type=_int_in(1, MAX_HORIZON), default=mpc.horizon,

@@ -164,3 +164,50 @@ def test_a_journal_line_that_is_not_a_trial_record_is_named(tmp_path) -> None:  
 
     with _pytest.raises(DataError, match="'x' is not a trial record"):
         TrialRecord.from_json({"key": "x", "cable": "original"}, tmp_path / "results.jsonl")
+
+
+def test_wilson_intervals_hold_their_textbook_values() -> None:
+    import pytest as _pytest
+
+    from dloshape.experiments.campaign import wilson_interval
+
+    assert wilson_interval(0, 10) == _pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(10, 10) == _pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert wilson_interval(5, 10) == _pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert wilson_interval(25, 30) == _pytest.approx((0.6644, 0.9266), abs=1e-4)
+    for n in (1, 3, 30, 90):  # always a proper interval around the observed rate, narrowing with n
+        for k in range(n + 1):
+            low, high = wilson_interval(k, n)
+            assert 0 <= low <= k / n <= high <= 1
+    assert wilson_interval(15, 30)[1] - wilson_interval(15, 30)[0] > wilson_interval(45, 90)[1] - \
+        wilson_interval(45, 90)[0]
+
+
+def test_a_peer_style_campaign_runs_every_controller_on_the_same_trials(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from dloshape.experiments import campaign
+    from dloshape.experiments.targets import select_targets
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.sim import CABLES
+
+    chosen = select_targets(CABLES["original"], 2, (8.0, 14.0), min_distance=0.15)
+    assert len(chosen) == 2 and chosen == sorted(set(chosen))
+    tiny = Table3Preset(rows=(("original", "oracle"), ("original", "jacobian"), ("original", "mpc")), targets=2,
+                        trials=1, time_limit=3.0, tolerance=0.018, target_motion=(8.0, 14.0), hold=0.5,
+                        min_distance=0.15)
+    monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
+    md = campaign.run_table3("quick", tmp_path / "peer", checkpoint=default_checkpoint(), workers=1, quiet=True)
+    text = md.read_text()
+    rows = [json.loads(x) for x in (tmp_path / "peer" / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 6 and {r["target"] for r in rows} == set(chosen)
+    for target in chosen:  # the same start, the same target: the same start distance for every controller
+        starts = {round(r["start_error_m"], 9) for r in rows if r["target"] == target}
+        assert len(starts) == 1 and starts.pop() >= 0.10
+    oracle_row = next(line for line in text.splitlines() if line.startswith("| original | oracle | "))
+    assert oracle_row.count("(—)") == 4  # a row beyond the paper's: nothing to compare with
+    assert "held 0.5 s" in text and "targets >= 15 cm from the start" in text and "## Statistics" in text
+    assert (tmp_path / "peer" / "table3_success.png").stat().st_size > 1000
+    for r in rows:  # a success held its error below e for the last 0.5 s
+        assert not r["success"] or (r["time_to_threshold_s"] is not None and r["time_s"] >= r["time_to_threshold_s"]
+                                    + 0.5 - 1e-9)

@@ -7,6 +7,7 @@ an arm-table collision, arm-arm contact, cable overextension, a joint limit or d
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,6 +17,7 @@ import numpy as np
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
 from dloshape.control.mpc import MPC, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
+from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, OracleConfig
 from dloshape.core import N_JOINTS, Cell, Observation
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
@@ -27,42 +29,54 @@ __all__ = ["METHODS", "Method", "TrialConfig", "TrialResult", "run_trial"]
 
 @dataclass(frozen=True)
 class Method:
-    """A row of Table III: MPC, with or without online learning (OL) and node-count interpolation (I).
+    """Who computes the commands, and with what.
 
-    Written as in the paper (``mpc``, ``mpc+ol``, ``mpc+i``, ``mpc+ol+i``): :meth:`parse` reads that
-    name, ``str`` gives it back.
+    ``controller``: ``mpc`` (the paper's DE-MPC), ``jacobian`` (Jacobian servoing with Broyden
+    updates, :class:`~dloshape.control.servo.JacobianServo`) or ``oracle`` (a joint servo to the
+    target's recorded joints, :class:`~dloshape.control.servo.JointServo`). ``online``: the MPC's
+    online learning of the last layer (OL); ``interpolate``: node-count interpolation (I). Written
+    as in the paper (``mpc``, ``mpc+ol``, ``mpc+i``, ``mpc+ol+i``; ``jacobian``, ``jacobian+i``,
+    ``oracle``): :meth:`parse` reads that name, ``str`` gives it back.
     """
 
     online: bool = False
     interpolate: bool = False
+    controller: str = "mpc"
 
     @classmethod
     def parse(cls, name: str | Method) -> Method:
         if isinstance(name, Method):
             return name
-        parts = str(name).split("+")
-        known = {"ol": "online", "i": "interpolate"}
-        if parts[0] != "mpc" or any(p not in known for p in parts[1:]) or len(set(parts)) != len(parts) \
-                or parts[1:] != sorted(parts[1:], key=["ol", "i"].index):
+        if name not in METHODS:
             raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {name!r}")
-        return cls(online="ol" in parts, interpolate="i" in parts)
+        parts = str(name).split("+")
+        return cls(online="ol" in parts, interpolate="i" in parts, controller=parts[0])
 
     def __str__(self) -> str:
-        return "mpc" + "+ol" * self.online + "+i" * self.interpolate
+        return self.controller + "+ol" * self.online + "+i" * self.interpolate
 
 
-METHODS = ("mpc", "mpc+ol", "mpc+i", "mpc+ol+i")
+METHODS = ("mpc", "mpc+ol", "mpc+i", "mpc+ol+i", "jacobian", "jacobian+i", "oracle")
 
 
 @dataclass(frozen=True)
 class TrialConfig:
     """Attributes:
-        method: A :class:`Method`, or its name (``mpc``, ``mpc+ol``, ``mpc+i`` or ``mpc+ol+i``).
+        method: A :class:`Method`, or its name (see :data:`METHODS`).
         time_limit: Seconds before the trial counts as failed (the paper's T = 70 s in simulation).
         tolerance: e, metres: success when RMSE(X_d, X_k) < e (the paper's 4 cm).
+        hold: Seconds the RMSE must stay below e for success (0: one observation, the paper's rule;
+            Yu et al. hold it for the last 1 s).
+        latency: K, control steps: the command applied now was computed from the measurement K
+            steps old (the paper's real system: K = 1 at 5 Hz). 0: the newest measurement.
+        noise: Standard deviation of Gaussian noise on every node position the controller sees,
+            metres (success is judged on the cell's own observation).
+        noise_seed: Seed of that noise.
         interpolation: ``index`` (Eq. 8) or ``arclength``.
         mpc: MPC settings.
         online: Online-learning settings.
+        jacobian: Jacobian-servo settings.
+        oracle: Oracle settings.
         fast_threads: Threads of the model's fast path (1, or 2 where a core is free: not in
             parallel trials).
     """
@@ -70,9 +84,15 @@ class TrialConfig:
     method: Method = Method()
     time_limit: float = 70.0
     tolerance: float = 0.04
+    hold: float = 0.0
+    latency: int = 0
+    noise: float = 0.0
+    noise_seed: int = 0
     interpolation: str = "index"
     mpc: MPCConfig = field(default_factory=MPCConfig)
     online: OnlineConfig = field(default_factory=OnlineConfig)
+    jacobian: JacobianConfig = field(default_factory=JacobianConfig)
+    oracle: OracleConfig = field(default_factory=OracleConfig)
     fast_threads: int = 1
 
     def __post_init__(self) -> None:
@@ -80,12 +100,35 @@ class TrialConfig:
         if not (0 < self.time_limit < np.inf and 0 < self.tolerance < np.inf):
             raise ConfigError(f"time_limit and tolerance must be positive finite numbers, got {self.time_limit} "
                               f"and {self.tolerance}")
+        if not (0 <= self.hold < self.time_limit):
+            raise ConfigError(f"hold must be in [0, time_limit) seconds, got {self.hold}")
+        if isinstance(self.latency, bool) or not isinstance(self.latency, (int, np.integer)) \
+                or not 0 <= self.latency <= 100:
+            raise ConfigError(f"latency must be a whole number of control steps in 0..100, got {self.latency!r}")
+        if not 0 <= self.noise < 1:
+            raise ConfigError(f"noise must be in [0, 1) m, got {self.noise}")
         if self.fast_threads not in (1, 2):
             raise ConfigError(f"fast_threads must be 1 or 2, got {self.fast_threads}")
 
 
 @dataclass
 class TrialResult:
+    """A trial's outcome.
+
+    Attributes:
+        success: The RMSE stayed below e for ``hold`` seconds within the time limit.
+        failure: Why not (``timeout``, ``overextended``, ...), ``None`` on success.
+        final_error_m: RMSE at the end.
+        time_s: Seconds the trial ran.
+        steps: Control steps.
+        mpc_step_ms_mean: The controller's compute per step, ms (MPC or baseline).
+        errors: RMSE at every observation, from the start.
+        shapes: Node positions at every observation.
+        online_restorations: Online-learning steps undone by its guard.
+        time_to_threshold_s: First time the RMSE was below e (``None``: never).
+        mean_error_m: The RMSE averaged over the trial's observations.
+    """
+
     success: bool
     failure: str | None
     final_error_m: float
@@ -95,11 +138,14 @@ class TrialResult:
     errors: list[float]
     shapes: list[np.ndarray]
     online_restorations: int = 0
+    time_to_threshold_s: float | None = None
+    mean_error_m: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return {"success": self.success, "failure": self.failure, "final_error_m": self.final_error_m,
                 "time_s": self.time_s, "steps": self.steps, "mpc_step_ms_mean": self.mpc_step_ms_mean,
-                "online_restorations": self.online_restorations}
+                "online_restorations": self.online_restorations, "time_to_threshold_s": self.time_to_threshold_s,
+                "mean_error_m": self.mean_error_m}
 
 
 def _error(positions: np.ndarray, target: np.ndarray) -> float:
@@ -108,11 +154,14 @@ def _error(positions: np.ndarray, target: np.ndarray) -> float:
 
 def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: TrialConfig,
               start: Observation | None = None,
-              on_step: Callable[[int, Observation, float], None] | None = None) -> TrialResult:
+              on_step: Callable[[int, Observation, float], None] | None = None,
+              target_joints: np.ndarray | None = None) -> TrialResult:
     """Drive the cell ``env`` (simulated or real) from ``start`` (or its last observation) to
-    ``target`` (n_env, 3). The arms are stopped when the trial ends, however it ends."""
+    ``target`` (n_env, 3). ``target_joints``: the joint configuration recorded with the target
+    (the oracle needs it). The arms are stopped when the trial ends, however it ends."""
     spec = model.spec
     n_env = env.n_nodes
+    method = config.method
     try:
         target = np.asarray(target, dtype=float)
     except (TypeError, ValueError):
@@ -122,8 +171,11 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         raise ConfigError(f"target must have shape ({n_env}, 3) for the {env.cable.name!r} cable, got {target.shape}")
     if not np.isfinite(target).all():
         raise ConfigError("target contains NaN or inf")
-    if n_env != spec.nodes and not config.method.interpolate:
-        raise ConfigError(f"the cable has {n_env} nodes and the model {spec.nodes}: use --method mpc+i or mpc+ol+i")
+    if n_env != spec.nodes and not method.interpolate and method.controller != "oracle":
+        raise ConfigError(f"the cable has {n_env} nodes and the model {spec.nodes}: use --method "
+                          f"{method.controller}+i" + (" or mpc+ol+i" if method.controller == "mpc" else ""))
+    if method.controller == "oracle" and target_joints is None:
+        raise ConfigError("the oracle needs the joint configuration recorded with the target")
     if spec.state == "pos-vel":
         state_of = lambda o: np.concatenate([o.positions, o.velocities], axis=-1)  # noqa: E731
     else:
@@ -132,23 +184,43 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     def to_model(x: np.ndarray) -> np.ndarray:
         return resample_nodes(x, spec.nodes, config.interpolation) if n_env != spec.nodes else x
 
-    learner = OnlineLearner(model, config.online) if config.method.online else None
-    predictor = make_fast(model, threads=config.fast_threads)
-    to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
-    n = env.cable.n_nodes
-    span = env.cable.length * (n - 1) / n
-    mpc = MPC(predictor, spec.history, target, config.mpc.stretch_ratio * span, config.mpc, to_cost)
     obs = start or env.last_observation
     if obs is None:
         raise ConfigError("the cell has no observation yet: reset it or pass start")
+    noise = np.random.default_rng(config.noise_seed)
+
+    def measured(o: Observation) -> Observation:
+        """What the controller sees of observation ``o``: its node positions with the configured noise."""
+        if config.noise == 0:
+            return o
+        return dataclasses.replace(o, positions=o.positions + noise.normal(0.0, config.noise, o.positions.shape))
+
     m = spec.history
-    states = [to_model(state_of(obs))] * m  # at rest before the start: repeat the first observation
-    commands = [np.zeros(N_JOINTS)] * m
+    seen = [measured(obs)]  # seen[j]: the controller's view of observation j
+    # Model states and applied commands, with m - 1 entries at rest before the start: states[i + m - 1]
+    # is observation i, and commands[i + m - 1] the command applied after it.
+    states = [to_model(state_of(seen[0]))] * m
+    commands = [np.zeros(N_JOINTS)] * (m - 1)
+    predictor = make_fast(model, threads=config.fast_threads)
+    learner = OnlineLearner(model, config.online) if method.online else None
+    mpc = jacobian = oracle = None
+    if method.controller == "mpc":
+        to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
+        n = env.cable.n_nodes
+        span = env.cable.length * (n - 1) / n
+        mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * span, config.mpc, to_cost)
+    elif method.controller == "jacobian":
+        jacobian = JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]), config.jacobian)
+    else:
+        assert target_joints is not None
+        oracle = JointServo(target_joints, config.oracle)
     errors = [_error(obs.positions, target)]
     shapes = [obs.positions.copy()]
     solve_ms: list[float] = []
     max_steps = round(config.time_limit / env.control_period)
-    success = errors[-1] < config.tolerance
+    hold_steps = round(config.hold / env.control_period)
+    below = 1 if errors[-1] < config.tolerance else 0  # consecutive observations below e
+    success = below > hold_steps
     failure: str | None = None
     steps = 0
     with contextlib.ExitStack() as stack:
@@ -158,9 +230,19 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             # around each call) would spin on the same cores and make every step slower.
             stack.enter_context(torch_threads(1))
         while not success and steps < max_steps:
-            u = mpc.step(np.stack(states[-m:]), np.stack(commands[-(m - 1):]) if m > 1 else np.zeros((0, N_JOINTS)))
-            solve_ms.append(mpc.last_solve_ms)
-            history_states = np.stack(states[-m:])
+            t = max(steps - config.latency, 0)  # the newest observation the controller has: K steps old
+            ti = t + m - 1
+            if mpc is not None:
+                past = np.stack(commands[ti - m + 1:ti]) if m > 1 else np.zeros((0, N_JOINTS))
+                u = mpc.step(np.stack(states[ti - m + 1:ti + 1]), past)
+                solve_ms.append(mpc.last_solve_ms)
+            elif jacobian is not None:
+                u = jacobian.step(states[ti][..., :3])
+                solve_ms.append(jacobian.last_solve_ms)
+            else:
+                assert oracle is not None
+                u = oracle.step(seen[t].joint_positions)
+                solve_ms.append(oracle.last_solve_ms)
             commands.append(u)
             try:
                 obs = env.step(u)
@@ -168,11 +250,17 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                 failure = "diverged"
                 break
             steps += 1
-            new_state = to_model(state_of(obs))
-            if learner is not None:
-                learner.update(history_states, np.stack(commands[-m:]), new_state)
-                predictor.refresh(head_only=True)  # a compiled path keeps its own copy of the head
-            states.append(new_state)
+            seen.append(measured(obs))
+            states.append(to_model(state_of(seen[-1])))
+            arrived = steps - config.latency  # the observation that reaches the controller now
+            if arrived >= 1:  # learn from it: the window of m states before it, and their commands
+                newest = arrived + m - 1
+                window = slice(newest - m, newest)
+                if learner is not None:
+                    learner.update(np.stack(states[window]), np.stack(commands[window]), states[newest])
+                    predictor.refresh(head_only=True)  # a compiled path keeps its own copy of the head
+                if jacobian is not None:
+                    jacobian.learn(states[newest - 1][..., :3], commands[newest - 1], states[newest][..., :3])
             errors.append(_error(obs.positions, target))
             shapes.append(obs.positions.copy())
             if on_step is not None:
@@ -180,13 +268,14 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             if obs.status.failure is not None:
                 failure = obs.status.failure
                 break
-            success = errors[-1] < config.tolerance
-            del states[:-m], commands[:-m]  # only the last m entries are ever read
+            below = below + 1 if errors[-1] < config.tolerance else 0
+            success = below > hold_steps
     if not success and failure is None:
         failure = "timeout"
+    first = next((k for k, e in enumerate(errors) if e < config.tolerance), None)
     return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],
                        time_s=steps * env.control_period, steps=steps,
                        mpc_step_ms_mean=float(np.mean(solve_ms)) if solve_ms else 0.0, errors=errors, shapes=shapes,
-                       online_restorations=learner.restorations if learner else 0)
-
-
+                       online_restorations=learner.restorations if learner else 0,
+                       time_to_threshold_s=None if first is None else first * env.control_period,
+                       mean_error_m=float(np.mean(errors)))

@@ -27,8 +27,8 @@ from dloshape.experiments.presets import (
 )
 from dloshape.jobs import Journal, run_jobs
 
-__all__ = ["TrialRecord", "TrialTask", "run_interpolation_comparison", "run_table3", "run_table4",
-           "table3_markdown", "trial_key"]
+__all__ = ["TrialRecord", "TrialTask", "plot_success_vs_distance", "run_interpolation_comparison", "run_table3",
+           "run_table4", "table3_markdown", "trial_key", "wilson_interval"]
 
 
 def trial_key(cable: str, method: str, target: int, trial: int) -> str:
@@ -46,6 +46,7 @@ class TrialTask:
         target_motion: Seconds of random motion that make the targets (the presets' difficulty).
         perception: Observe through the stereo cameras (Table IV's protocol).
         interpolation: Node-count mapping of ``+i`` methods.
+        hold, latency, noise: The protocol's options (see :class:`~dloshape.control.loop.TrialConfig`).
         label: Tells apart trials of the same row run with other settings in one journal (the
             interpolation study runs each trial twice).
     """
@@ -60,6 +61,9 @@ class TrialTask:
     target_motion: tuple[float, float] = (2.0, 5.0)
     perception: bool = False
     interpolation: str = "index"
+    hold: float = 0.0
+    latency: int = 0
+    noise: float = 0.0
     label: str = ""
 
     def key(self, model_sha256: str) -> str:
@@ -94,6 +98,9 @@ class TrialRecord:
     steps: int
     mpc_step_ms_mean: float
     online_restorations: int = 0
+    start_error_m: float = float("nan")
+    time_to_threshold_s: float | None = None
+    mean_error_m: float = float("nan")
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -141,11 +148,12 @@ def _trial(key: str, task: TrialTask) -> TrialRecord:
 
     cable = CABLES[task.cable]
     model = load_model(task.checkpoint)
-    target = make_target(cable, task.target, motion_seconds=task.target_motion).positions
+    made = make_target(cable, task.target, motion_seconds=task.target_motion)
     config = TrialConfig(method=Method.parse(task.method), time_limit=task.time_limit, tolerance=task.tolerance,
-                         interpolation=task.interpolation)
+                         hold=task.hold, latency=task.latency, noise=task.noise, interpolation=task.interpolation)
     try:
-        run = run_shape_trial(model, cable, target, config, start=task.trial, perception=task.perception)
+        run = run_shape_trial(model, cable, made.positions, config, start=task.trial, perception=task.perception,
+                              target_joints=made.joint_positions)
     except PerceptionLostError:
         return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation, success=False,
                            failure="perception_lost", final_error_m=float("nan"), time_s=0.0, steps=0,
@@ -153,7 +161,9 @@ def _trial(key: str, task: TrialTask) -> TrialRecord:
     r = run.result
     return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation,
                        success=r.success, failure=r.failure, final_error_m=r.final_error_m, time_s=r.time_s,
-                       steps=r.steps, mpc_step_ms_mean=r.mpc_step_ms_mean, online_restorations=r.online_restorations)
+                       steps=r.steps, mpc_step_ms_mean=r.mpc_step_ms_mean, online_restorations=r.online_restorations,
+                       start_error_m=r.errors[0], time_to_threshold_s=r.time_to_threshold_s,
+                       mean_error_m=r.mean_error_m)
 
 
 def _campaign(tasks: list[TrialTask], out: Path, workers: int, backend: str, quiet: bool,
@@ -188,12 +198,21 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
-    tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion)
-             for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
+    tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion, hold=p.hold, latency=p.latency,
+                       noise=p.noise)
+             for c, m in p.rows for t in _targets(c, p) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"
     md.write_text(table3_markdown(records, p, preset))
+    plot_success_vs_distance(records, out / "table3_success.png", title=f"Table III protocol, {preset} preset")
     return md
+
+
+def _targets(cable: str, preset: Table3Preset) -> list[int]:
+    from dloshape.experiments.targets import select_targets
+    from dloshape.sim import CABLES
+
+    return select_targets(CABLES[cable], preset.targets, preset.target_motion, preset.min_distance)
 
 
 def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
@@ -214,39 +233,114 @@ def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = Non
         raise ConfigError(f"table4 needs a model of the real cables' 7 nodes; {checkpoint} has {spec.nodes}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [TrialTask(c, m, t, j, str(checkpoint), p.time_limit, p.tolerance, p.target_motion, perception=True)
-             for c, m in p.rows for t in range(p.targets) for j in range(p.trials)]
+    tasks = [TrialTask(c, m, t, j, str(checkpoint), p.time_limit, p.tolerance, p.target_motion, perception=True,
+                       hold=p.hold, latency=p.latency, noise=p.noise)
+             for c, m in p.rows for t in _targets(c, p) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table4")
     md = out / "table4.md"
     md.write_text(table3_markdown(records, p, preset, table=4))
+    plot_success_vs_distance(records, out / "table4_success.png", title=f"Table IV protocol, {preset} preset")
     return md
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95 % by default): sound at 0 and at n successes,
+    where the normal approximation collapses to a point."""
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    low = 0.0 if successes == 0 else max(0.0, centre - half)  # exact at the ends, not off by rounding
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return low, high
 
 
 def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, table: int = 3) -> str:
     """Achieved targets, success rate, mean error and time of successful trials, beside the paper's
-    (Table III, or Table IV with ``table=4``)."""
+    (Table III, or Table IV with ``table=4``), then the statistics of every row: the success rate's
+    95 % Wilson interval, time to threshold, the final error of all runs, the error averaged over
+    time and the compute per step."""
     paper_table, paper_targets, paper_trials = (PAPER_TABLE3, 10, 30) if table == 3 else (PAPER_TABLE4, 5, 15)
     lines = ["| cable | method | achieved targets | success rate | error [m] | time [s] |", "|---|---|---|---|---|---|"]
+    stats = ["| cable | method | success [95 % CI] | time to threshold [s], median | final error, all runs [cm] | "
+             "error averaged over time [cm] | compute per step [ms] |", "|---|---|---|---|---|---|---|"]
     for cable, method in preset.rows:
         mine = [r for r in rows if r.cable == cable and r.method == method]
         ok = [r for r in mine if r.success]
         achieved = len({r.target for r in ok})
-        paper = paper_table[(cable, method)]
+        paper = paper_table.get((cable, method))
         err = f"{np.mean([r.final_error_m for r in ok]):.4f}" if ok else "—"
         tim = f"{np.mean([r.time_s for r in ok]):.2f}" if ok else "—"
-        lines.append(f"| {cable} | {method} | {achieved}/{preset.targets} ({paper.achieved_targets}/{paper_targets}) | "
-                     f"{len(ok)}/{len(mine)} ({paper.successes}/{paper_trials}) | {err} ({paper.error_m:.4f}) | {tim} "
-                     f"({paper.time_s:.2f}) |")
+        if paper is None:  # a row beyond the paper's
+            lines.append(f"| {cable} | {method} | {achieved}/{preset.targets} (—) | {len(ok)}/{len(mine)} (—) | "
+                         f"{err} (—) | {tim} (—) |")
+        else:
+            lines.append(f"| {cable} | {method} | {achieved}/{preset.targets} ({paper.achieved_targets}/"
+                         f"{paper_targets}) | {len(ok)}/{len(mine)} ({paper.successes}/{paper_trials}) | {err} "
+                         f"({paper.error_m:.4f}) | {tim} ({paper.time_s:.2f}) |")
+        low, high = wilson_interval(len(ok), len(mine))
+        rate = f"{100 * len(ok) / max(len(mine), 1):.0f} % [{100 * low:.0f}, {100 * high:.0f}]"
+        reached = [r.time_to_threshold_s for r in mine if r.time_to_threshold_s is not None]
+        to_threshold = (f"{np.median(reached):.2f} ({len(reached)}/{len(mine)} reached)" if reached
+                        else f"— (0/{len(mine)} reached)")
+        finals = [r.final_error_m for r in mine if np.isfinite(r.final_error_m)]
+        averaged = [r.mean_error_m for r in mine if np.isfinite(r.mean_error_m)]
+        final = f"{100 * np.mean(finals):.2f}" if finals else "—"
+        over_time = f"{100 * np.mean(averaged):.2f}" if averaged else "—"
+        compute = f"{np.mean([r.mpc_step_ms_mean for r in mine]):.1f}" if mine else "—"
+        stats.append(f"| {cable} | {method} | {rate} | {to_threshold} | {final} | {over_time} | {compute} |")
     failures: dict[str, int] = {}
     for r in rows:
         if r.failure:
             failures[r.failure] = failures.get(r.failure, 0) + 1
     title = ("Table III, reproduced" if table == 3 else
              "Table IV's protocol in the simulator, perception in the loop (paper: real world)")
+    options = [f"held {preset.hold:g} s" if preset.hold else "",
+               f"latency K = {preset.latency}" if preset.latency else "",
+               f"noise {100 * preset.noise:g} cm" if preset.noise else "",
+               f"targets >= {100 * preset.min_distance:g} cm from the start" if preset.min_distance else ""]
+    extra = "".join(f", {o}" for o in options if o)
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
-            f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm)\n\nEach cell: ours (paper). Error and "
-            "time are means over successful trials.\n\n" + "\n".join(lines)
-            + f"\n\nFailures: {json.dumps(failures) if failures else 'none'}\n")
+            f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "
+            "Error and time are means over successful trials.\n\n" + "\n".join(lines)
+            + f"\n\nFailures: {json.dumps(failures) if failures else 'none'}\n\n## Statistics\n\n"
+            "Success rates with 95 % Wilson intervals; time to threshold: the first time the error was below e "
+            "(median over the runs that got there); final error and time-averaged error over all runs; compute: "
+            "the controller's mean time per step.\n\n" + "\n".join(stats) + "\n")
+
+
+def plot_success_vs_distance(rows: list[TrialRecord], path: Path, title: str = "", bins: int = 5) -> Path | None:
+    """A PNG: success rate against the start-to-target distance (RMS), one line per method; ``None``
+    when the records carry no start distance (a journal of an older format)."""
+    from matplotlib.figure import Figure  # no pyplot: no global backend, no figure registry
+
+    known = [r for r in rows if np.isfinite(r.start_error_m)]
+    if not known:
+        return None
+    distances = np.array([r.start_error_m for r in known])
+    edges = np.quantile(distances, np.linspace(0, 1, bins + 1))
+    edges[-1] += 1e-9
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
+    for method in sorted({r.method for r in known}):
+        mine = [r for r in known if r.method == method]
+        d = np.array([r.start_error_m for r in mine])
+        ok = np.array([r.success for r in mine], dtype=float)
+        which = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, bins - 1)
+        centres = [100 * d[which == b].mean() for b in range(bins) if (which == b).any()]
+        rates = [100 * ok[which == b].mean() for b in range(bins) if (which == b).any()]
+        ax.plot(centres, rates, marker="o", label=method)
+    ax.set_xlabel("start-to-target distance, RMS [cm]")
+    ax.set_ylabel("success [%]")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
 
 
 def run_interpolation_comparison(preset: str, out: str | Path, checkpoint: str | Path | None = None,

@@ -109,7 +109,7 @@ def _check_outputs(outputs: TrialOutputs) -> None:
 
 def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, config: TrialConfig, *,
                     start: int = 0, perception: bool = False, real: RealCellConfig | None = None,
-                    outputs: TrialOutputs | None = None,
+                    outputs: TrialOutputs | None = None, target_joints: np.ndarray | None = None,
                     log: Callable[[str], None] = print) -> TrialRun:
     """Drive ``cable`` from start configuration ``start`` to ``target`` (n, 3) with ``model``.
 
@@ -122,6 +122,7 @@ def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, 
         perception: Observe the simulated cable through the stereo cameras and its markers.
         real: Drive the real cell of this configuration instead of the simulated one.
         outputs: Video, plot and progress lines.
+        target_joints: The joint configuration recorded with the target (the oracle needs it).
         log: Where progress lines go.
 
     Raises:
@@ -169,7 +170,7 @@ def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, 
         log(f"  t = {0.0:6.2f} s   error {100 * error:6.2f} cm (start)")
     wall = time.perf_counter()
     try:
-        result = run_trial(cell, model, target, config, start=first, on_step=on_step)
+        result = run_trial(cell, model, target, config, start=first, on_step=on_step, target_joints=target_joints)
     finally:
         if renderer is not None:
             renderer.close()

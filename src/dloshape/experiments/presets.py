@@ -163,7 +163,14 @@ class Table3Preset:
     time_limit: float
     tolerance: float = 0.04
     target_motion: tuple[float, float] = (2.0, 5.0)  # seconds of random motion that make a target
+    hold: float = 0.0  # seconds the error must stay below the tolerance (0: once, the paper's rule)
+    latency: int = 0  # K: commands act on measurements K control steps old
+    noise: float = 0.0  # m of Gaussian noise on every node the controller sees
+    min_distance: float = 0.0  # targets at least this RMS (m) from the nominal start; others are skipped
 
+
+PEER_ROWS = tuple((cable, method) for cable in ("original", "shorter")
+                  for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
 
 TABLE3_PRESETS = {
     # About 20 minutes on 2 cores: every row, 2 targets x 1 trial, 20 s per trial.
@@ -172,6 +179,10 @@ TABLE3_PRESETS = {
     "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
     # The paper's protocol on targets made by 8-14 s of random motion: further from the starts.
     "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, target_motion=(8.0, 14.0)),
+    # Yu et al. (T-RO 2023)'s protocol: e = 1.8 cm held for 1 s, T = 30 s, targets at least 15 cm RMS
+    # from the start; every controller on the same trials, the oracle as the sanity check.
+    "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3, time_limit=30.0, tolerance=0.018,
+                         target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15),
 }
 
 

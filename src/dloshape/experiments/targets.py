@@ -18,7 +18,7 @@ from dloshape.errors import ConfigError
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv
 
-__all__ = ["Target", "make_target", "start_trial"]
+__all__ = ["Target", "make_target", "select_targets", "start_trial"]
 
 
 @dataclass(frozen=True)
@@ -61,3 +61,21 @@ def start_trial(env: DualArmCableEnv, trial: int, seed: int = 0) -> Observation:
     """Reset ``env`` to start configuration ``trial`` (a perturbed start, reproducible by seed)."""
     rng = np.random.default_rng([seed, trial, 11])
     return env.reset(seed=int(rng.integers(2**31)), perturb=0.5)
+
+
+def select_targets(cable: CableSpec, count: int, motion_seconds: tuple[float, float] = (2.0, 5.0),
+                   min_distance: float = 0.0, seed: int = 0, max_candidates: int = 1000) -> list[int]:
+    """Indices of the first ``count`` targets of ``cable`` at least ``min_distance`` (RMS, m) from the
+    nominal start (the unperturbed home configuration); with ``min_distance`` 0: ``0 .. count - 1``."""
+    if min_distance <= 0:
+        return list(range(count))
+    home = DualArmCableEnv(cable).reset().positions
+    chosen: list[int] = []
+    for k in range(max_candidates):
+        target = make_target(cable, k, seed, motion_seconds=motion_seconds).positions
+        if float(np.sqrt(((target - home) ** 2).sum(-1).mean())) >= min_distance:
+            chosen.append(k)
+            if len(chosen) == count:
+                return chosen
+    raise ConfigError(f"only {len(chosen)} of the first {max_candidates} targets of {cable.name!r} are at least "
+                      f"{100 * min_distance:g} cm from the start; lower min_distance or lengthen the target motion")
