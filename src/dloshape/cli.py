@@ -141,12 +141,9 @@ def _cmd_cables(args: argparse.Namespace) -> None:
 def _cable_from_args(args: argparse.Namespace) -> CableSpec:
     import dataclasses
 
-    from dloshape.errors import ConfigError
-    from dloshape.sim import CABLES
+    from dloshape.experiments.presets import cable_named
 
-    if args.cable not in CABLES:
-        raise ConfigError(f"unknown cable preset {args.cable!r}; choose one of {', '.join(CABLES)}")
-    spec = CABLES[args.cable]
+    spec = cable_named(args.cable)  # a preset, or a benchmark's mismatch cable
     overrides = {name: getattr(args, name) for name in ("length", "diameter", "mass", "segments", "bend_stiffness",
                                                           "nodes") if getattr(args, name, None) is not None}
     if "bend_stiffness" in overrides:

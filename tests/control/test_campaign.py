@@ -211,3 +211,31 @@ def test_a_peer_style_campaign_runs_every_controller_on_the_same_trials(tmp_path
     for r in rows:  # a success held its error below e for the last 0.5 s
         assert not r["success"] or (r["time_to_threshold_s"] is not None and r["time_s"] >= r["time_to_threshold_s"]
                                     + 0.5 - 1e-9)
+
+
+def test_mismatch_cables_are_the_original_with_one_property_scaled() -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from dloshape import CABLES, DualArmCableEnv
+    from dloshape.experiments.presets import MISMATCH_CABLES, TABLE3_PRESETS, cable_named
+
+    base = CABLES["original"]
+    scaled = {"original_ei_x0.3": ("bend_stiffness", 0.3), "original_ei_x3": ("bend_stiffness", 3.0),
+              "original_mass_x3": ("mass", 3.0), "original_length_x0.6": ("length", 0.6),
+              "original_length_x1.4": ("length", 1.4)}
+    assert set(MISMATCH_CABLES) == set(scaled)
+    for name, (field, factor) in scaled.items():
+        spec = cable_named(name)
+        assert getattr(spec, field) == getattr(base, field) * factor
+        same = {f.name for f in dataclasses.fields(base)} - {field, "name", "source", "bend_damping"}
+        assert all(getattr(spec, f) == getattr(base, f) for f in same)
+        assert spec.bend_damping / spec.bend_stiffness == base.bend_damping / base.bend_stiffness
+        env = DualArmCableEnv(spec)
+        obs = env.reset(seed=0, perturb=0.5)
+        for _ in range(10):
+            obs = env.step(np.full(12, 0.1))
+        assert obs.status.ok and obs.positions.shape == (base.n_nodes, 3)
+    assert {c for c, _ in TABLE3_PRESETS["mismatch"].rows} == set(MISMATCH_CABLES)
+    assert TABLE3_PRESETS["mismatch-ol1e-4"].online_lr == 1e-4

@@ -23,6 +23,7 @@ from dloshape.experiments.presets import (
     TABLE3_PRESETS,
     TABLE4_PRESETS,
     Table3Preset,
+    cable_named,
     pick,
 )
 from dloshape.jobs import Journal, run_jobs
@@ -64,17 +65,17 @@ class TrialTask:
     hold: float = 0.0
     latency: int = 0
     noise: float = 0.0
+    online_lr: float | None = None
     label: str = ""
 
     def key(self, model_sha256: str) -> str:
         """The journal key: the trial, and a digest of everything else that changes its result (the
         model file's contents, T, e, the target motion, perception, interpolation, the cable's spec and
         the physics version). A journal resumed with other settings then never mixes in their trials."""
-        from dloshape.sim.cable import CABLES
         from dloshape.sim.scene import PHYSICS_VERSION
 
         settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("checkpoint", "label")}
-        settings.update(model_sha256=model_sha256, cable_spec=CABLES[self.cable].to_dict(),
+        settings.update(model_sha256=model_sha256, cable_spec=cable_named(self.cable).to_dict(),
                         physics_version=PHYSICS_VERSION)
         digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
         base = trial_key(self.cable, self.method, self.target, self.trial)
@@ -141,16 +142,17 @@ def _run_one(job: tuple[str, TrialTask]) -> TrialRecord:
 
 def _trial(key: str, task: TrialTask) -> TrialRecord:
     from dloshape.control.loop import Method, TrialConfig
+    from dloshape.control.online import OnlineConfig
     from dloshape.experiments.harness import PerceptionLostError, run_shape_trial
     from dloshape.experiments.targets import make_target
     from dloshape.models import load_model
-    from dloshape.sim import CABLES
 
-    cable = CABLES[task.cable]
+    cable = cable_named(task.cable)
     model = load_model(task.checkpoint)
     made = make_target(cable, task.target, motion_seconds=task.target_motion)
     config = TrialConfig(method=Method.parse(task.method), time_limit=task.time_limit, tolerance=task.tolerance,
-                         hold=task.hold, latency=task.latency, noise=task.noise, interpolation=task.interpolation)
+                         hold=task.hold, latency=task.latency, noise=task.noise, interpolation=task.interpolation,
+                         online=OnlineConfig() if task.online_lr is None else OnlineConfig(lr=task.online_lr))
     try:
         run = run_shape_trial(model, cable, made.positions, config, start=task.trial, perception=task.perception,
                               target_joints=made.joint_positions)
@@ -199,7 +201,7 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
     tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion, hold=p.hold, latency=p.latency,
-                       noise=p.noise)
+                       noise=p.noise, online_lr=p.online_lr)
              for c, m in p.rows for t in _targets(c, p) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"
@@ -210,9 +212,8 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
 
 def _targets(cable: str, preset: Table3Preset) -> list[int]:
     from dloshape.experiments.targets import select_targets
-    from dloshape.sim import CABLES
 
-    return select_targets(CABLES[cable], preset.targets, preset.target_motion, preset.min_distance)
+    return select_targets(cable_named(cable), preset.targets, preset.target_motion, preset.min_distance)
 
 
 def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,

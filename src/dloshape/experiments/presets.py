@@ -3,14 +3,17 @@ and the paper's own numbers, beside which ours are printed."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple, TypeVar
 
 from dloshape.errors import ConfigError
+from dloshape.sim.cable import CABLES, CableSpec
 
 T = TypeVar("T")
 
 __all__ = [
+    "MISMATCH_CABLES",
     "PAPER_TABLE1",
     "PAPER_TABLE2",
     "PAPER_TABLE3",
@@ -25,6 +28,7 @@ __all__ = [
     "Table1Preset",
     "Table2Preset",
     "Table3Preset",
+    "cable_named",
     "pick",
 ]
 
@@ -167,8 +171,36 @@ class Table3Preset:
     latency: int = 0  # K: commands act on measurements K control steps old
     noise: float = 0.0  # m of Gaussian noise on every node the controller sees
     min_distance: float = 0.0  # targets at least this RMS (m) from the nominal start; others are skipped
+    online_lr: float | None = None  # online learning's lr (None: OnlineConfig's, the paper's 5e-7)
 
 
+def _mismatch(name: str, **scale: float) -> CableSpec:
+    """The original cable with some fields scaled: the model (trained on ``original``) meets another cable."""
+    base = CABLES["original"]
+    fields = {k: getattr(base, k) * v for k, v in scale.items()}
+    if "bend_stiffness" in fields:  # Kelvin-Voigt: the same retardation time
+        fields["bend_damping"] = base.bend_damping * scale["bend_stiffness"]
+    return dataclasses.replace(base, name=name, source="mismatch", **fields)
+
+
+# Cable mismatch beyond the paper's rows: E*I x0.3 and x3, mass x3, length x0.6 and x1.4 (issue 12).
+MISMATCH_CABLES: dict[str, CableSpec] = {spec.name: spec for spec in (
+    _mismatch("original_ei_x0.3", bend_stiffness=0.3), _mismatch("original_ei_x3", bend_stiffness=3.0),
+    _mismatch("original_mass_x3", mass=3.0), _mismatch("original_length_x0.6", length=0.6),
+    _mismatch("original_length_x1.4", length=1.4))}
+
+
+def cable_named(name: str) -> CableSpec:
+    """A cable preset (``dloshape cables``) or one of the benchmark's mismatch cables, by name."""
+    if name in CABLES:
+        return CABLES[name]
+    if name in MISMATCH_CABLES:
+        return MISMATCH_CABLES[name]
+    raise ConfigError(f"unknown cable {name!r}; choose a preset ({', '.join(CABLES)}) or a mismatch cable "
+                      f"({', '.join(MISMATCH_CABLES)})")
+
+
+MISMATCH_ROWS = tuple((cable, method) for cable in MISMATCH_CABLES for method in ("mpc", "mpc+ol", "jacobian"))
 PEER_ROWS = tuple((cable, method) for cable in ("original", "shorter")
                   for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
 
@@ -183,6 +215,11 @@ TABLE3_PRESETS = {
     # from the start; every controller on the same trials, the oracle as the sanity check.
     "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3, time_limit=30.0, tolerance=0.018,
                          target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15),
+    # The model meets cables it was not trained on (E*I, mass, length), with the paper's online
+    # learning (lr 5e-7) ...
+    "mismatch": Table3Preset(rows=MISMATCH_ROWS, targets=10, trials=3, time_limit=70.0),
+    # ... and with the faster online learning the replay study supports (lr 1e-4, with its guard).
+    "mismatch-ol1e-4": Table3Preset(rows=MISMATCH_ROWS, targets=10, trials=3, time_limit=70.0, online_lr=1e-4),
 }
 
 
