@@ -288,7 +288,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
         load_checkpoint(args.checkpoint)  # a broken file is named before the folder is locked
     with output_lock(out):  # one campaign per folder at a time
         md = reproduce(args.table, args.preset, out, checkpoint=args.checkpoint, workers=args.workers,
-                       backend=args.backend, cable=args.cable, quiet=args.quiet)
+                       backend=args.backend, cable=args.cable, quiet=args.quiet, data=args.data)
     print(md.read_text())
     print(f"written: {md}")
     # A canonical run (the default --out) is published into docs/results/ of a checkout.
@@ -647,8 +647,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which table (table4: Table IV's protocol in the simulator with stereo perception in the "
                    "loop; interpolation: index vs arc-length on the n = 28 and n = 12 cables; online: how much "
                    "online learning changes the predictions within a trial, at several learning rates)")
-    p.add_argument("--preset", choices=["quick", "paper", "hard"], default="quick",
-                   help="size (default: %(default)s; hard: table3 with targets further from the starts)")
+    p.add_argument("--preset", choices=["quick", "paper", "near", "hard", "peer", "mismatch", "mismatch-ol1e-4"],
+                   default="quick", help="size and protocol (default: %(default)s). table3: paper: targets from the "
+                   "held-out frames of data/<cable>.h5, home starts; near: the paper's sizes on generated targets; "
+                   "hard: targets further away; peer: Yu et al.'s e = 1.8 cm held 1 s, every controller; "
+                   "mismatch: cables the model was not trained on")
+    p.add_argument("--data", help="table3 paper: the folder of <cable>.h5 datasets its targets come from "
+                   "(default: data)")
     p.add_argument("--out", help="output folder (default: runs/<table>-<preset>)")
     p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,
                    help=f"parallel workers, 1..{MAX_WORKERS} (default: %(default)s)")

@@ -239,3 +239,51 @@ def test_mismatch_cables_are_the_original_with_one_property_scaled() -> None:
         assert obs.status.ok and obs.positions.shape == (base.n_nodes, 3)
     assert {c for c, _ in TABLE3_PRESETS["mismatch"].rows} == set(MISMATCH_CABLES)
     assert TABLE3_PRESETS["mismatch-ol1e-4"].online_lr == 1e-4
+
+
+def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(tiny_data, tmp_path,  # type: ignore[no-untyped-def]
+                                                                              monkeypatch) -> None:
+    import json
+
+    import numpy as np
+    import pytest as _pytest
+
+    from dloshape import ConfigError
+    from dloshape.data.store import load_episodes
+    from dloshape.data.windows import split_episodes
+    from dloshape.experiments import campaign
+    from dloshape.experiments.targets import dataset_targets
+    from dloshape.pretrained import default_checkpoint
+
+    targets = dataset_targets(tiny_data, 2)
+    assert [t.index for t in targets] == [0, 1] and dataset_targets(tiny_data, 2)[1].positions.tolist() == \
+        targets[1].positions.tolist()  # a pure function of the seed
+    episodes = load_episodes(tiny_data, ("positions", "velocities", "joint_positions"))
+    _, val = split_episodes(len(episodes), 0.3, 0)
+    for t in targets:  # each is a stored, settled frame of a validation episode, with its joints
+        hits = [(e, f) for e in val for f in range(len(episodes[e]["positions"]))
+                if np.array_equal(episodes[e]["positions"][f], t.positions.astype(np.float32))]
+        assert hits
+        e, f = hits[0]
+        assert np.linalg.norm(episodes[e]["velocities"][f], axis=-1).max() < 0.01
+        np.testing.assert_allclose(episodes[e]["joint_positions"][f], t.joint_positions)
+    with _pytest.raises(ConfigError, match="settled frame"):
+        dataset_targets(tiny_data, 50)
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "original.h5").symlink_to(tiny_data)
+    tiny = Table3Preset(rows=(("original", "mpc"), ("original", "oracle")), targets=2, trials=2, time_limit=0.2,
+                        targets_from="dataset", home_start=True)
+    monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
+    campaign.run_table3("quick", tmp_path / "p", checkpoint=default_checkpoint(), workers=1, quiet=True, data=data)
+    rows = [json.loads(x) for x in (tmp_path / "p" / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 8
+    for t in targets:  # every trial starts at home: one start distance per target, the target's own
+        mine = [r for r in rows if r["target"] == t.index]
+        assert len(mine) == 4 and len({round(r["start_error_m"], 9) for r in mine}) == 1
+    monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", Table3Preset(rows=(("shorter", "mpc"),), targets=1,
+                                                                        trials=1, time_limit=0.2,
+                                                                        targets_from="dataset"))
+    with _pytest.raises(ConfigError, match="dloshape collect --cable shorter"):
+        campaign.run_table3("quick", tmp_path / "q", checkpoint=default_checkpoint(), workers=1, quiet=True,
+                            data=data)

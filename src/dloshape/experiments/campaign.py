@@ -48,6 +48,9 @@ class TrialTask:
         perception: Observe through the stereo cameras (Table IV's protocol).
         interpolation: Node-count mapping of ``+i`` methods.
         hold, latency, noise: The protocol's options (see :class:`~dloshape.control.loop.TrialConfig`).
+        target_positions, target_joints: A target given as data (the dataset's frames), instead of
+            the generator's target ``target``.
+        home_start: Start from the nominal home configuration (trials then differ by their DE seed).
         label: Tells apart trials of the same row run with other settings in one journal (the
             interpolation study runs each trial twice).
     """
@@ -66,6 +69,9 @@ class TrialTask:
     latency: int = 0
     noise: float = 0.0
     online_lr: float | None = None
+    target_positions: tuple[tuple[float, float, float], ...] | None = None
+    target_joints: tuple[float, ...] | None = None
+    home_start: bool = False
     label: str = ""
 
     def key(self, model_sha256: str) -> str:
@@ -142,6 +148,7 @@ def _run_one(job: tuple[str, TrialTask]) -> TrialRecord:
 
 def _trial(key: str, task: TrialTask) -> TrialRecord:
     from dloshape.control.loop import Method, TrialConfig
+    from dloshape.control.mpc import MPCConfig
     from dloshape.control.online import OnlineConfig
     from dloshape.experiments.harness import PerceptionLostError, run_shape_trial
     from dloshape.experiments.targets import make_target
@@ -149,13 +156,19 @@ def _trial(key: str, task: TrialTask) -> TrialRecord:
 
     cable = cable_named(task.cable)
     model = load_model(task.checkpoint)
-    made = make_target(cable, task.target, motion_seconds=task.target_motion)
+    if task.target_positions is not None:
+        positions = np.asarray(task.target_positions, dtype=float)
+        joints = None if task.target_joints is None else np.asarray(task.target_joints, dtype=float)
+    else:
+        made = make_target(cable, task.target, motion_seconds=task.target_motion)
+        positions, joints = made.positions, made.joint_positions
+    mpc = MPCConfig(seed=task.trial) if task.home_start else MPCConfig()
     config = TrialConfig(method=Method.parse(task.method), time_limit=task.time_limit, tolerance=task.tolerance,
                          hold=task.hold, latency=task.latency, noise=task.noise, interpolation=task.interpolation,
-                         online=OnlineConfig() if task.online_lr is None else OnlineConfig(lr=task.online_lr))
+                         online=OnlineConfig() if task.online_lr is None else OnlineConfig(lr=task.online_lr), mpc=mpc)
     try:
-        run = run_shape_trial(model, cable, made.positions, config, start=task.trial, perception=task.perception,
-                              target_joints=made.joint_positions)
+        run = run_shape_trial(model, cable, positions, config, start=None if task.home_start else task.trial,
+                              perception=task.perception, target_joints=joints)
     except PerceptionLostError:
         return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation, success=False,
                            failure="perception_lost", final_error_m=float("nan"), time_s=0.0, steps=0,
@@ -191,9 +204,15 @@ def _campaign(tasks: list[TrialTask], out: Path, workers: int, backend: str, qui
     return [done[k] for k, _ in keyed if k in done]
 
 
+# scripts/make_pretrained.sh writes the bundled model's dataset data/original.h5; the dataset protocol
+# reads data/<cable>.h5.
+DEFAULT_TARGET_DATA = Path("data")
+
+
 def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
-               backend: str = "processes", quiet: bool = False) -> Path:
-    """Run (or resume) the campaign and write ``table3.md``; returns its path."""
+               backend: str = "processes", quiet: bool = False, data: str | Path | None = None) -> Path:
+    """Run (or resume) the campaign and write ``table3.md``; returns its path. ``data``: the folder
+    of ``<cable>.h5`` datasets a ``dataset`` preset draws its targets from (default ``data/``)."""
     from dloshape.pretrained import default_checkpoint
 
     p = pick(TABLE3_PRESETS, preset)
@@ -201,8 +220,8 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
     tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion, hold=p.hold, latency=p.latency,
-                       noise=p.noise, online_lr=p.online_lr)
-             for c, m in p.rows for t in _targets(c, p) for j in range(p.trials)]
+                       noise=p.noise, online_lr=p.online_lr, home_start=p.home_start, **given)
+             for c, m in p.rows for t, given in _targets(c, p, data) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"
     md.write_text(table3_markdown(records, p, preset))
@@ -210,10 +229,21 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     return md
 
 
-def _targets(cable: str, preset: Table3Preset) -> list[int]:
-    from dloshape.experiments.targets import select_targets
+def _targets(cable: str, preset: Table3Preset, data: str | Path | None) -> list[tuple[int, dict[str, Any]]]:
+    """The preset's targets of ``cable``: (index, the target as data where it comes from a dataset)."""
+    from dloshape.errors import ConfigError
+    from dloshape.experiments.targets import dataset_targets, select_targets
 
-    return select_targets(cable_named(cable), preset.targets, preset.target_motion, preset.min_distance)
+    if preset.targets_from == "generator":
+        return [(k, {}) for k in select_targets(cable_named(cable), preset.targets, preset.target_motion,
+                                                 preset.min_distance)]
+    path = Path(data or DEFAULT_TARGET_DATA) / f"{cable}.h5"
+    if not path.is_file():
+        raise ConfigError(f"the {preset.targets_from} protocol draws {cable}'s targets from {path}, which does not "
+                          f"exist: dloshape collect --cable {cable} --episodes 100 --out {path}")
+    return [(t.index, {"target_positions": tuple(map(tuple, t.positions.tolist())),
+                       "target_joints": tuple(t.joint_positions.tolist())})
+            for t in dataset_targets(path, preset.targets)]
 
 
 def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
@@ -235,8 +265,8 @@ def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tasks = [TrialTask(c, m, t, j, str(checkpoint), p.time_limit, p.tolerance, p.target_motion, perception=True,
-                       hold=p.hold, latency=p.latency, noise=p.noise)
-             for c, m in p.rows for t in _targets(c, p) for j in range(p.trials)]
+                       hold=p.hold, latency=p.latency, noise=p.noise, home_start=p.home_start, **given)
+             for c, m in p.rows for t, given in _targets(c, p, None) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table4")
     md = out / "table4.md"
     md.write_text(table3_markdown(records, p, preset, table=4))

@@ -76,15 +76,16 @@ class TrialRun:
         return out
 
 
-def trial_cell(cable: CableSpec, fps: float, trial: int, perception: bool = False,
+def trial_cell(cable: CableSpec, fps: float, trial: int | None, perception: bool = False,
                seed: int = 0) -> tuple[DualArmCableEnv, Cell, Observation]:
     """The simulated cell of a trial, at ``fps`` (the model's rate), reset to start configuration
-    ``trial``: the simulator, the cell the controller drives (the simulator itself, or with
-    ``perception`` the simulator seen through its two stereo cameras, one marker per node) and the
-    start observation as that cell sees it. With perception, check ``start.status.perception_lost``."""
+    ``trial`` (``None``: the nominal home configuration, unperturbed): the simulator, the cell the
+    controller drives (the simulator itself, or with ``perception`` the simulator seen through its
+    two stereo cameras, one marker per node) and the start observation as that cell sees it. With
+    perception, check ``start.status.perception_lost``."""
     scene = SceneConfig(markers=cable.n_nodes if perception else 0)
     env = DualArmCableEnv(cable, config=EnvConfig(control_period=1.0 / fps, scene=scene))
-    start = start_trial(env, trial, seed)
+    start = env.reset() if trial is None else start_trial(env, trial, seed)
     if not perception:
         return env, env, start
     from dloshape.cells.perceived import PerceivedCell
@@ -108,7 +109,7 @@ def _check_outputs(outputs: TrialOutputs) -> None:
 
 
 def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, config: TrialConfig, *,
-                    start: int = 0, perception: bool = False, real: RealCellConfig | None = None,
+                    start: int | None = 0, perception: bool = False, real: RealCellConfig | None = None,
                     outputs: TrialOutputs | None = None, target_joints: np.ndarray | None = None,
                     log: Callable[[str], None] = print) -> TrialRun:
     """Drive ``cable`` from start configuration ``start`` to ``target`` (n, 3) with ``model``.
@@ -118,7 +119,8 @@ def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, 
         cable: The cable in the cell.
         target: The target shape on the cable's own n nodes, metres.
         config: Method, time limit, tolerance, MPC and online-learning settings.
-        start: The simulated cell's start configuration (:func:`start_trial`).
+        start: The simulated cell's start configuration (:func:`start_trial`; ``None``: the nominal
+            home configuration).
         perception: Observe the simulated cable through the stereo cameras and its markers.
         real: Drive the real cell of this configuration instead of the simulated one.
         outputs: Video, plot and progress lines.

@@ -172,6 +172,8 @@ class Table3Preset:
     noise: float = 0.0  # m of Gaussian noise on every node the controller sees
     min_distance: float = 0.0  # targets at least this RMS (m) from the nominal start; others are skipped
     online_lr: float | None = None  # online learning's lr (None: OnlineConfig's, the paper's 5e-7)
+    targets_from: str = "generator"  # "generator": make_target; "dataset": settled held-out dataset frames
+    home_start: bool = False  # every trial from the nominal home configuration (trials differ by DE seed)
 
 
 def _mismatch(name: str, **scale: float) -> CableSpec:
@@ -207,8 +209,14 @@ PEER_ROWS = tuple((cable, method) for cable in ("original", "shorter")
 TABLE3_PRESETS = {
     # About 20 minutes on 2 cores: every row, 2 targets x 1 trial, 20 s per trial.
     "quick": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0),
-    # The paper: 10 targets x 3 trials, T = 70 s, e = 4 cm.
-    "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
+    # The paper's procedure: 10 targets "randomly selected from the training dataset" (settled frames
+    # of held-out episodes, with their joints) x 3 trials from the nominal home configuration,
+    # T = 70 s, e = 4 cm.
+    "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, targets_from="dataset",
+                          home_start=True),
+    # The paper's sizes on generated targets (2-5 s of random motion from perturbed starts): the
+    # protocol this package ran as "paper" before 2026-12-15.
+    "near": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
     # The paper's protocol on targets made by 8-14 s of random motion: further from the starts.
     "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, target_motion=(8.0, 14.0)),
     # Yu et al. (T-RO 2023)'s protocol: e = 1.8 cm held for 1 s, T = 30 s, targets at least 15 cm RMS

@@ -25,18 +25,23 @@ ONLINE_SIZES = {"quick": (200, 3), "paper": (1400, 10)}  # (steps, episodes); th
 
 
 def reproduce(table: str, preset: str, out: str | Path, *, checkpoint: str | Path | None = None, workers: int = 2,
-              backend: str = "processes", cable: str = "shorter", quiet: bool = False) -> Path:
+              backend: str = "processes", cable: str = "shorter", quiet: bool = False,
+              data: str | Path | None = None) -> Path:
     """Run (or resume) one of :data:`TABLES` into ``out``; returns the Markdown file written.
 
     ``checkpoint``: the model of table3, interpolation and online (default: the bundled one) and of
-    table4 (required); ``cable``: the cable online learning is replayed on.
+    table4 (required); ``cable``: the cable online learning is replayed on; ``data``: the folder of
+    ``<cable>.h5`` datasets the ``paper`` protocol of table3 draws its targets from (default ``data/``).
     """
     from dloshape.errors import ConfigError
 
     if table in ("table3", "table4", "interpolation"):
         from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
 
-        campaign = {"table3": run_table3, "table4": run_table4, "interpolation": run_interpolation_comparison}[table]
+        if table == "table3":
+            return run_table3(preset, out, checkpoint=checkpoint, workers=workers, backend=backend, quiet=quiet,
+                              data=data)
+        campaign = run_table4 if table == "table4" else run_interpolation_comparison
         return campaign(preset, out, checkpoint=checkpoint, workers=workers, backend=backend, quiet=quiet)
     if table == "online":
         from dloshape.experiments.online_study import online_ablation, write_online_ablation

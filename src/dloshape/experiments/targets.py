@@ -9,6 +9,7 @@ it is physically attainable by construction. Target k of a cable is a pure funct
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from dloshape.errors import ConfigError
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv
 
-__all__ = ["Target", "make_target", "select_targets", "start_trial"]
+__all__ = ["Target", "dataset_targets", "make_target", "select_targets", "start_trial"]
 
 
 @dataclass(frozen=True)
@@ -79,3 +80,34 @@ def select_targets(cable: CableSpec, count: int, motion_seconds: tuple[float, fl
                 return chosen
     raise ConfigError(f"only {len(chosen)} of the first {max_candidates} targets of {cable.name!r} are at least "
                       f"{100 * min_distance:g} cm from the start; lower min_distance or lengthen the target motion")
+
+
+def dataset_targets(data: str | Path, count: int, seed: int = 0, val_fraction: float = 0.3, split_seed: int = 0,
+                    max_speed: float = 0.01) -> list[Target]:
+    """The paper's targets, "randomly selected from the training dataset": ``count`` settled frames
+    (every node slower than ``max_speed`` m/s) of the dataset's validation episodes (the split the
+    model was not trained on: ``val_fraction``, ``split_seed`` as in training), each from another
+    episode and stored with its joint configuration; the choice is a pure function of ``seed``."""
+    from dloshape.data.store import load_episodes
+    from dloshape.data.windows import split_episodes
+
+    episodes = load_episodes(data, ("positions", "velocities", "joint_positions"))
+    _, val = split_episodes(len(episodes), val_fraction, split_seed)
+    settled = []
+    for e in val:
+        speeds = np.linalg.norm(episodes[e]["velocities"], axis=-1).max(-1)
+        frames = np.flatnonzero(speeds < max_speed)
+        if frames.size:
+            settled.append((int(e), frames))
+    if len(settled) < count:
+        raise ConfigError(f"{data}: only {len(settled)} validation episodes have a settled frame (nodes slower "
+                          f"than {100 * max_speed:g} cm/s); {count} targets need as many")
+    rng = np.random.default_rng([seed, 13])
+    chosen = rng.choice(len(settled), size=count, replace=False)
+    targets = []
+    for k, i in enumerate(chosen):
+        e, frames = settled[i]
+        f = int(rng.choice(frames))
+        targets.append(Target(episodes[e]["positions"][f].astype(float).copy(),
+                              episodes[e]["joint_positions"][f].astype(float).copy(), k))
+    return targets
