@@ -156,13 +156,20 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
 
 
 def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -> dict[str, Any]:
-    """One MPC step (default settings: P = 32, G = 10, H = 5) against a plain eager DE-MPC.
+    """One MPC step (default settings: P = 32, G = 10, H = 5), against the baselines a user would write.
 
-    The baseline is the textbook implementation — the same DE, but the objective evaluates each
-    candidate on its own with the eager model at batch 1, as ``scipy.optimize.differential_evolution``
-    does with a non-vectorised objective. Both run in this process on the same observation, with the
-    same seed, so they take the same decisions (``max_command_diff``). PyTorch's thread count is
-    restored after.
+    All in this process, on the same observation and seed, each controller's steps back to back:
+
+    - ``mpc_step_ms``: the package's MPC (the fp32 fast path, on two threads where there are two cores);
+    - ``mpc_step_ms_bf16``: the same with the bfloat16 path (where the CPU has it natively);
+    - ``batched_eager_ms``: a plain eager-PyTorch DE-MPC, the whole population rolled out as one
+      batch, PyTorch's default threads: what a user would write first;
+    - ``per_candidate_ms``: the textbook objective, each candidate rolled out alone at batch 1 (as
+      ``scipy.optimize.differential_evolution`` does with a non-vectorised objective).
+
+    ``speedup`` is against ``batched_eager_ms``; ``max_command_diff`` compares the fast path's and the
+    baselines' commands (the same decisions), ``bf16_cost_gap`` the fp32-evaluated cost of bf16's
+    command against fp32's (relative). PyTorch's thread count is restored after.
     """
     _at_least("steps", steps, 1)
     with torch_threads(threads):
@@ -176,7 +183,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
-    from dloshape.models.fast import make_fast
+    from dloshape.models.fast import BF16Predictor, EagerPredictor, bf16_supported, make_fast
     from dloshape.sim import CABLES, DualArmCableEnv
 
     torch.manual_seed(0)
@@ -188,15 +195,14 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     states = np.repeat(obs.positions[None], m, axis=0)
     past = np.zeros((m - 1, N_COMMANDS))
     config = MPCConfig()
-    span = env.cable.length * (env.n_nodes - 1) / env.n_nodes
-
-    fast_threads = 2 if torch.get_num_threads() >= 2 else 1  # the baseline's eager model gets as many
-    fast_mpc = MPC(make_fast(model, threads=fast_threads), m, target, config.stretch_ratio * span, config)
+    threshold = config.stretch_ratio * env.cable.length * (env.n_nodes - 1) / env.n_nodes
+    default_threads = torch.get_num_threads()
+    fast_threads = 2 if default_threads >= 2 else 1
 
     def one_by_one(s: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return torch.cat([model(s[i:i + 1], u[i:i + 1]) for i in range(s.shape[0])])
 
-    class PlainMPC(MPC):
+    class PerCandidateMPC(MPC):
         def evaluate(self, st: torch.Tensor, pc: torch.Tensor, candidates: np.ndarray) -> np.ndarray:
             seq = self._sequences(candidates)
             costs = []
@@ -207,23 +213,48 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                     costs.append(super()._cost(pred))
             return np.concatenate(costs)
 
-    plain = PlainMPC(one_by_one, m, target, config.stretch_ratio * span, config)
-    fast_ms, plain_ms, fast_u, plain_u = [], [], [], []
-    for _ in range(3):  # warm-up (first-call costs, the second thread, caches), then a fresh controller
-        fast_mpc.step(states, past)
-    fast_mpc = MPC(fast_mpc.predict, m, target, config.stretch_ratio * span, config)
-    baseline_threads = torch.get_num_threads()
-    # The kernel's two threads take both cores; torch's own (idle-spinning) pool would contend.
-    with torch_threads(1 if fast_threads == 2 else None):
-        for _ in range(steps):  # each controller's steps back to back, as in a control loop
-            fast_u.append(fast_mpc.step(states, past))
-            fast_ms.append(fast_mpc.last_solve_ms)
-    for _ in range(steps):
-        plain_u.append(plain.step(states, past))
-        plain_ms.append(plain.last_solve_ms)
-    diff = max(float(np.abs(a - b).max()) for a, b in zip(fast_u, plain_u, strict=True))
-    fast_med, plain_med = float(np.median(fast_ms)), float(np.median(plain_ms))
-    return {"mpc_step_ms": fast_med, "baseline_mpc_step_ms": plain_med, "speedup": plain_med / fast_med,
-            "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
-            "max_command_diff": diff, "steps": steps, "threads": baseline_threads, "fast_threads": fast_threads,
-            "baseline": "same DE, each candidate rolled out alone by the eager model at batch 1"}
+    def timed(make: Any, torch_pool: int | None, warm: int = 2) -> tuple[list[float], list[np.ndarray], Any]:
+        controller = make()
+        with torch_threads(torch_pool):
+            for _ in range(warm):  # first-call costs, the second thread, caches
+                controller.step(states, past)
+            controller = make()  # a fresh controller: the same seed, no warm start from the warm-up
+            ms, commands = [], []
+            for _ in range(steps):
+                commands.append(controller.step(states, past))
+                ms.append(controller.last_solve_ms)
+        return ms, commands, controller
+
+    fast = make_fast(model, threads=fast_threads)
+    # The fast kernel's two threads take both cores; torch's own (idle-spinning) pool would contend.
+    fast_ms, fast_u, _ = timed(lambda: MPC(fast, m, target, threshold, config), 1 if fast_threads == 2 else None)
+    eager = EagerPredictor(model)
+    batched_ms, batched_u, scorer = timed(lambda: MPC(eager, m, target, threshold, config), default_threads)
+    plain_ms, plain_u, _ = timed(lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads,
+                                 warm=1)
+    diff = max(float(np.abs(a - b).max()) for other in (batched_u, plain_u)
+               for a, b in zip(fast_u, other, strict=True))
+    fast_med = float(np.median(fast_ms))
+    result: dict[str, Any] = {
+        "mpc_step_ms": fast_med, "batched_eager_ms": float(np.median(batched_ms)),
+        "per_candidate_ms": float(np.median(plain_ms)), "speedup": float(np.median(batched_ms)) / fast_med,
+        "speedup_vs_per_candidate": float(np.median(plain_ms)) / fast_med, "max_command_diff": diff,
+        "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
+        "steps": steps, "threads": default_threads, "fast_threads": fast_threads, "bf16": bf16_supported()}
+    if bf16_supported():
+        bf_ms, bf_u, _ = timed(lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads)
+        result["mpc_step_ms_bf16"] = float(np.median(bf_ms))
+        result["speedup_bf16"] = result["batched_eager_ms"] / result["mpc_step_ms_bf16"]
+        result["bf16_cost_gap"] = _cost_gap(scorer, states, past, fast_u[0], bf_u[0])
+    return result
+
+
+def _cost_gap(scorer: Any, states: np.ndarray, past: np.ndarray, reference: np.ndarray, other: np.ndarray) -> float:
+    """The fp32-evaluated MPC cost of ``other``'s first command against ``reference``'s, relative
+    (both held over the horizon, as the MPC's decision vector is)."""
+    import torch
+
+    s = torch.as_tensor(np.asarray(states, dtype=np.float32))[None]
+    u = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
+    costs = scorer.evaluate(s, u, np.stack([reference, other]))
+    return float((costs[1] - costs[0]) / abs(costs[0]))

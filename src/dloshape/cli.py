@@ -365,7 +365,7 @@ def _cmd_control(args: argparse.Namespace) -> None:
     config = TrialConfig(method=method, time_limit=args.time_limit, tolerance=args.tolerance, hold=args.hold,
                          latency=args.latency, noise=args.noise, interpolation=args.interpolation,
                          mpc=dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon),
-                         fast_threads=args.threads or default_threads())
+                         fast_threads=args.threads or default_threads(), precision=args.precision)
     run = run_shape_trial(model, cable, target, config, start=args.seed, perception=args.perception == "stereo",
                           real=real, target_joints=target_joints,
                           outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0))
@@ -616,6 +616,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perception", choices=["none", "stereo"], default="none",
                    help="stereo: observe the cable through the two virtual cameras and its markers instead of "
                         "the simulator's ground truth")
+    p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default=trial.precision,
+                   help="the model's arithmetic in the MPC: fp32 (exact), bf16 (AMX / AVX512-BF16 GEMMs, fp32 "
+                   "accumulation) or auto (bf16 where the CPU has it; default: %(default)s)")
     p.add_argument("--threads", type=int, choices=[1, 2], help="threads of the model's fast path (default: 2 "
                    "where the machine has two cores; use 1 when running trials in parallel)")
     p.set_defaults(func=_cmd_control)

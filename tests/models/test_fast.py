@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -151,3 +152,61 @@ def test_every_model_has_a_predictor_and_the_eager_one_reads_live_weights() -> N
         chain.head.bias.add_(1.0)  # weights changed (as online learning does): no refresh needed
         torch.testing.assert_close(predictor(states, commands), chain(states, commands))
     assert isinstance(make_fast(_model("pos", 2)), Predictor)
+
+
+@pytest.mark.skipif(not __import__("dloshape.models.fast", fromlist=["bf16_supported"]).bf16_supported(),
+                    reason="this CPU has no native bfloat16")
+def test_the_bf16_path_predicts_what_fp32_does_within_bf16s_precision() -> None:
+    from dloshape.models.fast import BF16Predictor, EagerPredictor, make_fast
+
+    model = _model("pos", 5)
+    bf16, exact = BF16Predictor(model), EagerPredictor(model)
+    g = torch.Generator().manual_seed(3)
+    states = model.state_mean + model.state_std * torch.randn(32, 5, 24, 3, generator=g)
+    commands = torch.randn(32, 5, 12, generator=g) * 0.3
+    delta = exact(states, commands) - states[:, -1]
+    error = bf16(states, commands) - exact(states, commands)
+    # bfloat16 keeps 8 bits of mantissa: the change of state is right to about 1 % of its spread, and
+    # the state itself is not rounded at all (the residual add is float32).
+    assert float(error.abs().max()) < 0.05 * float(delta.abs().max())
+    assert bf16(states, commands).dtype == torch.float32
+    with torch.no_grad():
+        model.head.bias.add_(0.5)
+    assert not torch.allclose(bf16(states, commands), exact(states, commands), atol=1e-3)
+    bf16.refresh(head_only=True)  # online learning changed the head: the bf16 copy follows
+    changed = exact(states, commands) - states[:, -1]
+    assert float((bf16(states, commands) - exact(states, commands)).abs().max()) < 0.05 * float(changed.abs().max())
+    assert isinstance(make_fast(model, precision="bf16"), BF16Predictor)
+    assert isinstance(make_fast(model, precision="auto"), BF16Predictor)
+    assert not isinstance(make_fast(model, precision="fp32"), BF16Predictor)
+    with pytest.raises(ConfigError, match="precision must be one of"):
+        make_fast(model, precision="fp16")
+
+
+def test_bf16_keeps_the_mpcs_decisions(tiny_data) -> None:  # type: ignore[no-untyped-def]
+    # Issue 13: for the same seed and states, bf16's command must cost (evaluated in fp32) within 1 %
+    # of fp32's. Here 10 windows of a dataset; `dloshape bench mpc` reports the gap on its state too.
+    from dloshape.control.mpc import MPC
+    from dloshape.data.store import load_episodes
+    from dloshape.models import load_model
+    from dloshape.models.fast import EagerPredictor, bf16_supported, make_fast
+    from dloshape.pretrained import default_checkpoint
+
+    if not bf16_supported():
+        pytest.skip("this CPU has no native bfloat16")
+    model = load_model(default_checkpoint())
+    m = model.spec.history
+    episodes = load_episodes(tiny_data, ("positions", "commands"))
+    target = episodes[0]["positions"][-1]
+    gaps = []
+    for k in range(10):
+        e = episodes[k % len(episodes)]
+        t = 5 + 3 * k
+        states, past = e["positions"][t - m + 1:t + 1], e["commands"][t - m + 1:t]
+        chosen = [MPC(make_fast(model, precision=p), m, target, 0.47).step(states, past) for p in ("fp32", "bf16")]
+        scorer = MPC(EagerPredictor(model), m, target, 0.47)
+        s = torch.as_tensor(states, dtype=torch.float32)[None]
+        u = torch.as_tensor(past, dtype=torch.float32)[None]
+        costs = scorer.evaluate(s, u, np.stack(chosen))
+        gaps.append((costs[1] - costs[0]) / abs(costs[0]))
+    assert max(gaps) < 0.01, gaps

@@ -21,7 +21,7 @@ from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, Or
 from dloshape.core import N_JOINTS, Cell, Observation
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
-from dloshape.models.fast import make_fast
+from dloshape.models.fast import PRECISIONS, make_fast
 from dloshape.runtime import torch_threads
 
 __all__ = ["METHODS", "Method", "TrialConfig", "TrialResult", "run_trial"]
@@ -79,6 +79,9 @@ class TrialConfig:
         oracle: Oracle settings.
         fast_threads: Threads of the model's fast path (1, or 2 where a core is free: not in
             parallel trials).
+        precision: The model's arithmetic in the MPC: ``fp32`` (exact), ``bf16`` (bfloat16 GEMMs on
+            AMX or AVX512-BF16, float32 accumulation and residual) or ``auto`` (bf16 where the CPU
+            has it).
     """
 
     method: Method = Method()
@@ -94,9 +97,12 @@ class TrialConfig:
     jacobian: JacobianConfig = field(default_factory=JacobianConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
     fast_threads: int = 1
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if not (0 < self.time_limit < np.inf and 0 < self.tolerance < np.inf):
             raise ConfigError(f"time_limit and tolerance must be positive finite numbers, got {self.time_limit} "
                               f"and {self.tolerance}")
@@ -201,7 +207,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     # is observation i, and commands[i + m - 1] the command applied after it.
     states = [to_model(state_of(seen[0]))] * m
     commands = [np.zeros(N_JOINTS)] * (m - 1)
-    predictor = make_fast(model, threads=config.fast_threads)
+    predictor = make_fast(model, threads=config.fast_threads, precision=config.precision)
     learner = OnlineLearner(model, config.online) if method.online else None
     mpc = jacobian = oracle = None
     if method.controller == "mpc":

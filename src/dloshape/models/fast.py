@@ -26,7 +26,10 @@ from dloshape.models import native
 from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.timeseries import TimeSeriesBiLSTM
 
-__all__ = ["EagerPredictor", "FastTimeSeries", "Predictor", "default_threads", "fast_available", "make_fast"]
+__all__ = ["PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor", "bf16_supported",
+           "default_threads", "fast_available", "make_fast"]
+
+PRECISIONS = ("fp32", "bf16", "auto")
 
 try:  # Numba is a dependency, but the package keeps working (eager) without it.
     import numba
@@ -178,6 +181,53 @@ class EagerPredictor:
         """Nothing to do: the forward pass reads the model's weights as they are."""
 
 
+def bf16_supported() -> bool:
+    """Whether this CPU runs bfloat16 GEMMs natively (AVX512-BF16 or AMX-BF16, through oneDNN)."""
+    try:
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+class BF16Predictor:
+    """A model's network in bfloat16, its normalisation and residual add in float32.
+
+    The weights are cast once (``refresh`` casts them again after they change). Inputs are normalised
+    in float32 and cast to bfloat16; oneDNN then runs the LSTM and head GEMMs with float32
+    accumulation, on AMX tiles where the CPU has them (oneDNN asks Linux for the tile state itself)
+    and AVX512-BF16 otherwise. The network's output, the normalised change of state, comes back in
+    float32 and is added to the float32 state: bfloat16's 8-bit mantissa would otherwise round node
+    positions of half a metre to 2 mm.
+    """
+
+    threads = 1
+
+    def __init__(self, model: DynamicsModel):
+        if not bf16_supported():
+            raise ConfigError("this CPU has no native bfloat16 (AVX512-BF16 or AMX); use precision fp32")
+        self.model = model
+        self.spec = model.spec
+        self._net: DynamicsModel = model
+        self.refresh()
+
+    def refresh(self, head_only: bool = False) -> None:
+        import copy
+
+        if head_only:
+            self._net.head.load_state_dict({k: v.to(torch.bfloat16) for k, v in self.model.head.state_dict().items()})
+            return
+        self._net = copy.deepcopy(self.model).to(torch.bfloat16).eval()
+
+    def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        m = self.model
+        m.check_inputs(states, commands)
+        with torch.no_grad():
+            xs = ((states - m.state_mean) / m.state_std).to(torch.bfloat16)
+            us = ((commands[:, : self.spec.history] - m.command_mean) / m.command_std).to(torch.bfloat16)
+            delta = self._net.core(xs, us).float()
+            return states[:, -1] + delta * m.delta_std + m.delta_mean
+
+
 class FastTimeSeries:
     """Compiled forward pass of a :class:`TimeSeriesBiLSTM`, same call signature as the model.
 
@@ -313,10 +363,16 @@ class FastTimeSeries:
             return self.forward_unchecked(states.detach().cpu().float(), commands.detach().cpu().float())
 
 
-def make_fast(model: DynamicsModel, threads: int = 1) -> Predictor:
+def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -> Predictor:
     """The fast path where one exists for ``model`` (timeseries, with a C compiler or numba), else
     the model's own forward pass (:class:`EagerPredictor`). ``threads=2`` asks for the two-core
-    native kernel and falls back to one thread where it cannot run."""
+    native kernel and falls back to one thread where it cannot run. ``precision``: ``fp32`` (exact,
+    the default), ``bf16`` (:class:`BF16Predictor`; refused where the CPU lacks it) or ``auto``
+    (bf16 where the CPU has it natively, else fp32)."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "bf16" or (precision == "auto" and bf16_supported()):
+        return BF16Predictor(model)
     if isinstance(model, TimeSeriesBiLSTM) and (numba is not None or native.load() is not None):
         two = threads >= 2 and native.load() is not None
         return FastTimeSeries(model, threads=2 if two else 1)
