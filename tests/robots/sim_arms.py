@@ -4,6 +4,7 @@ against the simulator exactly as they would against the hardware."""
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -38,14 +39,20 @@ class SimArmDriver:
         self.arms = arms
         self.index = index
         self.fail_next = False  # tests set this to make the next command raise, like a lost connection
+        self.hang_next = 0.0  # ... or make the next command hang this many seconds before it lands
+        self.nan_joints = False  # ... or make the joint readings NaN, like a faulty encoder or driver
 
     def joint_positions(self) -> np.ndarray:
-        return self.arms.env.joint_positions()[6 * self.index: 6 * self.index + 6]
+        q = self.arms.env.joint_positions()[6 * self.index: 6 * self.index + 6]
+        return np.full_like(q, np.nan) if self.nan_joints else q
 
     def speed_joints(self, velocities: np.ndarray, acceleration: float, duration: float) -> None:
         if self.fail_next:
             self.fail_next = False
             raise ConnectionError("simulated connection loss")
+        if self.hang_next:
+            seconds, self.hang_next = self.hang_next, 0.0
+            time.sleep(seconds)
         with self.arms.lock:
             self.arms.pending[6 * self.index: 6 * self.index + 6] = velocities
 

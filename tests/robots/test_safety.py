@@ -189,3 +189,83 @@ def test_an_unreachable_robot_is_one_line_naming_it(monkeypatch: pytest.MonkeyPa
             driver("192.0.2.1")
         message = str(err.value)
         assert message == f"{label} at 192.0.2.1: cannot connect (Timeout connecting to 192.0.2.1:30004)"
+
+
+def test_a_stop_never_waits_behind_a_hung_driver_call(arms: SimArms) -> None:
+    import threading
+
+    driver = arms.driver("left")
+    arm = SafeArm(driver, arms.env.index.joint_range[:6], SafetyConfig(watchdog_timeout=0.2), "left")
+    with arm:
+        arm.command(np.full(6, 0.1))
+        driver.hang_next = 1.0  # the next command's driver call hangs for 1 s, holding the command lock
+        outcome: list[BaseException] = []
+
+        def send() -> None:
+            try:
+                arm.command(np.full(6, 0.2))
+            except SafetyStop as exc:
+                outcome.append(exc)
+
+        sender = threading.Thread(target=send)
+        start = time.monotonic()
+        sender.start()
+        while arms.stops[0] == 0 and time.monotonic() - start < 0.9:  # the watchdog acts during the hang
+            time.sleep(0.01)
+        assert arms.stops[0] >= 1 and time.monotonic() - start < 0.9 and arm.watchdog_trips == 1
+        stopped_at = time.monotonic()
+        arm.stop()  # and so does an explicit stop, at once
+        assert time.monotonic() - stopped_at < 0.1
+        sender.join(timeout=5)
+        # The hung command landed after the stop: the arm refuses it and stops again, never left moving.
+        assert outcome and "in flight" in str(outcome[0]) and np.all(arms.pending[:6] == 0)
+
+
+def test_non_finite_joint_readings_and_any_shape_of_command_stop_both_arms(arms: SimArms) -> None:
+    left, right = _safe(arms, "left"), _safe(arms, "right")
+    cell = RealCell(left, right, lambda: arms.env.last_observation.positions, CABLES["original"], control_period=0.05,
+                    wait=lambda _: None)
+    try:
+        for bad in (np.float64(0.1), np.zeros((2, 6)), np.zeros(11), [[0.1] * 12], "fast"):
+            left.command(np.full(6, 0.1))
+            right.command(np.full(6, 0.1))
+            with pytest.raises(SafetyStop):
+                cell.step(bad)  # type: ignore[arg-type]
+            assert np.all(arms.pending == 0)
+        left.command(np.full(6, 0.1))
+        left.driver.nan_joints = True  # type: ignore[attr-defined]
+        with pytest.raises(SafetyStop, match="not 6 finite angles"):
+            left.command(np.full(6, 0.1))
+        assert np.all(arms.pending[:6] == 0)
+    finally:
+        left.close()
+        right.close()
+
+
+def test_the_ur_driver_arms_the_robot_side_watchdog_and_kicks_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+    import types
+
+    calls: list[tuple[str, object]] = []
+
+    class Control:
+        def __init__(self, host: str) -> None:
+            calls.append(("connect", host))
+
+        def setWatchdog(self, hz: float) -> None:
+            calls.append(("setWatchdog", hz))
+
+        def kickWatchdog(self) -> None:
+            calls.append(("kickWatchdog", None))
+
+        def speedJ(self, qd: list[float], acc: float, t: float) -> None:
+            calls.append(("speedJ", tuple(qd)))
+
+    monkeypatch.setitem(sys.modules, "rtde_control", types.SimpleNamespace(RTDEControlInterface=Control))
+    monkeypatch.setitem(sys.modules, "rtde_receive", types.SimpleNamespace(RTDEReceiveInterface=lambda host: None))
+    driver = URDriver("192.0.2.1", watchdog_hz=2.5)
+    driver.speed_joints(np.full(6, 0.1), 1.0, 0.2)
+    driver.speed_joints(np.zeros(6), 1.0, 0.2)
+    names = [c[0] for c in calls]
+    assert names == ["connect", "setWatchdog", "kickWatchdog", "speedJ", "kickWatchdog", "speedJ"]
+    assert calls[1] == ("setWatchdog", 2.5)

@@ -106,13 +106,17 @@ class RealCell:
         return self._last
 
     def step(self, command: np.ndarray) -> Observation:
-        u = np.asarray(command, dtype=float)
         try:
+            u = np.asarray(command, dtype=float)
+            if u.shape != (N_JOINTS,):  # any shape, refused here as SafeArm refuses it: both arms stop
+                raise SafetyStop(f"refused command of shape {u.shape} (need {N_JOINTS} joint velocities); arms stopped")
             left_u, right_u = split_arms(u)
             sent = np.concatenate([self.left.command(left_u), self.right.command(right_u)])
-        except SafetyStop:
+        except (SafetyStop, TypeError, ValueError) as exc:
             self.stop()
-            raise
+            if isinstance(exc, SafetyStop):
+                raise
+            raise SafetyStop(f"refused command {command!r} ({exc}); arms stopped") from None
         self._deadline = max(self._deadline + self._period, time.monotonic())
         self._wait(max(0.0, self._deadline - time.monotonic()))
         return self.observe(sent, clipped=bool(self.left.last_clipped or self.right.last_clipped))
@@ -223,7 +227,9 @@ def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPai
     """
     rig = StereoRig.load(config.calibration)
     perception = StereoPerception(rig, cable.n_nodes, spacing=cable.length / cable.n_nodes)
-    left_driver, right_driver = drivers or (URDriver(config.ur_host), RB5Driver(config.rb5_host))
+    # The UR's robot-side watchdog stops it after two control periods without a command.
+    left_driver, right_driver = drivers or (URDriver(config.ur_host, watchdog_hz=1 / (2 * config.control_period)),
+                                            RB5Driver(config.rb5_host))
     camera_pair = cameras or open_camera_pair(config.cameras)
     model, index = build_scene(cable)
     ranges = model.jnt_range[[model.dof_jntid[d] for d in index.arm_dof]]

@@ -43,22 +43,33 @@ def _require(module: str, extra: str) -> Any:
 
 
 class URDriver:
-    """UR5e through ur_rtde: ``speedJ`` for velocities, ``getActualQ`` for joint angles."""
+    """UR5e through ur_rtde: ``speedJ`` for velocities, ``getActualQ`` for joint angles.
 
-    def __init__(self, host: str, stop_acceleration: float = 2.0):
+    ``watchdog_hz``: the robot-side watchdog (``setWatchdog``): the controller itself stops the arm
+    when our commands come less often than this, so it stops within about 1 / watchdog_hz of our
+    process dying (SIGKILL, a crash), which SafeArm's in-process watchdog cannot cover. Every command
+    kicks it. ``build_real_cell`` ties it to the control period: 1 / (2 period).
+    """
+
+    def __init__(self, host: str, stop_acceleration: float = 2.0, watchdog_hz: float | None = None):
         control = _require("rtde_control", "ur")
         receive = _require("rtde_receive", "ur")
         try:
             self._control = control.RTDEControlInterface(host)
             self._receive = receive.RTDEReceiveInterface(host)
+            if watchdog_hz is not None:
+                self._control.setWatchdog(float(watchdog_hz))
         except Exception as exc:  # the vendor's connection errors (RuntimeError, boost errors) in one line
             raise DataError(f"UR5e at {host}: cannot connect ({first_line(exc)})") from None
         self._stop_acc = stop_acceleration
+        self._watchdog = watchdog_hz is not None
 
     def joint_positions(self) -> np.ndarray:
         return np.asarray(self._receive.getActualQ(), dtype=float)
 
     def speed_joints(self, velocities: np.ndarray, acceleration: float, duration: float) -> None:
+        if self._watchdog:
+            self._control.kickWatchdog()
         self._control.speedJ([float(v) for v in velocities], acceleration, duration)
 
     def stop(self) -> None:
@@ -66,7 +77,12 @@ class URDriver:
 
 
 class RB5Driver:
-    """RB5-850E through rbpodo: ``move_speed_j`` (deg/s) for velocities, the data channel for angles."""
+    """RB5-850E through rbpodo: ``move_speed_j`` (deg/s) for velocities, the data channel for angles.
+
+    ``move_speed_j``'s ``t2`` is the robot side's own timeout: the controller holds a speed for at
+    most ``t2`` (here at most 0.19 s) unless a new command arrives, then stops, so the RB5 stops by
+    itself within 0.19 s of our process dying.
+    """
 
     def __init__(self, host: str, gain: float = 1.0, alpha: float = 0.5):
         rb = _require("rbpodo", "rb5")

@@ -71,7 +71,9 @@ class SafeArm:
         self._clock = clock
         self._last_command = clock()
         self._moving = False
-        self._lock = threading.Lock()
+        self._stops = 0  # counts stops, so that a command in flight learns that one came
+        self._lock = threading.Lock()  # one driver command at a time (stops do not take it)
+        self._trip = threading.Lock()  # one watchdog decision at a time
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._watch, name=f"{name}-watchdog", daemon=True)
         self._thread.start()
@@ -90,16 +92,24 @@ class SafeArm:
             raise SafetyStop(f"{self.name}: refused command {qd!r} (need 6 finite joint velocities); arm stopped")
         try:
             q = np.asarray(self.driver.joint_positions(), dtype=float)
+            if q.shape != (6,) or not np.isfinite(q).all():
+                raise SafetyStop(f"{self.name}: joint reading {q!r} is not 6 finite angles (a sensor or driver "
+                                 "fault); arm stopped")
             safe = np.clip(qd, -cfg.max_speed, cfg.max_speed)
             low = q <= self.range[:, 0] + cfg.limit_margin
             high = q >= self.range[:, 1] - cfg.limit_margin
             safe = np.where((low & (safe < 0)) | (high & (safe > 0)), 0.0, safe)
             self.last_clipped = bool(np.any(safe != qd))
             with self._lock:
+                stops = self._stops
+                self._moving = self._moving or bool(np.any(safe != 0))  # the watchdog guards a hung call too
                 self.driver.speed_joints(safe, cfg.acceleration, cfg.command_duration)
+                if self._stops != stops:  # the watchdog (or another thread) stopped the arm meanwhile
+                    raise SafetyStop(f"{self.name}: stopped while a command was in flight; arm stopped")
                 self._last_command = self._clock()
                 self._moving = bool(np.any(safe != 0))
         except SafetyStop:
+            self.stop()
             raise
         except Exception as exc:
             self.stop()
@@ -110,10 +120,13 @@ class SafeArm:
         return np.asarray(self.driver.joint_positions(), dtype=float)
 
     def stop(self) -> None:
-        with self._lock:
-            self._moving = False
-            with contextlib.suppress(Exception):  # stopping must never raise on top of what made us stop
-                self.driver.stop()
+        """Stop the arm now. Never waits for a command in flight: a driver call that hangs holds the
+        command lock, and the stop goes past it (drivers take ``stop`` from any thread, on its own
+        connection where the vendor needs one)."""
+        self._moving = False
+        self._stops += 1
+        with contextlib.suppress(Exception):  # stopping must never raise on top of what made us stop
+            self.driver.stop()
 
     def close(self) -> None:
         """Stop the arm and the watchdog."""
@@ -131,13 +144,12 @@ class SafeArm:
     def check_watchdog(self) -> bool:
         """One watchdog check (its thread runs one every ``watchdog_timeout / 4``): stop the arm if it
         has moved without a new command for longer than ``watchdog_timeout``. Returns whether it did."""
-        with self._lock:
+        # Not the command lock: a hung driver call holds it, and that is exactly when the watchdog must act.
+        with self._trip:
             if not (self._moving and self._clock() - self._last_command > self.config.watchdog_timeout):
                 return False
             self.watchdog_trips += 1
-            self._moving = False
-            with contextlib.suppress(Exception):  # stopping must never raise
-                self.driver.stop()
+            self.stop()
         return True
 
     def _watch(self) -> None:
