@@ -217,8 +217,14 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
     out = _check_output(args.out, "--out")
     config = PRESETS[args.preset]
-    overrides = {k: getattr(args, k) for k in ("epochs", "batch_size", "lr", "seed", "device", "checkpoint_every")
-                 if getattr(args, k) is not None}
+    overrides = {k: getattr(args, k) for k in ("epochs", "batch_size", "lr", "seed", "device", "checkpoint_every",
+                                               "init", "freeze") if getattr(args, k) is not None}
+    if args.init:
+        from dloshape.models import load_checkpoint
+
+        load_checkpoint(args.init)  # a broken file is named before any data is read
+    if args.renormalize:
+        overrides["renormalize"] = True
     config = dataclasses.replace(config, **overrides)
     spec = ModelSpec(model=args.model, state=args.state, history=args.history, hidden=args.hidden, layers=args.layers)
     result = train(args.data, spec, config, out, progress=not args.quiet)
@@ -566,6 +572,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_int_in(0), help="override the preset's seed (>= 0)")
     p.add_argument("--checkpoint-every", type=_int_in(1), help="epochs between checkpoints (>= 1)")
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="override the device (default: auto)")
+    p.add_argument("--init", metavar="CKPT", help="fine-tune: start from this checkpoint (same model, state, "
+                   "history and node count; its sizes are taken)")
+    p.add_argument("--freeze", choices=["lstm"], help="with --init: keep its LSTM layers fixed, train the head")
+    p.add_argument("--renormalize", action="store_true", help="with --init: fit the normalisation to the new "
+                   "data (default: keep the checkpoint's, on which its weights were learnt)")
     p.add_argument("--out", required=True, help="checkpoint file (.pt); metrics go to <out>.metrics.jsonl")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)

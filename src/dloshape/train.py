@@ -46,6 +46,13 @@ class TrainConfig:
         checkpoint_every: Epochs between checkpoints.
         device: ``"cpu"``, ``"cuda"`` or ``"auto"`` (CUDA when available).
         threads: CPU threads for PyTorch (0: PyTorch's default).
+        init: A checkpoint to start from (fine-tuning): the same model, state type, history and node
+            count; its hidden size and layers are taken.
+        freeze: ``"lstm"``: keep the initial checkpoint's LSTM layers fixed and train the rest (the
+            head); ``None``: train everything.
+        renormalize: Fit the normalisation to the new data instead of keeping the initial
+            checkpoint's. Kept by default: the initial weights were learnt on that scaling, and with
+            frozen layers a new scaling would feed them inputs they never saw.
     """
 
     epochs: int = 1000
@@ -57,8 +64,15 @@ class TrainConfig:
     checkpoint_every: int = 10
     device: str = "auto"
     threads: int = 0
+    init: str | None = None
+    freeze: str | None = None
+    renormalize: bool = False
 
     def __post_init__(self) -> None:
+        if self.freeze not in (None, "lstm"):
+            raise ConfigError(f"freeze must be 'lstm' or nothing, got {self.freeze!r}")
+        if (self.freeze or self.renormalize) and self.init is None:
+            raise ConfigError("freeze and renormalize apply to a model started from --init")
         if self.epochs < 1 or self.batch_size < 1 or self.checkpoint_every < 1:
             raise ConfigError("epochs, batch_size and checkpoint_every must be >= 1")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -146,10 +160,17 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
                             config.val_fraction, config.split_seed)
     spec = dataclasses.replace(spec, nodes=train_set.nodes)
     torch.manual_seed(config.seed)
-    model = build_model(spec)
-    model.set_normalization(Normalization.fit(train_set.states.numpy(), train_set.commands.numpy()))
+    if config.init is not None:
+        model = _initial_model(config, spec)
+        spec = model.spec
+        if config.renormalize:
+            model.set_normalization(Normalization.fit(train_set.states.numpy(), train_set.commands.numpy()))
+    else:
+        model = build_model(spec)
+        model.set_normalization(Normalization.fit(train_set.states.numpy(), train_set.commands.numpy()))
     model.to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(trainable, lr=config.lr)
     meta = {"fps": train_set.fps, "cable": train_set.info.cable, "train_config": dataclasses.asdict(config),
             "data": {"path": str(data), "episodes": train_set.info.episodes, "seed": train_set.info.seed}}
     start_epoch = 0
@@ -217,6 +238,36 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     if start_epoch >= config.epochs:
         last = _last_metrics(metrics_path)
     return TrainResult(out, config.epochs - start_epoch, start_epoch, time.perf_counter() - started, last)
+
+
+def _initial_model(config: TrainConfig, spec: ModelSpec) -> DynamicsModel:
+    """The ``--init`` checkpoint's model, checked against ``spec`` and the data, with ``--freeze`` applied."""
+    assert config.init is not None
+    payload = load_checkpoint(config.init)
+    try:
+        start = ModelSpec(**payload["spec"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{config.init}: the checkpoint's model spec is missing or invalid ({exc})") from None
+    for field in ("model", "state", "history", "nodes"):
+        if getattr(start, field) != getattr(spec, field):
+            raise DataError(f"--init {config.init}: its {field} is {getattr(start, field)!r}, this training's is "
+                            f"{getattr(spec, field)!r}; fine-tuning keeps the architecture and the data's node count")
+    for field in ("hidden", "layers"):
+        if getattr(spec, field) is not None and getattr(spec, field) != getattr(start, field):
+            raise DataError(f"--init {config.init}: its {field} is {getattr(start, field)}, not "
+                            f"{getattr(spec, field)}; leave --{field} out to take the checkpoint's")
+    model = build_model(start)
+    try:
+        model.load_state_dict(payload["weights"])
+    except RuntimeError as exc:
+        raise DataError(f"--init {config.init}: weights do not fit the {start.model} model ({exc})") from None
+    if config.freeze == "lstm":
+        lstm = getattr(model, "lstm", None)
+        if not isinstance(lstm, torch.nn.LSTM):
+            raise ConfigError(f"--freeze lstm: the {start.model} model has no LSTM layers to freeze")
+        for p in lstm.parameters():
+            p.requires_grad_(False)
+    return model
 
 
 def _keep_rows_up_to(path: Path, epoch: int) -> None:

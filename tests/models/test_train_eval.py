@@ -178,3 +178,35 @@ def test_an_interrupted_training_keeps_every_finished_epoch(tiny_data: Path, tmp
     assert [r["epoch"] for r in rows] == [1, 2, 3, 4]
     a, b = torch.load(whole, weights_only=True)["weights"], torch.load(out, weights_only=True)["weights"]
     assert all(torch.equal(a[k], b[k]) for k in a)  # resumed: the same weights as an uninterrupted run
+
+
+def test_fine_tuning_starts_from_a_checkpoint_and_can_freeze_its_lstm(tiny_data: Path, trained: Path,
+                                                                        tmp_path: Path) -> None:
+    spec = ModelSpec("timeseries", "pos", 2)  # sizes left out: the checkpoint's are taken
+    start = load_model(trained)
+    frozen = tmp_path / "frozen.pt"
+    train(tiny_data, spec, dataclasses.replace(CFG, epochs=1, init=str(trained), freeze="lstm"), frozen,
+          progress=False)
+    tuned = load_model(frozen)
+    assert tuned.spec == start.spec
+    for name, value in start.state_dict().items():
+        if name.startswith("lstm."):
+            assert torch.equal(tuned.state_dict()[name], value), name  # frozen
+        if name in ("state_mean", "state_std", "delta_std"):
+            assert torch.equal(tuned.state_dict()[name], value)  # the checkpoint's normalisation, kept
+    assert not torch.equal(tuned.head.weight, start.head.weight)  # the head learnt
+    free = tmp_path / "free.pt"
+    train(tiny_data, spec, dataclasses.replace(CFG, epochs=1, init=str(trained), renormalize=True), free,
+          progress=False)
+    everything = load_model(free)
+    assert not torch.equal(everything.lstm.weight_ih_l0, start.lstm.weight_ih_l0)
+    with pytest.raises(DataError, match="its history is 2, this training's is 5"):
+        train(tiny_data, ModelSpec("timeseries", "pos", 5), dataclasses.replace(CFG, init=str(trained)),
+              tmp_path / "x.pt", progress=False)
+    with pytest.raises(DataError, match="its hidden is 32, not 64"):
+        train(tiny_data, ModelSpec("timeseries", "pos", 2, hidden=64), dataclasses.replace(CFG, init=str(trained)),
+              tmp_path / "y.pt", progress=False)
+    from dloshape import ConfigError
+
+    with pytest.raises(ConfigError, match="apply to a model started from --init"):
+        dataclasses.replace(CFG, freeze="lstm")
