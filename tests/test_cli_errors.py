@@ -262,3 +262,21 @@ def test_a_bad_mujoco_gl_leaves_commands_that_do_not_render_working(tmp_path: Pa
     result = _run(["cables", "--json", "--no-pluck"], tmp_path, {"MUJOCO_GL": "nonsense"})
     assert result.returncode == 0, result.stderr
     assert "original" in json.loads(result.stdout)
+
+
+def test_a_known_gl_backend_without_its_library_breaks_only_rendering(tmp_path: Path) -> None:
+    # Issue 14: MUJOCO_GL=osmesa without libOSMesa made `import mujoco` fail, so every command died.
+    env = _env({"MUJOCO_GL": "osmesa"})
+    env.pop("PYOPENGL_PLATFORM", None)  # as a user's shell has it (this process's MuJoCo set it for EGL)
+
+    def run(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "dloshape.cli", *args], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=120)
+
+    assert run("cables", "--no-pluck").returncode == 0  # nothing to render: it works
+    rendered = run("demo", "--scripted", "--duration", "0.2", "--no-video", "--out", "d")
+    if rendered.returncode == 0:
+        pytest.skip("OSMesa is installed here: the backend works")
+    lines = [line for line in rendered.stderr.splitlines() if line.strip()]
+    assert rendered.returncode == 2 and "Traceback" not in rendered.stderr, rendered.stderr
+    assert len(lines) == 1 and "osmesa" in lines[0] and "install libosmesa6" in lines[0], lines

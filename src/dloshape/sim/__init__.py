@@ -17,12 +17,26 @@ _MUJOCO_GL_KNOWN = {"Linux": ("glx", "egl", "osmesa"), "Windows": ("wgl",), "Dar
 _user_gl = os.environ.get("MUJOCO_GL")
 _gl = (_user_gl or "").lower().strip()
 BAD_MUJOCO_GL: str | None = None
+BAD_MUJOCO_GL_REASON = ""  # why BAD_MUJOCO_GL cannot render: unknown, or its library failed to load
 if _gl not in ("disable", "disabled", "off", "false", "0", "enable", "enabled", "on", "true", "1", "glfw", "",
                *_MUJOCO_GL_KNOWN.get(platform.system(), ())):
-    BAD_MUJOCO_GL = _user_gl
+    BAD_MUJOCO_GL, BAD_MUJOCO_GL_REASON = _user_gl, "unknown"
     os.environ["MUJOCO_GL"] = "disable"
 try:
-    import mujoco  # noqa: F401  (imported here, under the checked MUJOCO_GL)
+    try:
+        import mujoco  # imported here, under the checked MUJOCO_GL
+    except Exception as exc:  # a known backend whose library is missing or broken (e.g. osmesa, no libOSMesa)
+        import sys
+
+        if BAD_MUJOCO_GL is not None:
+            raise
+        BAD_MUJOCO_GL = os.environ.get("MUJOCO_GL", "")
+        BAD_MUJOCO_GL_REASON = f"its OpenGL library did not load ({type(exc).__name__}: {str(exc).splitlines()[0]})" \
+            if str(exc) else f"its OpenGL library did not load ({type(exc).__name__})"
+        for name in [m for m in sys.modules if m == "mujoco" or m.startswith(("mujoco.", "OpenGL"))]:
+            del sys.modules[name]  # half-imported under the broken backend
+        os.environ["MUJOCO_GL"] = "disable"
+        import mujoco  # noqa: F401
 finally:
     if BAD_MUJOCO_GL is not None:
         os.environ["MUJOCO_GL"] = BAD_MUJOCO_GL

@@ -23,11 +23,15 @@ VIDEO_SUFFIXES = (".mp4", ".gif")
 def check_gl_backend() -> None:
     """Refuse, in one line, a ``MUJOCO_GL`` that MuJoCo does not know (``dloshape.sim`` imported MuJoCo
     without OpenGL then, so that the commands that do not render still work)."""
-    from dloshape.sim import BAD_MUJOCO_GL
+    from dloshape.sim import BAD_MUJOCO_GL, BAD_MUJOCO_GL_REASON
 
-    if BAD_MUJOCO_GL is not None:
+    if BAD_MUJOCO_GL is not None and BAD_MUJOCO_GL_REASON == "unknown":
         raise ConfigError(f"MUJOCO_GL={BAD_MUJOCO_GL!r} is not an OpenGL backend MuJoCo knows, so nothing can be "
                           "rendered; set MUJOCO_GL=egl or osmesa (or unset it)")
+    if BAD_MUJOCO_GL is not None:
+        package = {"osmesa": "libosmesa6", "egl": "libegl1", "glx": "libgl1"}.get(BAD_MUJOCO_GL.lower(), "its library")
+        raise ConfigError(f"MUJOCO_GL={BAD_MUJOCO_GL}: {BAD_MUJOCO_GL_REASON}, so nothing can be rendered; install "
+                          f"{package}, or unset MUJOCO_GL (EGL is the default)")
 
 
 def check_video_path(path: str | Path) -> Path:
