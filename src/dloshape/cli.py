@@ -218,7 +218,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
     out = _check_output(args.out, "--out")
     config = PRESETS[args.preset]
     overrides = {k: getattr(args, k) for k in ("epochs", "batch_size", "lr", "seed", "device", "checkpoint_every",
-                                               "init", "freeze") if getattr(args, k) is not None}
+                                               "init", "freeze", "precision") if getattr(args, k) is not None}
     if args.init:
         from dloshape.models import load_checkpoint
 
@@ -572,6 +572,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_int_in(0), help="override the preset's seed (>= 0)")
     p.add_argument("--checkpoint-every", type=_int_in(1), help="epochs between checkpoints (>= 1)")
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="override the device (default: auto)")
+    p.add_argument("--precision", choices=["fp32", "bf16"], help="bf16: train under bfloat16 autocast (AMX / "
+                   "AVX512-BF16 GEMMs; weights and optimizer stay fp32; default: fp32)")
     p.add_argument("--init", metavar="CKPT", help="fine-tune: start from this checkpoint (same model, state, "
                    "history and node count; its sizes are taken)")
     p.add_argument("--freeze", choices=["lstm"], help="with --init: keep its LSTM layers fixed, train the head")

@@ -53,6 +53,9 @@ class TrainConfig:
         renormalize: Fit the normalisation to the new data instead of keeping the initial
             checkpoint's. Kept by default: the initial weights were learnt on that scaling, and with
             frozen layers a new scaling would feed them inputs they never saw.
+        precision: ``fp32``, or ``bf16``: the forward and backward passes under bfloat16 autocast
+            (oneDNN's AMX / AVX512-BF16 GEMMs on CPUs that have them), weights, optimizer and the
+            loss in float32.
     """
 
     epochs: int = 1000
@@ -67,8 +70,11 @@ class TrainConfig:
     init: str | None = None
     freeze: str | None = None
     renormalize: bool = False
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
+        if self.precision not in ("fp32", "bf16"):
+            raise ConfigError(f"precision must be fp32 or bf16, got {self.precision!r}")
         if self.freeze not in (None, "lstm"):
             raise ConfigError(f"freeze must be 'lstm' or nothing, got {self.freeze!r}")
         if (self.freeze or self.renormalize) and self.init is None:
@@ -207,8 +213,9 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
             running, count = 0.0, 0
             for batch in loader:
                 s, u, y = (batch[k].to(device) for k in ("states", "commands", "targets"))
-                pred = model.normalized_delta(s, u)
-                loss = (pred - model.target_delta(s, y[:, 0])).pow(2).mean().sqrt()  # RMSE loss
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bf16"):
+                    pred = model.normalized_delta(s, u)
+                loss = (pred.float() - model.target_delta(s, y[:, 0])).pow(2).mean().sqrt()  # RMSE loss, fp32
                 if not torch.isfinite(loss):
                     raise DataError(f"training diverged at epoch {epoch + 1} (loss is {float(loss)}); lower --lr")
                 optimizer.zero_grad(set_to_none=True)

@@ -210,3 +210,16 @@ def test_fine_tuning_starts_from_a_checkpoint_and_can_freeze_its_lstm(tiny_data:
 
     with pytest.raises(ConfigError, match="apply to a model started from --init"):
         dataclasses.replace(CFG, freeze="lstm")
+
+
+def test_bf16_training_keeps_fp32_weights_and_learns_as_fp32_does(tiny_data: Path, tmp_path: Path) -> None:
+    spec = ModelSpec("timeseries", "pos", 2, hidden=32, layers=1)
+    rows = {}
+    for precision in ("fp32", "bf16"):
+        out = tmp_path / f"{precision}.pt"
+        train(tiny_data, spec, dataclasses.replace(CFG, epochs=4, precision=precision), out, progress=False)
+        rows[precision] = [json.loads(x) for x in out.with_name(out.name + ".metrics.jsonl").read_text().splitlines()]
+        assert all(v.dtype == torch.float32 for v in torch.load(out, weights_only=True)["weights"].values())
+    fp32, bf16 = rows["fp32"][-1]["val_rmse_cm_h1"], rows["bf16"][-1]["val_rmse_cm_h1"]
+    assert rows["bf16"][-1]["train_loss"] < rows["bf16"][0]["train_loss"]  # it learns
+    assert abs(bf16 - fp32) < 0.1 * fp32  # and ends where fp32 does, within bf16's rounding
