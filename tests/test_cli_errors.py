@@ -279,4 +279,6 @@ def test_a_known_gl_backend_without_its_library_breaks_only_rendering(tmp_path: 
         pytest.skip("OSMesa is installed here: the backend works")
     lines = [line for line in rendered.stderr.splitlines() if line.strip()]
     assert rendered.returncode == 2 and "Traceback" not in rendered.stderr, rendered.stderr
-    assert len(lines) == 1 and "osmesa" in lines[0] and "install libosmesa6" in lines[0], lines
+    # Whether `import mujoco` or the context fails depends on the PyOpenGL build; either way one line
+    # that names the backend's library.
+    assert len(lines) == 1 and "osmesa" in lines[0] and "install" in lines[0] and "libosmesa6" in lines[0], lines

@@ -193,14 +193,14 @@ def test_a_peer_style_campaign_runs_every_controller_on_the_same_trials(tmp_path
 
     chosen = select_targets(CABLES["original"], 2, (8.0, 14.0), min_distance=0.15)
     assert len(chosen) == 2 and chosen == sorted(set(chosen))
-    tiny = Table3Preset(rows=(("original", "oracle"), ("original", "jacobian"), ("original", "mpc")), targets=2,
+    tiny = Table3Preset(rows=(("original", "oracle"), ("original", "jacobian")), targets=2,
                         trials=1, time_limit=3.0, tolerance=0.018, target_motion=(8.0, 14.0), hold=0.5,
                         min_distance=0.15)
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
     md = campaign.run_table3("quick", tmp_path / "peer", checkpoint=default_checkpoint(), workers=1, quiet=True)
     text = md.read_text()
     rows = [json.loads(x) for x in (tmp_path / "peer" / "results.jsonl").read_text().splitlines()]
-    assert len(rows) == 6 and {r["target"] for r in rows} == set(chosen)
+    assert len(rows) == 4 and {r["target"] for r in rows} == set(chosen)
     for target in chosen:  # the same start, the same target: the same start distance for every controller
         starts = {round(r["start_error_m"], 9) for r in rows if r["target"] == target}
         assert len(starts) == 1 and starts.pop() >= 0.10

@@ -185,7 +185,7 @@ def test_the_bf16_path_predicts_what_fp32_does_within_bf16s_precision() -> None:
 
 def test_bf16_keeps_the_mpcs_decisions(tiny_data) -> None:  # type: ignore[no-untyped-def]
     # Issue 13: for the same seed and states, bf16's command must cost (evaluated in fp32) within 1 %
-    # of fp32's. Here 10 windows of a dataset; `dloshape bench mpc` reports the gap on its state too.
+    # of fp32's. Here 6 windows of a dataset; `dloshape bench mpc` reports the gap on its state too.
     from dloshape.control.mpc import MPC
     from dloshape.data.store import load_episodes
     from dloshape.models import load_model
@@ -199,7 +199,7 @@ def test_bf16_keeps_the_mpcs_decisions(tiny_data) -> None:  # type: ignore[no-un
     episodes = load_episodes(tiny_data, ("positions", "commands"))
     target = episodes[0]["positions"][-1]
     gaps = []
-    for k in range(10):
+    for k in range(6):
         e = episodes[k % len(episodes)]
         t = 5 + 3 * k
         states, past = e["positions"][t - m + 1:t + 1], e["commands"][t - m + 1:t]

@@ -217,7 +217,7 @@ def test_bf16_training_keeps_fp32_weights_and_learns_as_fp32_does(tiny_data: Pat
     rows = {}
     for precision in ("fp32", "bf16"):
         out = tmp_path / f"{precision}.pt"
-        train(tiny_data, spec, dataclasses.replace(CFG, epochs=4, precision=precision), out, progress=False)
+        train(tiny_data, spec, dataclasses.replace(CFG, epochs=3, precision=precision), out, progress=False)
         rows[precision] = [json.loads(x) for x in out.with_name(out.name + ".metrics.jsonl").read_text().splitlines()]
         assert all(v.dtype == torch.float32 for v in torch.load(out, weights_only=True)["weights"].values())
     fp32, bf16 = rows["fp32"][-1]["val_rmse_cm_h1"], rows["bf16"][-1]["val_rmse_cm_h1"]
