@@ -43,36 +43,29 @@ def _int_in(lowest: int, highest: int | None = None) -> Callable[[str], int]:
     return parse
 
 
-def _positive(highest: float = math.inf) -> Callable[[str], float]:
-    """An argparse type: a finite number in ``(0, highest]`` (NaN and inf are refused)."""
-    span = "> 0" if highest == math.inf else f"in (0, {highest:g}]"
+def _finite_in(accept: Callable[[float], bool], span: str) -> Callable[[str], float]:
+    """An argparse type: a finite number that ``accept`` takes (NaN and inf are refused); ``span`` says which."""
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text!r}") from None
-        if not (0 < value <= highest and math.isfinite(value)):
+        if not (math.isfinite(value) and accept(value)):
             raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text}")
         return value
 
     return parse
+
+
+def _positive(highest: float = math.inf) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``(0, highest]``."""
+    return _finite_in(lambda v: 0 < v <= highest, "> 0" if highest == math.inf else f"in (0, {highest:g}]")
 
 
 def _nonnegative(below: float = math.inf) -> Callable[[str], float]:
-    """An argparse type: a finite number in ``[0, below)`` (NaN and inf are refused)."""
-    span = ">= 0" if below == math.inf else f"in [0, {below:g})"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text!r}") from None
-        if not (0 <= value < below and math.isfinite(value)):
-            raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text}")
-        return value
-
-    return parse
+    """An argparse type: a finite number in ``[0, below)``."""
+    return _finite_in(lambda v: 0 <= v < below, ">= 0" if below == math.inf else f"in [0, {below:g})")
 
 
 def _named(option: str, check: Callable[[str], Path], value: str) -> Path:

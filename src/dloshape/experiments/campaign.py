@@ -173,12 +173,8 @@ def _trial(key: str, task: TrialTask) -> TrialRecord:
         return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation, success=False,
                            failure="perception_lost", final_error_m=float("nan"), time_s=0.0, steps=0,
                            mpc_step_ms_mean=0.0)
-    r = run.result
     return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation,
-                       success=r.success, failure=r.failure, final_error_m=r.final_error_m, time_s=r.time_s,
-                       steps=r.steps, mpc_step_ms_mean=r.mpc_step_ms_mean, online_restorations=r.online_restorations,
-                       start_error_m=r.errors[0], time_to_threshold_s=r.time_to_threshold_s,
-                       mean_error_m=r.mean_error_m)
+                       start_error_m=run.result.errors[0], **run.result.to_dict())
 
 
 def _campaign(tasks: list[TrialTask], out: Path, workers: int, backend: str, quiet: bool,
