@@ -1,5 +1,9 @@
 from __future__ import annotations
 
+from pathlib import Path
+
+import pytest
+
 from dloshape.experiments.campaign import TrialRecord, table3_markdown, trial_key
 from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset
 
@@ -241,7 +245,22 @@ def test_mismatch_cables_are_the_original_with_one_property_scaled() -> None:
     assert TABLE3_PRESETS["mismatch-ol1e-4"].online_lr == 1e-4
 
 
-def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(tiny_data, tmp_path,  # type: ignore[no-untyped-def]
+@pytest.fixture(scope="module")
+def settled_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """8 episodes of 4 s with a pause after every (small) waypoint: validation episodes with frames that
+    settle after the first 2 s, where the paper protocol's targets come from (2 s to collect)."""
+    from dloshape import CABLES
+    from dloshape.data.collect import CollectConfig, collect
+    from dloshape.data.motion import MotionConfig
+
+    path = tmp_path_factory.mktemp("settled") / "original.h5"
+    motion = MotionConfig(pause_probability=1.0, step_big=0.2, step_small=0.3)
+    collect(CollectConfig(cable=CABLES["original"], episodes=8, duration=4.0, seed=1, motion=motion), path, workers=1,
+            progress=False)
+    return path
+
+
+def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(settled_data, tmp_path,  # type: ignore[no-untyped-def]
                                                                               monkeypatch) -> None:
     import json
 
@@ -255,23 +274,24 @@ def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(tin
     from dloshape.experiments.targets import dataset_targets
     from dloshape.pretrained import default_checkpoint
 
-    targets = dataset_targets(tiny_data, 2)
-    assert [t.index for t in targets] == [0, 1] and dataset_targets(tiny_data, 2)[1].positions.tolist() == \
+    targets = dataset_targets(settled_data, 2)
+    assert [t.index for t in targets] == [0, 1] and dataset_targets(settled_data, 2)[1].positions.tolist() == \
         targets[1].positions.tolist()  # a pure function of the seed
-    episodes = load_episodes(tiny_data, ("positions", "velocities", "joint_positions"))
+    episodes = load_episodes(settled_data, ("positions", "velocities", "joint_positions"))
     _, val = split_episodes(len(episodes), 0.3, 0)
     for t in targets:  # each is a stored, settled frame of a validation episode, with its joints
         hits = [(e, f) for e in val for f in range(len(episodes[e]["positions"]))
                 if np.array_equal(episodes[e]["positions"][f], t.positions.astype(np.float32))]
         assert hits
         e, f = hits[0]
+        assert f >= 40  # 2 s at 20 fps: not the episode's settled start
         assert np.linalg.norm(episodes[e]["velocities"][f], axis=-1).max() < 0.01
         np.testing.assert_allclose(episodes[e]["joint_positions"][f], t.joint_positions)
     with _pytest.raises(ConfigError, match="settled frame"):
-        dataset_targets(tiny_data, 50)
+        dataset_targets(settled_data, 50)
     data = tmp_path / "data"
     data.mkdir()
-    (data / "original.h5").symlink_to(tiny_data)
+    (data / "original.h5").symlink_to(settled_data)
     tiny = Table3Preset(rows=(("original", "mpc"), ("original", "oracle")), targets=2, trials=2, time_limit=0.2,
                         targets_from="dataset", home_start=True)
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)

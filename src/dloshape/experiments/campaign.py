@@ -239,7 +239,7 @@ def _targets(cable: str, preset: Table3Preset, data: str | Path | None) -> list[
                           f"exist: dloshape collect --cable {cable} --episodes 100 --out {path}")
     return [(t.index, {"target_positions": tuple(map(tuple, t.positions.tolist())),
                        "target_joints": tuple(t.joint_positions.tolist())})
-            for t in dataset_targets(path, preset.targets)]
+            for t in dataset_targets(path, preset.targets, min_time=preset.target_min_time)]
 
 
 def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,

@@ -173,6 +173,7 @@ class Table3Preset:
     min_distance: float = 0.0  # targets at least this RMS (m) from the nominal start; others are skipped
     online_lr: float | None = None  # online learning's lr (None: OnlineConfig's, the paper's 5e-7)
     targets_from: str = "generator"  # "generator": make_target; "dataset": settled held-out dataset frames
+    target_min_time: float = 2.0  # dataset targets: settled frames at least this far (s) into their episode
     home_start: bool = False  # every trial from the nominal home configuration (trials differ by DE seed)
 
 

@@ -83,25 +83,33 @@ def select_targets(cable: CableSpec, count: int, motion_seconds: tuple[float, fl
 
 
 def dataset_targets(data: str | Path, count: int, seed: int = 0, val_fraction: float = 0.3, split_seed: int = 0,
-                    max_speed: float = 0.01) -> list[Target]:
+                    max_speed: float = 0.01, min_time: float = 2.0) -> list[Target]:
     """The paper's targets, "randomly selected from the training dataset": ``count`` settled frames
     (every node slower than ``max_speed`` m/s) of the dataset's validation episodes (the split the
     model was not trained on: ``val_fraction``, ``split_seed`` as in training), each from another
-    episode and stored with its joint configuration; the choice is a pure function of ``seed``."""
-    from dloshape.data.store import load_episodes
+    episode and stored with its joint configuration; the choice is a pure function of ``seed``.
+
+    Only frames at least ``min_time`` seconds into an episode count: every episode starts settled
+    (its first frames are the perturbed start, a few cm from home), so without it most targets
+    would be start shapes, reached from home in a step or two.
+    """
+    from dloshape.data.store import load_episodes, read_info
     from dloshape.data.windows import split_episodes
 
+    first = round(min_time * read_info(data).fps)
     episodes = load_episodes(data, ("positions", "velocities", "joint_positions"))
     _, val = split_episodes(len(episodes), val_fraction, split_seed)
     settled = []
     for e in val:
         speeds = np.linalg.norm(episodes[e]["velocities"], axis=-1).max(-1)
         frames = np.flatnonzero(speeds < max_speed)
+        frames = frames[frames >= first]
         if frames.size:
             settled.append((int(e), frames))
     if len(settled) < count:
         raise ConfigError(f"{data}: only {len(settled)} validation episodes have a settled frame (nodes slower "
-                          f"than {100 * max_speed:g} cm/s); {count} targets need as many")
+                          f"than {100 * max_speed:g} cm/s) {min_time:g} s or more into the episode; {count} targets "
+                          "need as many: collect more episodes")
     rng = np.random.default_rng([seed, 13])
     chosen = rng.choice(len(settled), size=count, replace=False)
     targets = []
