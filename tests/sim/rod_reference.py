@@ -25,8 +25,22 @@ Numerical choices (each one fixes a failure seen with a plain set-up):
   length ``length / (K - 1)``, so that the free length between the clamp points is ``length``
   (without this a clamped-clamped beam rings about (1 + 2/K) high). Returned polylines run from
   clamp point to clamp point.
-* Directors are parallel-transported along the start shape (no initial twist); rest lengths are
-  uniform, rest curvature and rest shear zero.
+* Inextensible, unshearable. Our simulator and the Kirchhoff referee (tests/sim/kirchhoff.py)
+  model an inextensible, unshearable rod, as suits a stranded cable, whose axial stiffness far
+  exceeds what its bending stiffness implies for a solid rod. With PyElastica's solid-rod values
+  (E = E*I / I, E*A = 4 E*I / r^2) a stubby rod shortens visibly where it is clamped with slack:
+  at the clamped-clamped Euler load 4 pi^2 E*I / L^2 the axial strain is (pi r / L)^2, 7.5 % for
+  the ``shorter`` preset (L / r = 11.5), which then settles on another, shorter rod's shape.
+  The shear and axial stiffnesses are therefore raised by :func:`stiffening` so that this strain
+  stays below :data:`MAX_AXIAL_STRAIN`; bending and twist stiffness are untouched.
+* Clamp orientation. The end element directors are the cable's end segment frames where given
+  (``end_frames``): a rod held by two grippers carries the twist the grippers impose, and a
+  parallel-transported frame would clamp the right end at another angle about its tangent (a
+  different boundary-value problem, with other equilibria). Interior directors are parallel-
+  transported from the left clamp and turned about their tangents by a twist growing linearly in
+  arc length to meet the right clamp; relaxation then distributes it. Without ``end_frames`` the
+  directors are parallel-transported (no twist). Rest lengths are uniform, rest curvature and rest
+  shear zero.
 """
 
 from __future__ import annotations
@@ -50,6 +64,9 @@ RELAX_DAMPING = 20.0
 
 PLUCK_DAMPING = 0.0
 """Uniform damping rate (1/s) while the ends move and afterwards."""
+
+MAX_AXIAL_STRAIN = 0.005
+"""Largest axial strain at the clamped Euler load (see :func:`stiffening`)."""
 
 FILTER_ORDER = 2
 """Order of the :class:`elastica.LaplaceDissipationFilter` applied every step (see module notes)."""
@@ -293,8 +310,40 @@ def _parallel_transport_directors(nodes: FloatArray) -> FloatArray:
     return np.stack([d1.T, d2.T, tangents.T])
 
 
+def _twisted_directors(nodes: FloatArray, end_frames: ArrayLike) -> FloatArray:
+    """Directors that start and end on the given clamp frames, twist spread linearly in arc length.
+
+    Args:
+        nodes: Node positions (K+1, 3).
+        end_frames: (2, 3, 3) left and right clamp frames, columns (d1, d2, d3) in world
+            coordinates, d3 along the end elements' tangents.
+
+    Returns:
+        Directors (3, 3, K) in PyElastica layout (see :func:`_parallel_transport_directors`).
+    """
+    frames = np.asarray(end_frames, dtype=np.float64)
+    if frames.shape != (2, 3, 3):
+        raise ValueError(f"end_frames must be (2, 3, 3), got {frames.shape}")
+    directors = _parallel_transport_directors(nodes)
+    tangents = directors[2].T  # (K, 3)
+    for k, frame in ((0, frames[0]), (-1, frames[1])):
+        if float(frame[:, 2] @ tangents[k]) < 0.999:
+            raise ValueError("an end frame's d3 is not along its end element's tangent")
+    # Rotate the parallel-transported frames so that element 0 carries the left frame's d1 ...
+    d1, d2 = directors[0].T, directors[1].T  # (K, 3)
+    start = np.arctan2(frames[0][:, 0] @ d2[0], frames[0][:, 0] @ d1[0])
+    # ... and the last element the right frame's: the twist to spread is the remaining angle.
+    end = np.arctan2(frames[1][:, 0] @ d2[-1], frames[1][:, 0] @ d1[-1])
+    total = (end - start + np.pi) % (2.0 * np.pi) - np.pi
+    angles = start + total * np.linspace(0.0, 1.0, len(tangents))[:, None]
+    new_d1 = np.cos(angles) * d1 + np.sin(angles) * d2
+    new_d2 = np.cross(tangents, new_d1)
+    return np.stack([new_d1.T, new_d2.T, tangents.T])
+
+
 def _make_rod(
-    nodes: FloatArray, length: float, radius: float, mass: float, bend_stiffness: float, poisson: float
+    nodes: FloatArray, length: float, radius: float, mass: float, bend_stiffness: float, poisson: float,
+    end_frames: ArrayLike | None = None,
 ) -> Any:
     """Cosserat rod with uniform rest lengths, zero rest strains, placed on ``nodes``.
 
@@ -305,7 +354,7 @@ def _make_rod(
     area = np.pi * radius**2
     inertia = np.pi * radius**4 / 4.0
     youngs = bend_stiffness / inertia
-    directors = _parallel_transport_directors(nodes)
+    directors = _parallel_transport_directors(nodes) if end_frames is None else _twisted_directors(nodes, end_frames)
     # K elements of length h = length / (K - 1): the clamped end elements are centred on the
     # grippers, so the free length between the clamp points (element centres) is ``length``.
     rod = ea.CosseratRod.straight_rod(
@@ -319,9 +368,23 @@ def _make_rod(
         youngs_modulus=youngs,
         shear_modulus=youngs / (2.0 * (1.0 + poisson)),
     )
+    rod.shear_matrix *= stiffening(length, radius)
     rod.position_collection[...] = nodes.T
     rod.director_collection[...] = directors
     return rod
+
+
+def stiffening(length: float, radius: float) -> float:
+    """Factor on the solid rod's shear and axial stiffness that makes it inextensible to :data:`MAX_AXIAL_STRAIN`.
+
+    The axial strain at the clamped-clamped Euler load, 4 pi^2 E*I / (L^2 E*A) = (pi r / L)^2 for
+    a solid rod, divided by the factor stays below :data:`MAX_AXIAL_STRAIN` (factor >= 1).
+
+    Args:
+        length: Rod length (m).
+        radius: Rod radius (m).
+    """
+    return max(1.0, (np.pi * radius / length) ** 2 / MAX_AXIAL_STRAIN)
 
 
 def default_time_step(
@@ -329,9 +392,10 @@ def default_time_step(
 ) -> float:
     """Time step ``min(MAX_DT, 0.8 / omega_max)``, 40 % of the position-Verlet limit 2 / omega_max.
 
-    ``omega_max^2 = (2 c / h)^2 + 4 alpha G / (rho r^2)`` bounds the fastest mode: axial and
+    ``omega_max^2 = F ((2 c / h)^2 + 4 alpha G / (rho r^2))`` bounds the fastest mode: axial and
     bending waves at the element scale (c = sqrt(E / rho), h the element length) plus the
-    shear-rotation cut-off (alpha = 27/28, PyElastica's shear factor), which dominates for thin rods.
+    shear-rotation cut-off (alpha = 27/28, PyElastica's shear factor), which dominates for thin
+    rods; F is :func:`stiffening` (both come from the shear matrix it scales).
 
     Args:
         length: Rod length (m).
@@ -348,7 +412,8 @@ def default_time_step(
     shear = youngs / (2.0 * (1.0 + poisson))
     density = mass / (np.pi * radius**2 * length)
     h = length / (elements - 1)
-    omega_sq = 4.0 * youngs / (density * h**2) + 4.0 * (27.0 / 28.0) * shear / (density * radius**2)
+    omega_sq = stiffening(length, radius) * (4.0 * youngs / (density * h**2)
+                                             + 4.0 * (27.0 / 28.0) * shear / (density * radius**2))
     return float(min(MAX_DT, 0.8 / np.sqrt(omega_sq)))
 
 
@@ -372,6 +437,7 @@ def _simulate(
     right_path: FloatArray | None,
     record: float,
     sample_dt: float,
+    end_frames: ArrayLike | None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
     """Relax, then optionally drive the ends; see :func:`relax` and :func:`pluck`.
 
@@ -383,7 +449,7 @@ def _simulate(
     if dt is None:
         dt = default_time_step(length, radius, mass, bend_stiffness, elements, poisson)
     nodes = start_nodes(vertices, elements)
-    rod = _make_rod(nodes, length, radius, mass, bend_stiffness, poisson)
+    rod = _make_rod(nodes, length, radius, mass, bend_stiffness, poisson, end_frames)
     p_left, p_right = nodes[0].copy(), nodes[-1].copy()
     n_relax = max(1, round(relax_duration / dt))
     t_switch = n_relax * dt
@@ -466,6 +532,7 @@ def relax(
     damping: float = RELAX_DAMPING,
     dt: float | None = None,
     filter_order: int = FILTER_ORDER,
+    end_frames: ArrayLike | None = None,
     info: dict[str, float] | None = None,
 ) -> FloatArray:
     """Static equilibrium of the clamped-clamped rod under gravity.
@@ -489,6 +556,8 @@ def relax(
         damping: Uniform damping rate (1/s) of velocities and angular velocities.
         dt: Time step (s); ``None`` picks :func:`default_time_step`.
         filter_order: Order of the Laplace dissipation filter applied every step (0: none).
+        end_frames: (2, 3, 3) clamp frames (columns d1, d2, d3, d3 along the end tangents) of the
+            left and right ends; ``None``: parallel-transported, untwisted (see module notes).
         info: If given, filled with ``"drift"``: the max node excursion (m) from the returned
             shape over the last 0.2 s of relaxation.
 
@@ -518,6 +587,7 @@ def relax(
         right_path=None,
         record=0.0,
         sample_dt=1e-3,
+        end_frames=end_frames,
     )
     if info is not None:
         info["drift"] = drift
@@ -544,6 +614,7 @@ def pluck(
     dt: float | None = None,
     filter_order: int = FILTER_ORDER,
     sample_dt: float = 1e-3,
+    end_frames: ArrayLike | None = None,
     info: dict[str, float] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Relax the rod (as :func:`relax`), then move its clamped ends along gripper paths.
@@ -572,6 +643,7 @@ def pluck(
         dt: Time step (s); ``None`` picks :func:`default_time_step`.
         filter_order: Order of the Laplace dissipation filter applied every step (0: none).
         sample_dt: Output sampling interval (s), rounded to a multiple of ``dt``.
+        end_frames: Clamp frames, as for :func:`relax`.
         info: If given, filled with ``"drift"`` (see :func:`relax`).
 
     Returns:
@@ -605,6 +677,7 @@ def pluck(
         right_path=right,
         record=record,
         sample_dt=sample_dt,
+        end_frames=end_frames,
     )
     if info is not None:
         info["drift"] = drift

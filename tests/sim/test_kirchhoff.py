@@ -17,8 +17,8 @@ from scipy.optimize import brentq
 
 from dloshape import CABLES, EnvConfig
 from dloshape.sim.env import DualArmCableEnv
-from dloshape.sim.modal import pluck
 from tests.sim import kirchhoff
+from tests.sim.plucks import settled_pluck
 
 pytestmark = pytest.mark.slow
 NYQUIST = 0.5 / EnvConfig().control_period
@@ -83,7 +83,7 @@ def test_settled_shape_is_a_kirchhoff_equilibrium(name: str) -> None:
 
 @pytest.mark.parametrize("name", list(CABLES))
 def test_first_out_of_plane_mode_matches_kirchhoff(name: str) -> None:
-    ours = pluck(name)
+    ours = settled_pluck(name)
     if ours.f1 >= NYQUIST:
         pytest.skip(f"{name}: f1 = {ours.f1:.2f} Hz is above the control rate's Nyquist frequency")
     eq = _equilibrium(name)

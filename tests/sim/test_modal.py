@@ -11,6 +11,7 @@ import pytest
 from dloshape import CABLES, ConfigError
 from dloshape.sim.modal import fit_damped_sine, pluck
 from dloshape.sim.scene import _cable_xml
+from tests.sim.plucks import settled_pluck
 
 
 @pytest.mark.parametrize(("freq", "zeta"), [(1.2, 0.03), (4.9, 0.15), (2.0, 0.3)])
@@ -74,7 +75,7 @@ def test_every_preset_rings_with_its_stated_damping_and_the_armature_does_not_se
 
     from dloshape import EnvConfig, SceneConfig
 
-    result = pluck(name)
+    result = settled_pluck(name)
     assert result.rings
     assert 0.03 <= result.zeta1 <= 0.3
     assert result.zeta1 == pytest.approx(0.1, abs=0.02)

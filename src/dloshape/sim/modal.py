@@ -42,6 +42,10 @@ class PluckResult:
         normal: (3,) the out-of-plane direction the offsets are measured along.
         start_vertices: (S + 1, 3) segment end points of the settled cable before the motion.
         end_gap_rest: Distance of the held right end from its gripper at rest, metres.
+        end_frames: (2, 3, 3) frames of the first and last cable segments before the motion:
+            columns are two cross-section axes and the tangent (d1, d2, d3), in world coordinates.
+            Together with ``start_vertices`` they are the clamped boundary-value problem a rod
+            reference needs (positions and orientations of both held ends).
     """
 
     f1: float
@@ -55,6 +59,7 @@ class PluckResult:
     normal: np.ndarray
     start_vertices: np.ndarray
     end_gap_rest: float
+    end_frames: np.ndarray
 
 
 def fit_damped_sine(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -119,6 +124,7 @@ def pluck(cable: CableSpec | str, config: EnvConfig | None = None, *, settle: fl
     m, d = env.model, env.data
     weights = env.node_weights[env.n_nodes // 2]
     start_vertices = env.cable_vertices()
+    end_frames = np.stack([_segment_frame(env, 0), _segment_frame(env, env.cable.segments - 1)])
     grips = env.grip_positions()
     chord = grips[1] - grips[0]
     # The out-of-plane direction: horizontal and normal to the chord (world y at the nominal start).
@@ -157,4 +163,10 @@ def pluck(cable: CableSpec | str, config: EnvConfig | None = None, *, settle: fl
     return PluckResult(f1=f1, zeta1=zeta1, rings=rings, times=times, offsets=offsets,
                        grip_times=np.asarray(grip_times), grip_paths=np.asarray(grip_paths),
                        motion_end=motion_end, normal=normal,
-                       start_vertices=start_vertices, end_gap_rest=obs.end_gap)
+                       start_vertices=start_vertices, end_gap_rest=obs.end_gap, end_frames=end_frames)
+
+
+def _segment_frame(env: DualArmCableEnv, segment: int) -> np.ndarray:
+    """World frame (columns d1, d2, d3; d3 the tangent, the segment body's x axis) of one cable segment."""
+    x = env.data.xmat[env.model.body(f"cable/B{segment}").id].reshape(3, 3)
+    return np.stack([x[:, 1], x[:, 2], x[:, 0]], axis=1)
