@@ -166,16 +166,47 @@ def _cmd_collect(args: argparse.Namespace) -> None:
     from dloshape.data.collect import CollectConfig, collect
 
     cable = _cable_from_args(args)
-    config = CollectConfig(cable=cable, episodes=args.episodes, duration=args.duration, fps=args.fps, seed=args.seed)
+    if args.dry_run and not args.real:
+        raise ConfigError("--dry-run rehearses a real collection: give it --real CONFIG")
+    if args.real:
+        _collect_real(args, cable)
+        return
+    config = CollectConfig(cable=cable, episodes=args.episodes, duration=args.duration,
+                           fps=args.fps if args.fps is not None else CollectConfig.fps, seed=args.seed)
     out = _check_output(args.out or f"data/{cable.name}.h5", "--out")
-    result = collect(config, out, workers=args.workers, backend=args.backend, address=args.address,
+    result = collect(config, out, workers=args.workers or 2, backend=args.backend, address=args.address,
                      progress=not args.quiet, overwrite=args.overwrite)
+    _print_collected(result)
+
+
+def _print_collected(result: Any) -> None:
     if result.collected_now == 0 and result.resumed == result.episodes:
         print(f"{result.path}: already complete ({result.episodes} episodes); nothing to do")
         return
     rate = result.collected_now / result.seconds if result.seconds > 0 else float("nan")
     print(f"{result.path}: {result.episodes} episodes ({result.collected_now} now, {result.resumed} resumed) "
           f"in {result.seconds:.1f} s ({rate:.2f} episodes/s); dropped attempts: {result.dropped or 'none'}")
+
+
+def _collect_real(args: argparse.Namespace, cable: Any) -> None:
+    from dloshape.cells.real import load_real_config
+    from dloshape.data.collect import CollectConfig
+    from dloshape.data.collect_real import collect_real
+
+    if args.workers is not None or args.backend != "processes" or args.address:
+        raise ConfigError("--real collects on the one real cell, one episode after another: drop --workers, "
+                          "--backend and --address")
+    real = load_real_config(args.real)
+    fps = args.fps if args.fps is not None else 1.0 / real.control_period
+    config = CollectConfig(cable=cable, episodes=args.episodes, duration=args.duration, fps=fps, seed=args.seed)
+    out = _check_output(args.out or f"data/{cable.name}_{'dryrun' if args.dry_run else 'real'}.h5", "--out")
+    try:
+        result = collect_real(config, real, out, dry_run=args.dry_run, progress=not args.quiet,
+                              overwrite=args.overwrite)
+    except KeyboardInterrupt:
+        raise DloShapeError(f"interrupted: both arms stopped, the episode in progress discarded; finished episodes "
+                            f"are kept in {out}.parts; run the same command again to resume") from None
+    _print_collected(result)
 
 
 def _cmd_info(args: argparse.Namespace) -> None:
@@ -537,14 +568,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive(), default=collect.duration,
                    help="seconds per episode: at least 2 frames, and duration * fps a whole number (default: "
                    "%(default)s)")
-    p.add_argument("--fps", type=_positive(), default=collect.fps,
-                   help="frames per second, > 0; 1/fps a multiple of the physics step (default: %(default)s)")
+    p.add_argument("--fps", type=_positive(), default=None,
+                   help=f"frames per second, > 0; 1/fps a multiple of the physics step (default: {collect.fps:g}; "
+                   "with --real, the cell's rate)")
     p.add_argument("--seed", type=_int_in(0), default=collect.seed, help="root seed, >= 0 (default: %(default)s)")
-    p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,
-                   help=f"parallel workers, 1..{MAX_WORKERS} (default: %(default)s)")
+    p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=None,
+                   help=f"parallel workers, 1..{MAX_WORKERS} (default: 2)")
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="where episodes run")
     p.add_argument("--address", help="Ray cluster address (default: start a local Ray instance)")
-    p.add_argument("--out", help="output file (default: data/<cable>.h5)")
+    p.add_argument("--real", metavar="CONFIG", help="record on the real cell of this real-cell JSON file, through "
+                   "the safety layer with stereo perception (docs/real_world.md)")
+    p.add_argument("--dry-run", action="store_true", help="with --real: simulated robots and cameras stand in")
+    p.add_argument("--out", help="output file (default: data/<cable>.h5; with --real, data/<cable>_real.h5 or "
+                   "data/<cable>_dryrun.h5)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_collect)

@@ -59,10 +59,13 @@ class RealCell:
         overextension_ratio: d_L as a fraction of the largest node span.
         wait: Called with the seconds left in the period (``time.sleep`` by default; the simulated
             harness advances the simulator instead).
+        clock: Seconds, for the periods and the observations' times (``time.monotonic``; the dry
+            run passes the simulator's clock).
     """
 
     def __init__(self, left: SafeArm, right: SafeArm, nodes: NodeSource, cable: CableSpec, control_period: float = 0.2,
-                 overextension_ratio: float = D_L_RATIO, wait: Callable[[float], None] = time.sleep):
+                 overextension_ratio: float = D_L_RATIO, wait: Callable[[float], None] = time.sleep,
+                 clock: Callable[[], float] = time.monotonic):
         self.left, self.right = left, right
         self.nodes = nodes
         self.cable = cable
@@ -70,7 +73,8 @@ class RealCell:
         n = cable.n_nodes
         self.d_L = overextension_ratio * cable.length * (n - 1) / n
         self._wait = wait
-        self._t0 = time.monotonic()
+        self._clock = clock
+        self._t0 = clock()
         self._deadline = self._t0
         self._last: Observation | None = None
 
@@ -102,7 +106,7 @@ class RealCell:
         qd = np.zeros(N_JOINTS) if previous is None else (q - previous.joint_positions) / self._period
         self._last = Observation(positions=positions, velocities=velocities, joint_positions=q, joint_velocities=qd,
                                  command=np.zeros(N_JOINTS) if command is None else command,
-                                 time=time.monotonic() - self._t0, status=status, end_gap=0.0)
+                                 time=self._clock() - self._t0, status=status, end_gap=0.0)
         return self._last
 
     def step(self, command: np.ndarray) -> Observation:
@@ -117,8 +121,8 @@ class RealCell:
             if isinstance(exc, SafetyStop):
                 raise
             raise SafetyStop(f"refused command {command!r} ({exc}); arms stopped") from None
-        self._deadline = max(self._deadline + self._period, time.monotonic())
-        self._wait(max(0.0, self._deadline - time.monotonic()))
+        self._deadline = max(self._deadline + self._period, self._clock())
+        self._wait(max(0.0, self._deadline - self._clock()))
         return self.observe(sent, clipped=bool(self.left.last_clipped or self.right.last_clipped))
 
     def stop(self) -> None:
@@ -220,12 +224,14 @@ class _LeftGripper:
 
 
 def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPair | None = None,
-                    drivers: tuple[ArmDriver, ArmDriver] | None = None, **cell_kw: Any) -> RealCell:
+                    drivers: tuple[ArmDriver, ArmDriver] | None = None, rig: StereoRig | None = None,
+                    **cell_kw: Any) -> RealCell:
     """The real cell: safe UR5e and RB5 arms, the camera pair and stereo perception of n markers.
 
-    ``cameras`` and ``drivers`` default to the configured hardware; tests pass simulated ones.
+    ``cameras``, ``drivers`` and ``rig`` default to the configured hardware and calibration file;
+    the dry run (:mod:`dloshape.cells.standin`) and the tests pass simulated ones.
     """
-    rig = StereoRig.load(config.calibration)
+    rig = rig or StereoRig.load(config.calibration)
     perception = StereoPerception(rig, cable.n_nodes, spacing=cable.length / cable.n_nodes)
     # The UR's robot-side watchdog stops it after two control periods without a command.
     left_driver, right_driver = drivers or (URDriver(config.ur_host, watchdog_hz=1 / (2 * config.control_period)),

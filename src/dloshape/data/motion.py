@@ -91,13 +91,18 @@ class WaypointMotion:
         self.rejected = 0
 
     # ----------------------------------------------------------------------------------------
-    def command(self) -> np.ndarray:
-        """(12,) joint velocities for the next control period, all within ``command_bound``."""
+    def command(self, setpoint: np.ndarray | None = None) -> np.ndarray:
+        """(12,) joint velocities for the next control period, all within ``command_bound``.
+
+        Args:
+            setpoint: The integrated command (12,) rad; ``None``: the simulated cell's
+                (``env.data.act``). The real cell integrates its own from its measured start.
+        """
         env, cfg = self.env, self.config
         if self._pause > 0:
             self._pause -= 1
             return np.zeros(N_JOINTS)
-        setpoint = env.data.act.copy()
+        setpoint = env.data.act.copy() if setpoint is None else np.asarray(setpoint, dtype=float)
         period = env.config.control_period
         if self._target is None or np.abs(self._target - setpoint).max() < 1e-6:
             if self._target is not None and self.rng.random() < cfg.pause_probability:

@@ -205,6 +205,13 @@ class DualArmCableEnv:
         self._last = self._observe(np.zeros(N_JOINTS), Status())
         return self._last
 
+    def home_joints(self) -> np.ndarray:
+        """(12,) joint angles of the nominal start (the home configuration of ``reset(perturb=0)``)."""
+        q, _, err = self._start_pose(np.zeros(4))
+        if err > 1e-3:
+            raise ConfigError(f"start configuration unreachable for cable {self.cable.name!r} (IK error {err:.3g})")
+        return q
+
     def _start_pose(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """Joint angles, segment pitches and IK error of the start pose for perturbation ``r`` (4,)."""
         cfg, cable, m, d, idx = self.config, self.cable, self.model, self.data, self.index
