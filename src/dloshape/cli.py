@@ -688,10 +688,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("reproduce", help="re-run a table of the paper (resumable) and write it beside the paper's")
-    p.add_argument("table", choices=["table1", "table2", "table3", "table4", "interpolation", "online"],
+    p.add_argument("table", choices=["table1", "table2", "table3", "table4", "interpolation", "online", "finetune"],
                    help="which table (table4: Table IV's protocol in the simulator with stereo perception in the "
                    "loop; interpolation: index vs arc-length on the n = 28 and n = 12 cables; online: how much "
-                   "online learning changes the predictions within a trial, at several learning rates)")
+                   "online learning changes the predictions within a trial, at several learning rates; finetune: "
+                   "a model of another hose fine-tuned on 160 episodes against one trained from scratch on them)")
     p.add_argument("--preset", choices=["quick", "paper", "near", "hard", "peer", "mismatch", "mismatch-ol1e-4"],
                    default="quick", help="size and protocol (default: %(default)s). table3: paper: targets from the "
                    "held-out frames of data/<cable>.h5, home starts; near: the paper's sizes on generated targets; "

@@ -20,7 +20,7 @@ from dloshape.train import PRESETS, train
 
 __all__ = ["TABLES", "reproduce", "reproduce_table1", "reproduce_table2", "table1_markdown", "table2_markdown"]
 
-TABLES = ("table1", "table2", "table3", "table4", "interpolation", "online")
+TABLES = ("table1", "table2", "table3", "table4", "interpolation", "online", "finetune")
 ONLINE_SIZES = {"quick": (200, 3), "paper": (1400, 10)}  # (steps, episodes); the paper's T = 70 s at 20 fps
 
 
@@ -53,6 +53,10 @@ def reproduce(table: str, preset: str, out: str | Path, *, checkpoint: str | Pat
         result = online_ablation(checkpoint or default_checkpoint(), cable, steps=steps, episodes=episodes,
                                  quiet=quiet)
         return write_online_ablation(result, out)
+    if table == "finetune":
+        from dloshape.experiments.finetune_study import reproduce_finetune
+
+        return reproduce_finetune(preset, out, workers=workers, quiet=quiet)
     if table in ("table1", "table2"):
         run = reproduce_table1 if table == "table1" else reproduce_table2
         return run(preset, out, workers=workers, quiet=quiet)
