@@ -7,7 +7,6 @@ import pytest
 
 from dloshape import ConfigError, DualArmCableEnv
 from dloshape.cells.real import RealCell
-from dloshape.cells.standin import SimArms
 from dloshape.control.loop import TrialConfig, run_trial
 from dloshape.core import Cell
 from dloshape.experiments.targets import make_target
@@ -16,6 +15,7 @@ from dloshape.pretrained import default_checkpoint
 from dloshape.robots import SafeArm, SafetyConfig, SafetyStop
 from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
 from dloshape.sim import CABLES
+from tests.robots.sim_arms import SimArms
 
 
 @pytest.fixture

@@ -6,7 +6,6 @@ as they would against the hardware. ``dloshape collect --real CONFIG --dry-run``
 from __future__ import annotations
 
 import threading
-import time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -45,21 +44,11 @@ class SimArmDriver:
     def __init__(self, arms: SimArms, index: int):
         self.arms = arms
         self.index = index
-        self.fail_next = False  # tests set this to make the next command raise, like a lost connection
-        self.hang_next = 0.0  # ... or make the next command hang this many seconds before it lands
-        self.nan_joints = False  # ... or make the joint readings NaN, like a faulty encoder or driver
 
     def joint_positions(self) -> np.ndarray:
-        q = self.arms.env.joint_positions()[6 * self.index: 6 * self.index + 6]
-        return np.full_like(q, np.nan) if self.nan_joints else q
+        return self.arms.env.joint_positions()[6 * self.index: 6 * self.index + 6]
 
     def speed_joints(self, velocities: np.ndarray, acceleration: float, duration: float) -> None:
-        if self.fail_next:
-            self.fail_next = False
-            raise ConnectionError("simulated connection loss")
-        if self.hang_next:
-            seconds, self.hang_next = self.hang_next, 0.0
-            time.sleep(seconds)
         with self.arms.lock:
             self.arms.pending[6 * self.index: 6 * self.index + 6] = velocities
 
