@@ -23,7 +23,11 @@ def test_table3_markdown_counts_targets_trials_and_successes() -> None:
 
 def test_presets_cover_every_row_of_table3() -> None:
     assert len(PAPER_TABLE3) == 16
-    assert set(TABLE3_PRESETS["paper"].rows) == set(PAPER_TABLE3)
+    assert set(PAPER_TABLE3) <= set(TABLE3_PRESETS["paper"].rows)
+    # Beyond the paper's rows, only the two baselines on the original cable.
+    assert set(TABLE3_PRESETS["paper"].rows) - set(PAPER_TABLE3) == {("original", "jacobian"), ("original", "oracle")}
+    realtime = TABLE3_PRESETS["realtime"]
+    assert (realtime.latency, realtime.noise, realtime.targets_from) == (1, 0.003, "dataset")
     assert TABLE3_PRESETS["paper"].targets == 10 and TABLE3_PRESETS["paper"].trials == 3
     assert trial_key("original", "mpc", 1, 2) == "original|mpc|t1|s2"
 

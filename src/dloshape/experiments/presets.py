@@ -203,6 +203,9 @@ def cable_named(name: str) -> CableSpec:
                       f"({', '.join(MISMATCH_CABLES)})")
 
 
+BASELINE_ROWS = (("original", "jacobian"), ("original", "oracle"))
+REALTIME_ROWS = tuple((cable, method) for cable in ("original", "shorter")
+                      for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
 MISMATCH_ROWS = tuple((cable, method) for cable in MISMATCH_CABLES for method in ("mpc", "mpc+ol", "jacobian"))
 PEER_ROWS = tuple((cable, method) for cable in ("original", "shorter")
                   for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
@@ -213,8 +216,10 @@ TABLE3_PRESETS = {
     # The paper's procedure: 10 targets "randomly selected from the training dataset" (settled frames
     # of held-out episodes, with their joints) x 3 trials from the nominal home configuration,
     # T = 70 s, e = 4 cm.
-    "paper": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, targets_from="dataset",
-                          home_start=True),
+    # The two baselines run on the original cable's trials too: the oracle says whether the protocol
+    # measures more than gripper matching, the Jacobian servo what a model-free peer achieves.
+    "paper": Table3Preset(rows=tuple(PAPER_TABLE3) + BASELINE_ROWS, targets=10, trials=3, time_limit=70.0,
+                          targets_from="dataset", home_start=True),
     # The paper's sizes on generated targets (2-5 s of random motion from perturbed starts): the
     # protocol this package ran as "paper" before 2026-12-15.
     "near": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
@@ -224,6 +229,11 @@ TABLE3_PRESETS = {
     # from the start; every controller on the same trials, the oracle as the sanity check.
     "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3, time_limit=30.0, tolerance=0.018,
                          target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15),
+    # The paper protocol with the real system's loop: each command computed from the measurement one
+    # control step old (K = 1, as at the paper's 5 Hz) and 3 mm of Gaussian noise on every observed
+    # node (our stereo perception's errors: mean 1.2-2.3 mm, max 4.3 mm; docs/real_world.md).
+    "realtime": Table3Preset(rows=REALTIME_ROWS, targets=10, trials=3, time_limit=70.0, targets_from="dataset",
+                             home_start=True, latency=1, noise=0.003),
     # The model meets cables it was not trained on (E*I, mass, length), with the paper's online
     # learning (lr 5e-7) ...
     "mismatch": Table3Preset(rows=MISMATCH_ROWS, targets=10, trials=3, time_limit=70.0),
