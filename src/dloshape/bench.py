@@ -249,6 +249,75 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     return result
 
 
+def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: int = 10, seed: int = 0,
+                    threads: int = 1) -> dict[str, Any]:
+    """Does the bfloat16 path keep the MPC's decisions? Over ``states`` states of a dataset.
+
+    The dataset is ``episodes`` random-motion episodes of the original cable (collected in memory,
+    seeds ``seed``); each state is a window of the model's history in one episode, its target the
+    settled-or-not shape 2 s later in the same episode. For each state, a fresh MPC with the same
+    seed solves once with the fp32 model and once with :class:`BF16Predictor`; both chosen decision
+    vectors are then scored by the fp32 model. Reports the relative gap of bf16's cost over fp32's
+    (median, 95th percentile, max, share within 1 %), and how often the two first commands agree.
+    """
+    _at_least("states", states, 1)
+    _at_least("episodes", episodes, 1)
+    with torch_threads(threads):
+        return _bench_decisions(states, checkpoint, episodes, seed)
+
+
+def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed: int) -> dict[str, Any]:
+    import torch
+
+    from dloshape.control.mpc import MPC, MPCConfig
+    from dloshape.data.collect import CollectConfig, run_episode
+    from dloshape.errors import ConfigError
+    from dloshape.models import load_model
+    from dloshape.models.fast import BF16Predictor, EagerPredictor, bf16_supported
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.sim import CABLES
+
+    if not bf16_supported():
+        raise ConfigError("bench decisions compares the bfloat16 path with fp32; this CPU has no native bfloat16")
+    model = load_model(checkpoint or default_checkpoint())
+    m = model.spec.history
+    cable = CABLES["original"]
+    if model.spec.nodes != cable.n_nodes:
+        raise ConfigError(f"bench decisions runs on the original cable (n = {cable.n_nodes}); the model has "
+                          f"{model.spec.nodes} nodes")
+    config = CollectConfig(cable=cable, episodes=episodes, seed=seed)
+    lead = round(2.0 * config.fps)
+    windows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    per_episode = -(-n_states // episodes)
+    for e in range(episodes):
+        arrays = run_episode(config, e).arrays
+        if arrays is None:
+            continue
+        x, u = arrays["positions"], arrays["commands"]
+        starts = np.linspace(m - 1, len(x) - 1 - lead, per_episode).astype(int)
+        windows += [(x[t - m + 1: t + 1], u[t - m + 1: t], x[t + lead]) for t in starts]
+    windows = windows[:n_states]
+    threshold = MPCConfig().stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
+    eager, bf16 = EagerPredictor(model), BF16Predictor(model)
+    gaps, same_first = [], 0
+    for k, (states, past, target) in enumerate(windows):
+        mpc_config = MPCConfig(seed=k)
+        fp32_mpc = MPC(eager, m, target, threshold, mpc_config)
+        bf16_mpc = MPC(bf16, m, target, threshold, mpc_config)
+        u32, u16 = fp32_mpc.step(states, past), bf16_mpc.step(states, past)
+        same_first += bool(np.allclose(u32, u16))
+        s = torch.as_tensor(np.asarray(states, dtype=np.float32))[None]
+        pc = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
+        costs = fp32_mpc.evaluate(s, pc, np.stack([fp32_mpc.last_decision, bf16_mpc.last_decision]))
+        gaps.append(float((costs[1] - costs[0]) / abs(costs[0])))
+    g = np.asarray(gaps)
+    return {"states": len(windows), "episodes": episodes, "seed": seed,
+            "cost_gap_median": float(np.median(g)), "cost_gap_p95": float(np.percentile(g, 95)),
+            "cost_gap_max": float(g.max()), "cost_gap_min": float(g.min()),
+            "share_within_1pct": float(np.mean(g <= 0.01)), "share_same_first_command": same_first / len(windows),
+            "checkpoint": str(checkpoint or "bundled")}
+
+
 def _cost_gap(scorer: Any, states: np.ndarray, past: np.ndarray, reference: np.ndarray, other: np.ndarray) -> float:
     """The fp32-evaluated MPC cost of ``other``'s first command against ``reference``'s, relative
     (both held over the horizon, as the MPC's decision vector is)."""

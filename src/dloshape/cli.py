@@ -191,7 +191,7 @@ def _print_collected(result: Any) -> None:
 def _collect_real(args: argparse.Namespace, cable: Any) -> None:
     from dloshape.cells.real import load_real_config
     from dloshape.data.collect import CollectConfig
-    from dloshape.data.collect_real import collect_real
+    from dloshape.cells.collect_real import collect_real
 
     if args.workers is not None or args.backend != "processes" or args.address:
         raise ConfigError("--real collects on the one real cell, one episode after another: drop --workers, "
@@ -395,7 +395,8 @@ def _cmd_control(args: argparse.Namespace) -> None:
     config = TrialConfig(method=method, time_limit=args.time_limit, tolerance=args.tolerance, hold=args.hold,
                          latency=args.latency, noise=args.noise, interpolation=args.interpolation,
                          mpc=dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon),
-                         fast_threads=args.threads or default_threads(), precision=args.precision)
+                         fast_threads=args.threads or default_threads(), precision=args.precision,
+                         device=args.device)
     run = run_shape_trial(model, cable, target, config, start=args.seed, perception=args.perception == "stereo",
                           real=real, target_joints=target_joints,
                           outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0))
@@ -507,6 +508,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         result = bench.bench_sim(cable=args.cable, steps=args.steps or 600, seed=args.seed)
     elif args.target == "mpc":
         result = bench.bench_mpc(steps=args.steps or 5, checkpoint=args.checkpoint)
+    elif args.target == "decisions":
+        result = bench.bench_decisions(states=args.steps or 200, checkpoint=args.checkpoint, seed=args.seed)
     elif args.target == "model":
         result = bench.bench_model(repeats=args.repeats)
     elif args.target == "collect":
@@ -663,6 +666,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "accumulation) or auto (bf16 where the CPU has it; default: %(default)s)")
     p.add_argument("--threads", type=int, choices=[1, 2], help="threads of the model's fast path (default: 2 "
                    "where the machine has two cores; use 1 when running trials in parallel)")
+    p.add_argument("--device", default=trial.device, help="where the model runs: cpu (the fast paths), cuda or "
+                   "cuda:N (PyTorch's kernels, fp32; default: %(default)s)")
     p.set_defaults(func=_cmd_control)
 
     p = sub.add_parser("stability", help="Jacobian spectral radius at each target shape (the paper's Appendix)")
@@ -715,13 +720,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="speed benchmarks, JSON output with --json")
-    p.add_argument("target", choices=["sim", "collect", "model", "mpc"], help="what to benchmark")
+    p.add_argument("target", choices=["sim", "collect", "model", "mpc", "decisions"],
+                   help="what to benchmark (decisions: the bf16 path's MPC decisions against fp32's on 200 states)")
     p.add_argument("--repeats", type=_int_in(1), default=500,
                    help="timed calls per case, >= 1 (model; default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--cable", default="original", help="cable preset (sim; default: %(default)s)")
-    p.add_argument("--steps", type=_int_in(1), help="control steps to time, >= 1 (default: sim 600, mpc 5)")
-    p.add_argument("--checkpoint", help="model for the mpc benchmark (default: untrained weights; timing only)")
+    p.add_argument("--steps", type=_int_in(1), help="control steps to time, >= 1 (default: sim 600, mpc 5); "
+                   "decisions: states compared (default: 200)")
+    p.add_argument("--checkpoint", help="model for the mpc benchmark (default: untrained weights; timing only) and "
+                   "for decisions (default: the bundled model)")
     p.add_argument("--episodes", type=_int_in(1), default=100,
                    help="episodes to collect, >= 1 (collect; default: %(default)s)")
     p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,

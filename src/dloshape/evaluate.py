@@ -26,6 +26,7 @@ from dloshape.data.windows import WindowDataset
 from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.checkpoint import load_model
 from dloshape.models.flops import count_flops
+from dloshape.runtime import check_device
 
 __all__ = ["EvalResult", "check_device", "evaluate", "latency_ms", "rollout_rmse_cm"]
 
@@ -105,28 +106,6 @@ def check_horizons(horizons: list[int]) -> None:
         raise ConfigError(f"horizons must be integers >= 1, got {', '.join(map(repr, bad))}")
     if max(horizons) > 1000:
         raise ConfigError(f"horizons must be <= 1000 steps, got {max(horizons)}")
-
-
-def check_device(device: str | torch.device) -> torch.device:
-    """``device`` as a torch device after checking it names one this machine has (cpu, cuda, cuda:N, mps)."""
-    from dloshape.errors import ConfigError
-
-    try:
-        d = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise ConfigError(f"unknown device {str(device)!r}; use cpu, cuda or cuda:N") from None
-    if d.type == "cuda":
-        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if count == 0:
-            raise ConfigError(f"device {str(device)!r} requested but CUDA is not available")
-        if d.index is not None and d.index >= count:
-            raise ConfigError(f"device {str(device)!r} requested but this machine has {count} CUDA device(s)")
-    elif d.type == "mps":
-        if not torch.backends.mps.is_available():
-            raise ConfigError(f"device {str(device)!r} requested but MPS is not available")
-    elif d.type != "cpu":
-        raise ConfigError(f"unsupported device {str(device)!r}; use cpu, cuda or cuda:N")
-    return d
 
 
 def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], device: str = "cpu",

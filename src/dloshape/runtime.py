@@ -9,8 +9,12 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
-__all__ = ["one_core", "torch_threads"]
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["check_device", "one_core", "torch_threads"]
 
 
 @contextlib.contextmanager
@@ -42,3 +46,27 @@ def one_core() -> Iterator[int | None]:
         yield core
     finally:
         os.sched_setaffinity(0, before)
+
+
+def check_device(device: str | torch.device) -> torch.device:
+    """``device`` as a torch device after checking it names one this machine has (cpu, cuda, cuda:N, mps)."""
+    import torch
+
+    from dloshape.errors import ConfigError
+
+    try:
+        d = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ConfigError(f"unknown device {str(device)!r}; use cpu, cuda or cuda:N") from None
+    if d.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ConfigError(f"device {str(device)!r} requested but CUDA is not available")
+        if d.index is not None and d.index >= count:
+            raise ConfigError(f"device {str(device)!r} requested but this machine has {count} CUDA device(s)")
+    elif d.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise ConfigError(f"device {str(device)!r} requested but MPS is not available")
+    elif d.type != "cpu":
+        raise ConfigError(f"unsupported device {str(device)!r}; use cpu, cuda or cuda:N")
+    return d

@@ -6,7 +6,7 @@ import torch
 
 from dloshape import ConfigError
 from dloshape.models import ModelSpec, Normalization, build_model, native
-from dloshape.models.fast import FastTimeSeries
+from dloshape.models.fast import FastTimeSeries, bf16_supported
 
 BACKENDS = [pytest.param("native", marks=pytest.mark.skipif(native.load() is None, reason="no C compiler")),
             "numba"]
@@ -210,3 +210,15 @@ def test_bf16_keeps_the_mpcs_decisions(tiny_data) -> None:  # type: ignore[no-un
         costs = scorer.evaluate(s, u, np.stack(chosen))
         gaps.append((costs[1] - costs[0]) / abs(costs[0]))
     assert max(gaps) < 0.01, gaps
+
+
+@pytest.mark.skipif(not bf16_supported(), reason="no native bfloat16 on this CPU")
+def test_the_decision_benchmark_scores_both_choices_with_the_fp32_model() -> None:
+    from dloshape.bench import bench_decisions
+
+    result = bench_decisions(states=4, episodes=2)
+    assert result["states"] == 4
+    assert result["cost_gap_min"] <= result["cost_gap_median"] <= result["cost_gap_p95"] <= result["cost_gap_max"]
+    assert 0.0 <= result["share_within_1pct"] <= 1.0 and 0.0 <= result["share_same_first_command"] <= 1.0
+    # bf16's choice is scored by fp32: it can be better or worse, but not absurdly so on the bundled model.
+    assert abs(result["cost_gap_median"]) < 0.5

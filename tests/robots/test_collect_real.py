@@ -13,7 +13,7 @@ from dloshape import CABLES, ConfigError
 from dloshape.cells import standin
 from dloshape.cells.real import load_real_config
 from dloshape.data.collect import CollectConfig
-from dloshape.data.collect_real import collect_real
+from dloshape.cells.collect_real import collect_real
 from dloshape.data.store import EPISODE_FIELDS, load_episodes, read_info
 
 pytest.importorskip("cv2")
@@ -47,7 +47,7 @@ def test_a_dry_run_records_perceived_episodes_in_the_simulators_format(cell_file
         assert np.linalg.norm(e["positions"][-1] - e["positions"][0], axis=-1).max() > 1e-3
         np.testing.assert_allclose(e["time"], np.arange(5) * 0.2, atol=1e-6)
     # Every episode starts from home.
-    from dloshape.data.collect_real import HOME_TOLERANCE
+    from dloshape.cells.collect_real import HOME_TOLERANCE
     from dloshape.sim.env import DualArmCableEnv
 
     home = DualArmCableEnv(CABLE).home_joints()

@@ -21,8 +21,8 @@ from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, Or
 from dloshape.core import N_JOINTS, Cell, Observation
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
-from dloshape.models.fast import PRECISIONS, make_fast
-from dloshape.runtime import torch_threads
+from dloshape.models.fast import PRECISIONS, EagerPredictor, make_fast
+from dloshape.runtime import check_device, torch_threads
 
 __all__ = ["METHODS", "Method", "TrialConfig", "TrialResult", "run_trial"]
 
@@ -82,6 +82,9 @@ class TrialConfig:
         precision: The model's arithmetic in the MPC: ``fp32`` (exact), ``bf16`` (bfloat16 GEMMs on
             AMX or AVX512-BF16, float32 accumulation and residual) or ``auto`` (bf16 where the CPU
             has it).
+        device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
+            model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
+            run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).
     """
 
     method: Method = Method()
@@ -98,9 +101,13 @@ class TrialConfig:
     oracle: OracleConfig = field(default_factory=OracleConfig)
     fast_threads: int = 1
     precision: str = "fp32"
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
+        check_device(self.device)  # a device this machine lacks is refused before any trial starts
+        if self.device != "cpu" and self.precision != "fp32":
+            raise ConfigError(f"precision {self.precision} is the CPU's bfloat16 path; on {self.device} use fp32")
         if self.precision not in PRECISIONS:
             raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if not (0 < self.time_limit < np.inf and 0 < self.tolerance < np.inf):
@@ -207,16 +214,21 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     # is observation i, and commands[i + m - 1] the command applied after it.
     states = [to_model(state_of(seen[0]))] * m
     commands = [np.zeros(N_JOINTS)] * (m - 1)
-    predictor = make_fast(model, threads=config.fast_threads, precision=config.precision)
-    learner = OnlineLearner(model, config.online) if method.online else None
+    device = check_device(config.device)
+    if device.type == "cpu":
+        predictor = make_fast(model, threads=config.fast_threads, precision=config.precision)
+    else:
+        model.to(device)
+        predictor = EagerPredictor(model)
+    learner = OnlineLearner(model, config.online, device=device) if method.online else None
     mpc = jacobian = oracle = None
     if method.controller == "mpc":
         to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
         n = env.cable.n_nodes
         span = env.cable.length * (n - 1) / n
-        mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * span, config.mpc, to_cost)
+        mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * span, config.mpc, to_cost, device=device)
     elif method.controller == "jacobian":
-        jacobian = JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]), config.jacobian)
+        jacobian = JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]), config.jacobian, device=device)
     else:
         assert target_joints is not None
         oracle = JointServo(target_joints, config.oracle)

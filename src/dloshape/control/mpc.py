@@ -76,24 +76,42 @@ class MPC:
         config: MPC settings.
         to_cost_nodes: Optional (N_cost, N_model) matrix mapping predicted nodes to the target's
             node count (interpolation); ``None`` when they are the same.
+        device: Where the rollouts run (``cpu``, ``cuda``, ``cuda:N``); the predictor's model must
+            be there too. Costs come back to the CPU for the optimiser.
+        dtype: The float type of the states, commands and costs handed to the predictor.
     """
 
     def __init__(self, predict: Predictor, history: int, target: np.ndarray, stretch_threshold: float,
-                 config: MPCConfig | None = None, to_cost_nodes: np.ndarray | None = None):
+                 config: MPCConfig | None = None, to_cost_nodes: np.ndarray | None = None,
+                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
+        from dloshape.runtime import check_device
+
         self.predict = predict
         self.history = history
         self.config = config or MPCConfig()
-        self.target = torch.as_tensor(np.asarray(target, dtype=np.float32))
+        self.device = check_device(device)
+        if not dtype.is_floating_point:
+            raise ConfigError(f"dtype must be a floating-point torch dtype, got {dtype}")
+        self.dtype = dtype
+        self.target = torch.as_tensor(np.asarray(target, dtype=np.float64), dtype=dtype, device=self.device)
         if self.target.dim() != 2 or self.target.shape[1] != 3:
             raise ConfigError(f"target must be an (n, 3) array of node positions, got {tuple(self.target.shape)}")
         if not torch.isfinite(self.target).all():
             raise ConfigError("target contains NaN or inf")
         self.stretch_threshold = stretch_threshold
-        self.to_cost = None if to_cost_nodes is None else torch.as_tensor(to_cost_nodes, dtype=torch.float32)
+        self.to_cost = (None if to_cost_nodes is None
+                        else torch.as_tensor(to_cost_nodes, dtype=dtype, device=self.device))
         self.rng = np.random.default_rng(self.config.seed)
         self._previous: np.ndarray | None = None
         self.last_solve_ms = 0.0
         self.last_cost = float("nan")
+
+    @property
+    def last_decision(self) -> np.ndarray:
+        """The whole decision vector (dim,) the last ``step`` chose (its first command was applied)."""
+        if self._previous is None:
+            raise ConfigError("no decision yet: call step first")
+        return self._previous
 
     @property
     def dim(self) -> int:
@@ -104,7 +122,7 @@ class MPC:
         seq = x.reshape(p, 1 if self.config.hold else self.config.horizon, N_JOINTS)
         if self.config.hold:
             seq = np.repeat(seq, self.config.horizon, axis=1)
-        return torch.as_tensor(seq, dtype=torch.float32)
+        return torch.as_tensor(seq, dtype=self.dtype, device=self.device)
 
     def evaluate(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray) -> np.ndarray:
         """Costs (P,) of candidate decision vectors ``(P, dim)``."""
@@ -121,7 +139,7 @@ class MPC:
         if self.to_cost is not None:
             preds = torch.einsum("cn,phnd->phcd", self.to_cost, preds[..., :3])
         cost = mpc_cost(preds, self.target, self.stretch_threshold, self.config.stretch_penalty)
-        return cost.numpy().astype(float)
+        return cost.detach().cpu().numpy().astype(float)
 
     def step(self, states: np.ndarray, past_commands: np.ndarray) -> np.ndarray:
         """The command U_t (12,) to apply now.
@@ -131,8 +149,9 @@ class MPC:
             past_commands: (M - 1, 12) the commands applied after the first M - 1 of them.
         """
         m = self.history
-        s = torch.as_tensor(np.asarray(states, dtype=np.float32))[None]
-        u = torch.as_tensor(np.asarray(past_commands, dtype=np.float32).reshape(m - 1, N_JOINTS))[None]
+        s = torch.as_tensor(np.asarray(states, dtype=np.float64), dtype=self.dtype, device=self.device)[None]
+        u = torch.as_tensor(np.asarray(past_commands, dtype=np.float64).reshape(m - 1, N_JOINTS), dtype=self.dtype,
+                            device=self.device)[None]
         if s.shape[1] != m:
             raise ConfigError(f"MPC needs the last {m} states, got {s.shape[1]}")
         if not torch.isfinite(s).all():

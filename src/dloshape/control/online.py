@@ -52,9 +52,21 @@ class UpdateResult:
 class OnlineLearner:
     """Adapts ``model.head`` in place; the caller refreshes any fast copy of the weights after ``update``."""
 
-    def __init__(self, model: DynamicsModel, config: OnlineConfig | None = None):
+    def __init__(self, model: DynamicsModel, config: OnlineConfig | None = None,
+                 device: str | torch.device | None = None, dtype: torch.dtype | None = None):
+        """``device``, ``dtype``: where the model is and its float type (default: its parameters'); the
+        measurements are moved there. A model elsewhere is refused, not moved behind the caller's back."""
+        from dloshape.runtime import check_device
+
         self.model = model
         self.config = config or OnlineConfig()
+        first = next(model.parameters())
+        self.device = check_device(device) if device is not None else first.device
+        self.dtype = dtype or first.dtype
+        here = first.device.type == self.device.type and self.device.index in (None, first.device.index)
+        if not here or first.dtype != self.dtype:
+            raise ConfigError(f"the model is on {first.device} in {first.dtype}, not on {self.device} in {self.dtype}: "
+                              f"move it first (model.to(device, dtype))")
         for name, p in model.named_parameters():
             p.requires_grad_(name.startswith("head."))
         self._offline = copy.deepcopy(model.head.state_dict())
@@ -73,9 +85,8 @@ class OnlineLearner:
         """One step on the residual of X_k predicted from ``states (M, N, D)``, ``commands (M, A)``
         against the measured ``X_k (N, D)``."""
         model = self.model
-        s = torch.as_tensor(np.asarray(states, dtype=np.float32))[None]
-        u = torch.as_tensor(np.asarray(commands, dtype=np.float32))[None]
-        y = torch.as_tensor(np.asarray(measured, dtype=np.float32))[None]
+        s, u, y = (torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=self.dtype, device=self.device)[None]
+                   for a in (states, commands, measured))
         model.train()
         pred = model.normalized_delta(s, u)
         loss = (pred - model.target_delta(s, y)).pow(2).mean().sqrt()

@@ -64,11 +64,15 @@ class JacobianServo:
         target: The target shape on the model's N nodes.
         start_states: (m, N, D) model states at the start (the cable at rest).
         config: Gains and bounds.
+        device: Where the predictor's model is (``cpu``, ``cuda``, ``cuda:N``).
     """
 
     def __init__(self, predict: Predictor, history: int, target: np.ndarray, start_states: np.ndarray,
-                 config: JacobianConfig | None = None):
+                 config: JacobianConfig | None = None, device: str | torch.device = "cpu"):
+        from dloshape.runtime import check_device
+
         self.config = config or JacobianConfig()
+        self.device = check_device(device)
         self.target = np.asarray(target, dtype=float).reshape(-1)
         self.jacobian = self._finite_differences(predict, history, start_states)
         self.updates = 0
@@ -79,9 +83,10 @@ class JacobianServo:
         probes = np.concatenate([np.eye(N_JOINTS) * h, -np.eye(N_JOINTS) * h])  # (24, 12)
         commands = np.zeros((2 * N_JOINTS, history, N_JOINTS))
         commands[:, -1] = probes  # the command applied now; the past ones were zero (at rest)
-        batch = torch.as_tensor(np.repeat(states[None], 2 * N_JOINTS, axis=0), dtype=torch.float32)
+        device = self.device
+        batch = torch.as_tensor(np.repeat(states[None], 2 * N_JOINTS, axis=0), dtype=torch.float32, device=device)
         with torch.no_grad():
-            out = predict(batch, torch.as_tensor(commands, dtype=torch.float32)).numpy()[..., :3]
+            out = predict(batch, torch.as_tensor(commands, dtype=torch.float32, device=device)).cpu().numpy()[..., :3]
         out = out.reshape(2 * N_JOINTS, -1).astype(float)
         return ((out[:N_JOINTS] - out[N_JOINTS:]) / (2 * h)).T  # (3N, 12)
 
