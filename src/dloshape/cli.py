@@ -189,9 +189,9 @@ def _print_collected(result: Any) -> None:
 
 
 def _collect_real(args: argparse.Namespace, cable: Any) -> None:
+    from dloshape.cells.collect_real import collect_real
     from dloshape.cells.real import load_real_config
     from dloshape.data.collect import CollectConfig
-    from dloshape.cells.collect_real import collect_real
 
     if args.workers is not None or args.backend != "processes" or args.address:
         raise ConfigError("--real collects on the one real cell, one episode after another: drop --workers, "

@@ -59,14 +59,15 @@ def test_the_online_learner_follows_its_models_device_and_dtype(model) -> None: 
     commands = np.concatenate([past, np.zeros((1, 12))])
     before = [p.detach().clone() for p in double.head.parameters()]
     result = learner.update(states, commands, states[-1] + 1e-3)
-    assert np.isfinite(result.loss) and any(not torch.equal(a, b) for a, b in zip(before, double.head.parameters()))
+    after = list(double.head.parameters())
+    assert np.isfinite(result.loss) and any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
     with pytest.raises(ConfigError, match="move it first"):
         OnlineLearner(copy.deepcopy(model), dtype=torch.float64)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 def test_a_device_this_machine_lacks_is_refused_in_one_line(model) -> None:  # type: ignore[no-untyped-def]
-    states, _, target = _inputs(model)
+    target = _inputs(model)[2]
     with pytest.raises(ConfigError, match="CUDA is not available"):
         TrialConfig(device="cuda")
     with pytest.raises(ConfigError, match="CUDA is not available"):

@@ -11,9 +11,9 @@ import pytest
 
 from dloshape import CABLES, ConfigError
 from dloshape.cells import standin
+from dloshape.cells.collect_real import collect_real
 from dloshape.cells.real import load_real_config
 from dloshape.data.collect import CollectConfig
-from dloshape.cells.collect_real import collect_real
 from dloshape.data.store import EPISODE_FIELDS, load_episodes, read_info
 
 pytest.importorskip("cv2")
