@@ -258,7 +258,9 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
     settled-or-not shape 2 s later in the same episode. For each state, a fresh MPC with the same
     seed solves once with the fp32 model and once with :class:`BF16Predictor`; both chosen decision
     vectors are then scored by the fp32 model. Reports the relative gap of bf16's cost over fp32's
-    (median, 95th percentile, max, share within 1 %), and how often the two first commands agree.
+    (median, 95th percentile, max, min, share within 1 %) beside the same gap for fp32 with another
+    seed (the yardstick: how far DE's own randomness moves the choice), and how often bf16's and
+    fp32's first commands agree.
     """
     _at_least("states", states, 1)
     _at_least("episodes", episodes, 1)
@@ -299,22 +301,29 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
     windows = windows[:n_states]
     threshold = MPCConfig().stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
     eager, bf16 = EagerPredictor(model), BF16Predictor(model)
-    gaps, same_first = [], 0
+    gaps, reseeded, same_first = [], [], 0
     for k, (states, past, target) in enumerate(windows):
-        mpc_config = MPCConfig(seed=k)
-        fp32_mpc = MPC(eager, m, target, threshold, mpc_config)
-        bf16_mpc = MPC(bf16, m, target, threshold, mpc_config)
+        fp32_mpc = MPC(eager, m, target, threshold, MPCConfig(seed=k))
+        bf16_mpc = MPC(bf16, m, target, threshold, MPCConfig(seed=k))
+        # The yardstick: fp32 with another seed, i.e. how much DE's own randomness moves the choice.
+        other_mpc = MPC(eager, m, target, threshold, MPCConfig(seed=k + 100_000))
         u32, u16 = fp32_mpc.step(states, past), bf16_mpc.step(states, past)
+        other_mpc.step(states, past)
         same_first += bool(np.allclose(u32, u16))
         s = torch.as_tensor(np.asarray(states, dtype=np.float32))[None]
         pc = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
-        costs = fp32_mpc.evaluate(s, pc, np.stack([fp32_mpc.last_decision, bf16_mpc.last_decision]))
+        costs = fp32_mpc.evaluate(s, pc, np.stack([fp32_mpc.last_decision, bf16_mpc.last_decision,
+                                                   other_mpc.last_decision]))
         gaps.append(float((costs[1] - costs[0]) / abs(costs[0])))
-    g = np.asarray(gaps)
-    return {"states": len(windows), "episodes": episodes, "seed": seed,
-            "cost_gap_median": float(np.median(g)), "cost_gap_p95": float(np.percentile(g, 95)),
-            "cost_gap_max": float(g.max()), "cost_gap_min": float(g.min()),
-            "share_within_1pct": float(np.mean(g <= 0.01)), "share_same_first_command": same_first / len(windows),
+        reseeded.append(float((costs[2] - costs[0]) / abs(costs[0])))
+    g, r = np.asarray(gaps), np.asarray(reseeded)
+
+    def summary(x: np.ndarray) -> dict[str, float]:
+        return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "max": float(x.max()),
+                "min": float(x.min()), "share_within_1pct": float(np.mean(x <= 0.01))}
+
+    return {"states": len(windows), "episodes": episodes, "seed": seed, "cost_gap_bf16": summary(g),
+            "cost_gap_fp32_other_seed": summary(r), "share_same_first_command": same_first / len(windows),
             "checkpoint": str(checkpoint or "bundled")}
 
 

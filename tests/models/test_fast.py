@@ -218,7 +218,8 @@ def test_the_decision_benchmark_scores_both_choices_with_the_fp32_model() -> Non
 
     result = bench_decisions(states=4, episodes=2)
     assert result["states"] == 4
-    assert result["cost_gap_min"] <= result["cost_gap_median"] <= result["cost_gap_p95"] <= result["cost_gap_max"]
-    assert 0.0 <= result["share_within_1pct"] <= 1.0 and 0.0 <= result["share_same_first_command"] <= 1.0
-    # bf16's choice is scored by fp32: it can be better or worse, but not absurdly so on the bundled model.
-    assert abs(result["cost_gap_median"]) < 0.5
+    for gap in (result["cost_gap_bf16"], result["cost_gap_fp32_other_seed"]):
+        assert gap["min"] <= gap["median"] <= gap["p95"] <= gap["max"] and 0.0 <= gap["share_within_1pct"] <= 1.0
+        # Scored by fp32 against fp32's own choice: better or worse, but not absurdly so on the bundled model.
+        assert abs(gap["median"]) < 0.5
+    assert 0.0 <= result["share_same_first_command"] <= 1.0
