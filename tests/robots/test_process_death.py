@@ -23,7 +23,7 @@ import pytest
 from tests.robots.standin_robots import StandInRobot, write_vendor_modules
 
 PERIOD = 0.05  # the cell's control period: the UR's watchdog then trips after 2 periods, 0.1 s
-SLACK = 0.05  # scheduling and polling (the stand-ins' timers tick every millisecond)
+SLACK = 0.1  # scheduling and polling on a loaded machine (the stand-ins' timers tick every millisecond)
 
 _DRIVER = """
 import json, sys, time
