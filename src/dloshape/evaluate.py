@@ -109,8 +109,12 @@ def check_horizons(horizons: list[int]) -> None:
 
 
 def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], device: str = "cpu",
-             split: str = "val", val_fraction: float | None = None, split_seed: int | None = None) -> EvalResult:
-    """Evaluate a checkpoint on the validation episodes of ``data`` (the same split it trained with)."""
+             split: str = "val", val_fraction: float | None = None, split_seed: int | None = None,
+             timing: bool = True) -> EvalResult:
+    """Evaluate a checkpoint on the validation episodes of ``data`` (the same split it trained with).
+
+    ``timing=False`` skips the batch-1 latency measurement (``latency_ms`` is then NaN).
+    """
     from dloshape.data.store import read_info
 
     check_horizons(horizons)  # before any loading (rollout_rmse_cm checks again for direct callers)
@@ -125,5 +129,5 @@ def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], devi
     windows = WindowDataset(data, spec.history, spec.state, max(horizons), split, vf, ss)
     rmse = rollout_rmse_cm(model, windows, horizons, device=device)
     params = sum(p.numel() for p in model.parameters())
-    return EvalResult(rmse_cm=rmse, latency_ms=latency_ms(model, device), params=params,
+    return EvalResult(rmse_cm=rmse, latency_ms=latency_ms(model, device) if timing else float("nan"), params=params,
                       flops_per_sample=count_flops(model), windows=len(windows), device=str(device))

@@ -97,7 +97,7 @@ def reproduce_finetune(preset: str, out: str | Path, workers: int = 2, quiet: bo
         train(data, SPEC, config, checkpoints[name], progress=not quiet)
     results: dict[str, dict[str, Any]] = {}
     for name in MODELS:
-        rmse = evaluate(target_data, checkpoints[name], list(HORIZONS)).rmse_cm
+        rmse = evaluate(target_data, checkpoints[name], list(HORIZONS), timing=False).rmse_cm
         results[name] = {"rmse_cm": {str(h): float(rmse[h]) for h in HORIZONS}}
     if p.table4 is not None:
         from dloshape.experiments.campaign import run_table4
