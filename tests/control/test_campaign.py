@@ -311,3 +311,25 @@ def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(set
     with _pytest.raises(ConfigError, match="dloshape collect --cable shorter"):
         campaign.run_table3("quick", tmp_path / "q", checkpoint=default_checkpoint(), workers=1, quiet=True,
                             data=data)
+
+
+def test_precision_is_part_of_a_trials_key_only_when_it_is_not_the_default() -> None:
+    from dloshape.experiments.campaign import TrialTask
+
+    base = TrialTask("original", "mpc", 0, 0, "m.pt", 20.0, 0.04)
+    bf16 = TrialTask("original", "mpc", 0, 0, "m.pt", 20.0, 0.04, precision="bf16")
+    assert base.key("sha") != bf16.key("sha")  # a bf16 campaign never reuses fp32 trials
+    # The fp32 key is the digest of the fields without precision: journals made before it resume.
+    import dataclasses
+    import hashlib
+    import json
+
+    from dloshape.experiments.presets import cable_named
+    from dloshape.sim.scene import PHYSICS_VERSION
+
+    settings = {k: v for k, v in dataclasses.asdict(base).items() if k not in ("checkpoint", "label", "precision")}
+    settings.update(model_sha256="sha", cable_spec=cable_named("original").to_dict(), physics_version=PHYSICS_VERSION)
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    assert base.key("sha") == f"original|mpc|t0|s0|{digest}"
+    assert TABLE3_PRESETS["quick-bf16"].precision == "bf16"
+    assert dataclasses.replace(TABLE3_PRESETS["quick-bf16"], precision="fp32") == TABLE3_PRESETS["quick"]

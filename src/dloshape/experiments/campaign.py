@@ -51,6 +51,7 @@ class TrialTask:
         target_positions, target_joints: A target given as data (the dataset's frames), instead of
             the generator's target ``target``.
         home_start: Start from the nominal home configuration (trials then differ by their DE seed).
+        precision: The MPC model's arithmetic (:class:`~dloshape.control.loop.TrialConfig`).
         label: Tells apart trials of the same row run with other settings in one journal (the
             interpolation study runs each trial twice).
     """
@@ -73,6 +74,7 @@ class TrialTask:
     target_joints: tuple[float, ...] | None = None
     home_start: bool = False
     label: str = ""
+    precision: str = "fp32"
 
     def key(self, model_sha256: str) -> str:
         """The journal key: the trial, and a digest of everything else that changes its result (the
@@ -81,6 +83,8 @@ class TrialTask:
         from dloshape.sim.scene import PHYSICS_VERSION
 
         settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("checkpoint", "label")}
+        if settings["precision"] == "fp32":  # the default path: keys as before precision was an option
+            del settings["precision"]
         settings.update(model_sha256=model_sha256, cable_spec=cable_named(self.cable).to_dict(),
                         physics_version=PHYSICS_VERSION)
         digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
@@ -165,7 +169,8 @@ def _trial(key: str, task: TrialTask) -> TrialRecord:
     mpc = MPCConfig(seed=task.trial) if task.home_start else MPCConfig()
     config = TrialConfig(method=Method.parse(task.method), time_limit=task.time_limit, tolerance=task.tolerance,
                          hold=task.hold, latency=task.latency, noise=task.noise, interpolation=task.interpolation,
-                         online=OnlineConfig() if task.online_lr is None else OnlineConfig(lr=task.online_lr), mpc=mpc)
+                         online=OnlineConfig() if task.online_lr is None else OnlineConfig(lr=task.online_lr), mpc=mpc,
+                         precision=task.precision)
     try:
         run = run_shape_trial(model, cable, positions, config, start=None if task.home_start else task.trial,
                               perception=task.perception, target_joints=joints)
@@ -216,7 +221,7 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
     tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion, hold=p.hold, latency=p.latency,
-                       noise=p.noise, online_lr=p.online_lr, home_start=p.home_start, **given)
+                       noise=p.noise, online_lr=p.online_lr, home_start=p.home_start, precision=p.precision, **given)
              for c, m in p.rows for t, given in _targets(c, p, data) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"
@@ -326,7 +331,8 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
     options = [f"held {preset.hold:g} s" if preset.hold else "",
                f"latency K = {preset.latency}" if preset.latency else "",
                f"noise {100 * preset.noise:g} cm" if preset.noise else "",
-               f"targets >= {100 * preset.min_distance:g} cm from the start" if preset.min_distance else ""]
+               f"targets >= {100 * preset.min_distance:g} cm from the start" if preset.min_distance else "",
+               f"MPC model in {preset.precision}" if preset.precision != "fp32" else ""]
     extra = "".join(f", {o}" for o in options if o)
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
             f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "

@@ -175,6 +175,7 @@ class Table3Preset:
     targets_from: str = "generator"  # "generator": make_target; "dataset": settled held-out dataset frames
     target_min_time: float = 2.0  # dataset targets: settled frames at least this far (s) into their episode
     home_start: bool = False  # every trial from the nominal home configuration (trials differ by DE seed)
+    precision: str = "fp32"  # the MPC model's arithmetic: fp32, or bf16 (AMX / AVX512-BF16)
 
 
 def _mismatch(name: str, **scale: float) -> CableSpec:
@@ -213,6 +214,8 @@ PEER_ROWS = tuple((cable, method) for cable in ("original", "shorter")
 TABLE3_PRESETS = {
     # About 20 minutes on 2 cores: every row, 2 targets x 1 trial, 20 s per trial.
     "quick": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0),
+    # The same trials with the MPC's model in bfloat16 (issue 13: the same success with either path).
+    "quick-bf16": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0, precision="bf16"),
     # The paper's procedure: 10 targets "randomly selected from the training dataset" (settled frames
     # of held-out episodes, with their joints) x 3 trials from the nominal home configuration,
     # T = 70 s, e = 4 cm.
