@@ -284,10 +284,11 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
     model = load_model(checkpoint or default_checkpoint())
     m = model.spec.history
     cable = CABLES["original"]
-    if model.spec.nodes != cable.n_nodes:
-        raise ConfigError(f"bench decisions runs on the original cable (n = {cable.n_nodes}); the model has "
-                          f"{model.spec.nodes} nodes")
-    config = CollectConfig(cable=cable, episodes=episodes, seed=seed)
+    fps = model.checkpoint.fps if model.checkpoint is not None else CollectConfig.fps
+    if model.spec.nodes != cable.n_nodes or model.spec.state != "pos":
+        raise ConfigError(f"bench decisions runs on the original cable's positions (n = {cable.n_nodes}, state "
+                          f"pos); the model has {model.spec.nodes} nodes, state {model.spec.state}")
+    config = CollectConfig(cable=cable, episodes=episodes, seed=seed, fps=fps)
     lead = round(2.0 * config.fps)
     windows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     per_episode = -(-n_states // episodes)

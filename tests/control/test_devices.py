@@ -74,3 +74,8 @@ def test_a_device_this_machine_lacks_is_refused_in_one_line(model) -> None:  # t
         MPC(EagerPredictor(model), model.spec.history, target, 0.47, device="cuda")
     with pytest.raises(ConfigError, match="unknown device"):
         TrialConfig(device="gpu")
+    from dloshape.control.servo import JacobianServo
+
+    states = _inputs(model)[0]
+    with pytest.raises(ConfigError, match="CUDA is not available"):
+        JacobianServo(EagerPredictor(model), model.spec.history, target, states, device="cuda")

@@ -27,6 +27,9 @@ def test_the_finetune_study_trains_three_models_and_reports_each(tmp_path: Path,
                                                                                           "source.pt")
     assert load_checkpoint(tmp_path / "runs" / "scratch.pt")["train_config"]["init"] is None
     text = md.read_text()
-    assert "fine-tuned on 3 episodes of real_original" in text and text.count("| ") >= 3
-    # Resumable: a second run trains nothing and writes the same table.
+    assert "fine-tuned on 3 episodes of real_original" in text
+    assert all(f"| {name}: " in text for name in ("source", "finetuned", "scratch"))
+    # Resumable: a second run trains nothing (the checkpoints stay as they are) and writes the same table.
+    stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.pt")}
     assert finetune_study.reproduce_finetune("quick", tmp_path, workers=1, quiet=True).read_text() == text
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.pt")} == stamps

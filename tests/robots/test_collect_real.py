@@ -60,6 +60,7 @@ def test_an_interrupted_dry_run_stops_the_arms_keeps_finished_episodes_and_resum
     made: list[standin.SimArms] = []
     real_dry_run_cell = standin.dry_run_cell
     steps = {"n": 0, "limit": 0}
+    at_interrupt: dict[str, object] = {}
 
     def interrupting(*args, **kwargs):  # type: ignore[no-untyped-def]
         cell, arms, cameras = real_dry_run_cell(*args, **kwargs)
@@ -68,9 +69,13 @@ def test_an_interrupted_dry_run_stops_the_arms_keeps_finished_episodes_and_resum
 
         def step_then_interrupt(u):  # type: ignore[no-untyped-def]
             steps["n"] += 1
-            if steps["limit"] and steps["n"] == steps["limit"]:
+            obs = step(u)
+            # Ctrl-C once the second episode is under way and the arms were just commanded to move.
+            if steps["limit"] and steps["n"] >= steps["limit"] and np.abs(arms.pending).max() > 0 \
+                    and not at_interrupt:
+                at_interrupt.update(stops=list(arms.stops), pending=arms.pending.copy())
                 raise KeyboardInterrupt
-            return step(u)
+            return obs
 
         cell.step = step_then_interrupt  # type: ignore[method-assign]
         return cell, arms, cameras
@@ -84,7 +89,10 @@ def test_an_interrupted_dry_run_stops_the_arms_keeps_finished_episodes_and_resum
     with pytest.raises(KeyboardInterrupt):
         collect_real(config, cell_config, out, dry_run=True, settle=0.4, progress=False)
     arms = made[-1]
-    assert np.all(arms.pending == 0) and min(arms.stops) >= 1  # both arms stopped
+    # Interrupted while moving; both arms were stopped after it (not only by an earlier stop).
+    assert np.abs(at_interrupt["pending"]).max() > 0  # type: ignore[call-overload]
+    assert all(now > then for now, then in zip(arms.stops, at_interrupt["stops"], strict=True))  # type: ignore[call-overload]
+    assert np.all(arms.pending == 0)
     parts = out.with_name(out.name + ".parts")
     assert not out.exists() and sorted(p.name for p in parts.glob("ep*.npz")) == ["ep000000.npz"]
     steps.update(n=0, limit=0)
@@ -135,3 +143,39 @@ def test_the_cli_dry_run_and_its_one_line_refusals(cell_file: Path, tmp_path: Pa
         assert main(["collect", "--cable", "real_less_nodes", "--out", str(tmp_path / "y.h5"), *args]) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1
+
+
+def test_a_safety_stop_during_an_episode_drops_it_and_the_next_attempt_is_kept(
+        cell_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from dloshape.robots.safety import SafetyStop
+
+    real_dry_run_cell = standin.dry_run_cell
+    calls = {"n": 0}
+
+    def faulting(*args, **kwargs):  # type: ignore[no-untyped-def]
+        cell, arms, cameras = real_dry_run_cell(*args, **kwargs)
+        step = cell.step
+
+        def step_or_fault(u):  # type: ignore[no-untyped-def]
+            calls["n"] += 1
+            if np.abs(u).max() > 0 and calls.get("faulted") is None:  # the first moving step of the recording
+                calls["faulted"] = calls["n"]
+                cell.stop()
+                raise SafetyStop("left: driver error (simulated); arm stopped")
+            return step(u)
+
+        cell.step = step_or_fault
+        return cell, arms, cameras
+
+    monkeypatch.setattr(standin, "dry_run_cell", faulting)
+    result = collect_real(_config(1), load_real_config(cell_file), tmp_path / "real.h5", dry_run=True, settle=0.4,
+                          progress=False)
+    assert result.episodes == 1 and result.dropped == {"safety_stop": 1}
+
+
+def test_motion_faster_than_the_safety_layer_allows_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "slow.json"
+    path.write_text(json.dumps({"ur_host": "sim", "rb5_host": "sim", "calibration": "unused.json",
+                                "control_period": 0.2, "safety": {"max_speed": 0.1}}))
+    with pytest.raises(ConfigError, match="below the motion's epsilon"):
+        collect_real(_config(1), load_real_config(path), tmp_path / "x.h5", dry_run=True)

@@ -80,7 +80,8 @@ def test_both_robots_stop_by_themselves_when_the_driving_process_is_killed(tmp_p
             assert not ur.moving and not rb5.moving, "a robot kept moving after its driver process died"
             # Measured from the kill; the last command came at most one period before it.
             assert ur.stopped_at is not None and ur.stopped_at - killed < 2 * PERIOD + SLACK
-            assert rb5.stopped_at is not None and rb5.stopped_at - killed < 0.19 + SLACK
+            # RB5Driver holds each speed for t2 = the command duration (here one period, at most 0.19 s).
+            assert rb5.stopped_at is not None and rb5.stopped_at - killed < PERIOD + SLACK
         finally:
             if child.poll() is None:
                 child.kill()

@@ -33,7 +33,7 @@ import numpy as np
 
 from dloshape.core import N_JOINTS, Observation
 from dloshape.data.collect import CollectConfig, CollectResult, EpisodeRecord, _Journal
-from dloshape.data.motion import WaypointMotion
+from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.data.store import read_info, write_dataset
 from dloshape.errors import ConfigError, DataError
 from dloshape.locks import output_lock
@@ -43,6 +43,10 @@ __all__ = ["HOME_TOLERANCE", "collect_real"]
 
 HOME_TOLERANCE = 0.01
 """Largest joint error (rad) at which the arms count as home."""
+
+HOME_PATH_STEP = 0.05
+"""Spacing (rad, largest joint) of the collision checks along the path home, and how far the arms may
+stray from that checked line."""
 
 
 class _Dropped(Exception):
@@ -74,6 +78,10 @@ def collect_real(config: CollectConfig, cell_config: Any, out: str | Path, *, dr
         DataError: ``out`` exists with other settings, or another process is writing it.
         SafetyStop: The arms cannot be brought home (they are stopped; a person must look).
     """
+    if cell_config.safety.max_speed < config.motion.command_bound:
+        raise ConfigError(f"the safety layer's max_speed ({cell_config.safety.max_speed:g} rad/s) is below the "
+                          f"motion's epsilon ({config.motion.command_bound:g} rad/s): every episode would be "
+                          "clipped and dropped; raise max_speed or lower the motion's command bound")
     rate = 1.0 / cell_config.control_period
     if abs(config.fps - rate) > 1e-9:
         raise ConfigError(f"the real cell runs at {rate:g} Hz (control_period {cell_config.control_period:g} s); "
@@ -128,7 +136,10 @@ def _collect_real(config: CollectConfig, cell_config: Any, out: Path, dry_run: b
 
         cell = build_real_cell(cell_config, config.cable)
     # The motion is planned on the cell's kinematic model (joint limits, collisions, grip distances).
-    planner = DualArmCableEnv(config.cable, config=EnvConfig(control_period=cell_config.control_period))
+    # Its joint-limit margin is at least the safety layer's, so that no planned waypoint gets clipped.
+    margin = max(EnvConfig().joint_limit_margin, cell_config.safety.limit_margin)
+    planner = DualArmCableEnv(config.cable, config=EnvConfig(control_period=cell_config.control_period,
+                                                             joint_limit_margin=margin))
     home = planner.home_joints()
     bar = tqdm(total=config.episodes, initial=resumed, unit="ep", desc=f"collect {config.cable.name} (real)",
                disable=not progress)
@@ -138,6 +149,8 @@ def _collect_real(config: CollectConfig, cell_config: Any, out: Path, dry_run: b
             bar.update(1)
     finally:  # also on Ctrl-C: both arms stop, the episode in progress is not journalled
         cell.stop()
+        cell.left.close()
+        cell.right.close()
         bar.close()
         if cameras is not None:
             cameras.close()
@@ -158,7 +171,7 @@ def _episode(cell: Any, planner: Any, home: np.ndarray, config: CollectConfig, i
     for attempt in range(config.max_attempts):
         seq = np.random.SeedSequence([config.seed, index, attempt])
         rng = np.random.default_rng(seq)
-        _go_home(cell, planner, home, config.motion.command_bound, settle, home_timeout)
+        _go_home(cell, planner, home, config.motion, settle, home_timeout)
         try:
             arrays = _record(cell, planner, rng, config)
         except _Dropped as dropped:
@@ -169,34 +182,55 @@ def _episode(cell: Any, planner: Any, home: np.ndarray, config: CollectConfig, i
     return EpisodeRecord(index, None, dropped=reasons)
 
 
-def _go_home(cell: Any, planner: Any, home: np.ndarray, bound: float, settle: float, timeout: float) -> None:
-    """Joint-space servo to ``home`` within ``bound`` rad/s on a checked straight path, then hold still."""
+def _go_home(cell: Any, planner: Any, home: np.ndarray, motion: MotionConfig, settle: float,
+             timeout: float) -> None:
+    """Servo to ``home`` along the straight joint path (all joints scaled together, so the arms stay
+    on it) at most ``motion.command_bound`` rad/s, after checking the path every 0.05 rad; then hold still."""
     q = cell.observe().joint_positions
     if not np.isfinite(q).all():
         cell.stop()
         raise SafetyStop("non-finite joint readings before the return home; arms stopped")
-    checker = WaypointMotion(planner, np.random.default_rng(0), None)
-    path = [q + (home - q) * f for f in np.linspace(0.0, 1.0, 11)[1:]]
-    if not all(checker.feasible(p) for p in path):
+    checker = WaypointMotion(planner, np.random.default_rng(0), motion)
+    points = max(2, int(np.ceil(np.abs(home - q).max() / HOME_PATH_STEP)) + 1)
+    if not all(checker.feasible(q + (home - q) * f) for f in np.linspace(0.0, 1.0, points)[1:]):
         cell.stop()
         raise SafetyStop("the straight joint path home is not collision-free from here; move the arms home "
                          "by hand (teach pendant) and run the same command again")
-    period = cell.control_period
-    steps = 0
+    period, bound = cell.control_period, motion.command_bound
+    start, steps = q.copy(), 0
     while np.abs(home - q).max() > HOME_TOLERANCE:
         if steps * period > timeout:
             cell.stop()
             raise SafetyStop(f"the arms did not reach home within {timeout:g} s; arms stopped")
-        u = np.clip((home - q) / period, -bound, bound)
+        delta = home - q
+        u = delta * min(1.0, bound * period / float(np.abs(delta).max())) / period
         q = cell.step(u).joint_positions
         steps += 1
+        # Off the checked line by more than the check spacing: stop rather than move on unchecked poses.
+        along = start + np.clip(np.dot(q - start, home - start) / max(np.dot(home - start, home - start), 1e-12),
+                                0.0, 1.0) * (home - start)
+        if np.abs(q - along).max() > HOME_PATH_STEP:
+            cell.stop()
+            raise SafetyStop("the arms left the checked path home; arms stopped")
     for _ in range(max(1, round(settle / period))):
         cell.step(np.zeros(N_JOINTS))
 
 
 def _record(cell: Any, planner: Any, rng: np.random.Generator, config: CollectConfig) -> dict[str, np.ndarray]:
-    obs = cell.step(np.zeros(N_JOINTS))
-    _check(obs)
+    trips = cell.left.watchdog_trips + cell.right.watchdog_trips
+
+    def step(u: np.ndarray) -> Observation:
+        try:
+            obs = cell.step(u)
+        except SafetyStop:
+            raise _Dropped("safety_stop") from None
+        # A watchdog that stopped an arm within the period means the recorded U was not all applied.
+        if cell.left.watchdog_trips + cell.right.watchdog_trips != trips:
+            raise _Dropped("safety_stop")
+        _check(obs)
+        return obs
+
+    obs = step(np.zeros(N_JOINTS))
     motion = WaypointMotion(planner, rng, config.motion)
     frames, n = config.frames, config.cable.n_nodes
     out = {"positions": np.empty((frames, n, 3)), "velocities": np.empty((frames, n, 3)),
@@ -215,11 +249,7 @@ def _record(cell: Any, planner: Any, rng: np.random.Generator, config: CollectCo
         out["joint_velocities"][t] = obs.joint_velocities
         out["time"][t] = obs.time - t0
         out["commands"][t] = u
-        try:
-            obs = cell.step(u)
-        except SafetyStop:
-            raise _Dropped("safety_stop") from None
-        _check(obs)
+        obs = step(u)
     return out
 
 

@@ -217,8 +217,10 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     device = check_device(config.device)
     if device.type == "cpu":
         predictor = make_fast(model, threads=config.fast_threads, precision=config.precision)
-    else:
-        model.to(device)
+    else:  # a copy: the caller's model stays where it is (online learning then adapts the copy)
+        import copy
+
+        model = copy.deepcopy(model).to(device)
         predictor = EagerPredictor(model)
     learner = OnlineLearner(model, config.online, device=device) if method.online else None
     mpc = jacobian = oracle = None

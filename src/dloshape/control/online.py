@@ -61,10 +61,12 @@ class OnlineLearner:
         self.model = model
         self.config = config or OnlineConfig()
         first = next(model.parameters())
-        self.device = check_device(device) if device is not None else first.device
+        wanted = check_device(device) if device is not None else first.device
+        if wanted.type == first.device.type and wanted.index is None:
+            wanted = first.device  # "cuda" for a model on cuda:1 means cuda:1
+        self.device = wanted
         self.dtype = dtype or first.dtype
-        here = first.device.type == self.device.type and self.device.index in (None, first.device.index)
-        if not here or first.dtype != self.dtype:
+        if first.device != self.device or first.dtype != self.dtype:
             raise ConfigError(f"the model is on {first.device} in {first.dtype}, not on {self.device} in {self.dtype}: "
                               f"move it first (model.to(device, dtype))")
         for name, p in model.named_parameters():
