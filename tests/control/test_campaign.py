@@ -83,6 +83,8 @@ def test_table4_in_the_simulator_runs_at_the_models_rate_on_perceived_shapes(tmp
     rows = [json.loads(x) for x in (tmp_path / "t4" / "results.jsonl").read_text().splitlines()]
     assert [r["steps"] for r in rows] == [2, 2]  # 0.4 s at 5 Hz: the loop ran at the model's 5 fps
     assert all(r["failure"] == "timeout" for r in rows)
+    summary = json.loads((tmp_path / "t4" / "summary.json").read_text())
+    assert summary["trials"] == len(rows) and summary["successes"] == sum(r["success"] for r in rows)
     with _pytest.raises(ConfigError, match="7 nodes"):
         campaign.run_table4("quick", tmp_path / "x", checkpoint=default_checkpoint(), workers=1, quiet=True)
     with _pytest.raises(ConfigError, match="needs --checkpoint"):

@@ -271,6 +271,13 @@ def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     records = _campaign(tasks, out, workers, backend, quiet, "table4")
     md = out / "table4.md"
     md.write_text(table3_markdown(records, p, preset, table=4))
+    rows: dict[str, list[int]] = {}
+    for r in records:  # this run's trials only (the journal may hold others' with other settings)
+        row = rows.setdefault(f"{r.cable} {r.method}", [0, 0])
+        row[0] += int(r.success)
+        row[1] += 1
+    (out / "summary.json").write_text(json.dumps({"rows": rows, "successes": sum(v[0] for v in rows.values()),
+                                                  "trials": sum(v[1] for v in rows.values())}, indent=1))
     plot_success_vs_distance(records, out / "table4_success.png", title=f"Table IV protocol, {preset} preset")
     return md
 

@@ -106,7 +106,7 @@ def reproduce_finetune(preset: str, out: str | Path, workers: int = 2, quiet: bo
             _log(f"finetune: table4 [{p.table4}] with the {name} model", quiet)
             md = run_table4(p.table4, out / f"table4-{name}", checkpoint=checkpoints[name], workers=workers,
                             quiet=quiet)
-            results[name]["table4"] = _table4_counts(md.parent / "results.jsonl")
+            results[name]["table4"] = _table4_counts(md.parent / "summary.json")
     (out / "results.json").write_text(json.dumps(results, indent=1))
     md_path = out / "finetune.md"
     md_path.write_text(finetune_markdown(results, p, preset))
@@ -114,15 +114,10 @@ def reproduce_finetune(preset: str, out: str | Path, workers: int = 2, quiet: bo
 
 
 def _table4_counts(path: Path) -> dict[str, Any]:
-    """Successes and trials per row of a table4 campaign, and in all."""
-    from dloshape.jobs import Journal
-
-    rows: dict[str, list[int]] = {}
-    for record in Journal(path).load().values():
-        row = rows.setdefault(f"{record['cable']} {record['method']}", [0, 0])
-        row[0] += int(bool(record["success"]))
-        row[1] += 1
-    return {"rows": rows, "successes": sum(r[0] for r in rows.values()), "trials": sum(r[1] for r in rows.values())}
+    """Successes and trials per row of a table4 campaign, and in all (its ``summary.json``: the
+    trials of that run's settings only)."""
+    counts: dict[str, Any] = json.loads(path.read_text())
+    return counts
 
 
 def finetune_markdown(results: dict[str, dict[str, Any]], p: FinetunePreset, preset: str) -> str:
