@@ -241,7 +241,7 @@ def _targets(cable: str, preset: Table3Preset, data: str | Path | None) -> list[
     path = Path(data or DEFAULT_TARGET_DATA) / f"{cable}.h5"
     if not path.is_file():
         raise ConfigError(f"the {preset.targets_from} protocol draws {cable}'s targets from {path}, which does not "
-                          f"exist: dloshape collect --cable {cable} --episodes 100 --out {path}")
+                          f"exist: dloshape collect --cable {cable} --episodes 300 --out {path}")
     return [(t.index, {"target_positions": tuple(map(tuple, t.positions.tolist())),
                        "target_joints": tuple(t.joint_positions.tolist())})
             for t in dataset_targets(path, preset.targets, min_time=preset.target_min_time)]
