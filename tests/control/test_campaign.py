@@ -335,3 +335,15 @@ def test_precision_is_part_of_a_trials_key_only_when_it_is_not_the_default() -> 
     assert base.key("sha") == f"original|mpc|t0|s0|{digest}"
     assert TABLE3_PRESETS["quick-bf16"].precision == "bf16"
     assert dataclasses.replace(TABLE3_PRESETS["quick-bf16"], precision="fp32") == TABLE3_PRESETS["quick"]
+
+
+def test_the_table_says_what_the_oracles_score_means() -> None:
+    from dloshape.experiments.campaign import _oracle_verdict
+
+    def record(success: bool) -> TrialRecord:
+        return TrialRecord("k", "original", "oracle", 0, 0, "index", success, None if success else "timeout", 0.03,
+                           1.0, 20, 0.0, time_to_threshold_s=1.0 if success else None)
+
+    assert "gripper matching" in _oracle_verdict([record(True)] * 19 + [record(False)])  # 95 %
+    assert "does not suffice" in _oracle_verdict([record(True)] * 5 + [record(False)] * 5)
+    assert _oracle_verdict([]) == ""

@@ -343,11 +343,26 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
     extra = "".join(f", {o}" for o in options if o)
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
             f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "
-            "Error and time are means over successful trials.\n\n" + "\n".join(lines)
+            "Error and time are means over successful trials.\n\n" + _oracle_verdict(rows) + "\n".join(lines)
             + f"\n\nFailures: {json.dumps(failures) if failures else 'none'}\n\n## Statistics\n\n"
             "Success rates with 95 % Wilson intervals; time to threshold: the first time the error was below e "
             "(median over the runs that got there); final error and time-averaged error over all runs; compute: "
             "the controller's mean time per step.\n\n" + "\n".join(stats) + "\n")
+
+
+def _oracle_verdict(rows: list[TrialRecord]) -> str:
+    """A sentence on what the oracle's score says about the protocol (empty without oracle trials)."""
+    oracle = [r for r in rows if r.method == "oracle"]
+    if not oracle:
+        return ""
+    rate = float(np.mean([r.success for r in oracle]))
+    times = [r.time_to_threshold_s for r in oracle if r.time_to_threshold_s is not None]
+    median = f", reaching e in a median {np.median(times):.1f} s" if times else ""
+    share = (f"The oracle (a joint servo to the target's recorded joints, no model) succeeds in {100 * rate:.0f} %"
+             f"{median}")
+    if rate >= 0.95:
+        return f"{share}: on this protocol, success mostly measures gripper matching, not shape control.\n\n"
+    return f"{share}: matching the target's grippers does not suffice here.\n\n"
 
 
 def plot_success_vs_distance(rows: list[TrialRecord], path: Path, title: str = "", bins: int = 5) -> Path | None:
