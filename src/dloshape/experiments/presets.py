@@ -125,7 +125,7 @@ TABLE1_PRESETS = {
     # Fits a 2-core CPU in about half an hour: 100 episodes, 8 rows of the time-series model,
     # the 6 baseline rows, few epochs at a higher learning rate.
     "quick": Table1Preset(episodes=100, rows=_QUICK_ROWS, epochs_timeseries=8, epochs_chain=3, training="quick"),
-    # The paper's protocol: 1000 episodes, every row, 1000 epochs (GPU-days on a CPU).
+    # The paper's protocol: 1000 episodes, every row, 1000 epochs (about a week on a 2-core CPU).
     "paper": Table1Preset(episodes=1000, rows=_ALL_ROWS, epochs_timeseries=1000, epochs_chain=1000,
                           training="paper"),
 }
