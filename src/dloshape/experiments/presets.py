@@ -241,7 +241,9 @@ TABLE3_PRESETS = {
     # learning (lr 5e-7) ...
     "mismatch": Table3Preset(rows=MISMATCH_ROWS, targets=10, trials=3, time_limit=70.0),
     # ... and with the faster online learning the replay study supports (lr 1e-4, with its guard).
-    "mismatch-ol1e-4": Table3Preset(rows=MISMATCH_ROWS, targets=10, trials=3, time_limit=70.0, online_lr=1e-4),
+    # Only its online rows: mpc and jacobian do not learn, so their trials are the mismatch preset's.
+    "mismatch-ol1e-4": Table3Preset(rows=tuple((c, "mpc+ol") for c in MISMATCH_CABLES), targets=10, trials=3,
+                                    time_limit=70.0, online_lr=1e-4),
 }
 
 
