@@ -23,8 +23,6 @@ the cameras (:func:`dloshape.cells.standin.dry_run_cell`); that is what the test
 from __future__ import annotations
 
 import dataclasses
-import datetime
-import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -32,10 +30,9 @@ from typing import Any
 import numpy as np
 
 from dloshape.core import N_JOINTS, Observation
-from dloshape.data.collect import CollectConfig, CollectResult, EpisodeRecord, _Journal
+from dloshape.data.collect import CollectConfig, CollectResult, EpisodeRecord, finish_dataset, open_journal
 from dloshape.data.motion import MotionConfig, WaypointMotion
-from dloshape.data.store import read_info, write_dataset
-from dloshape.errors import ConfigError, DataError
+from dloshape.errors import ConfigError
 from dloshape.locks import output_lock
 from dloshape.robots.safety import SafetyStop
 
@@ -110,20 +107,14 @@ def _collect_real(config: CollectConfig, cell_config: Any, out: Path, dry_run: b
                   home_timeout: float, progress: bool, overwrite: bool) -> CollectResult:
     from tqdm import tqdm
 
-    from dloshape import __version__
     from dloshape.sim.env import DualArmCableEnv, EnvConfig
 
     settings = _settings(config, cell_config, dry_run, settle)
     start = time.perf_counter()
-    if out.exists() and not overwrite:
-        info = read_info(out)
-        if info.generator == settings:
-            return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
-        raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    journal = _Journal(out, settings, discard_other=overwrite)
-    journal.drop_damaged(config.episodes)
-    todo = [i for i in range(config.episodes) if not journal.done(i)]
+    opened = open_journal(out, settings, config.episodes, overwrite)
+    if isinstance(opened, CollectResult):
+        return opened
+    journal, todo = opened
     resumed = config.episodes - len(todo)
 
     cameras = None
@@ -154,15 +145,7 @@ def _collect_real(config: CollectConfig, cell_config: Any, out: Path, dry_run: b
         bar.close()
         if cameras is not None:
             cameras.close()
-    dropped = journal.dropped_counts(config.episodes)
-    n_saved = journal.n_saved(config.episodes)
-    attrs = {"cable": config.cable.to_dict(), "fps": config.fps, "seed": config.seed, "generator": settings,
-             "package_version": __version__, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-             "nodes": config.cable.n_nodes, "frames_per_episode": config.frames, "dropped": dropped,
-             "episodes_requested": config.episodes}
-    write_dataset(out, attrs, journal.episodes(config.episodes), n_saved)
-    shutil.rmtree(journal.dir)
-    return CollectResult(out, n_saved, len(todo), resumed, dropped, time.perf_counter() - start)
+    return finish_dataset(out, journal, config, settings, len(todo), resumed, start)
 
 
 def _episode(cell: Any, planner: Any, home: np.ndarray, config: CollectConfig, index: int, settle: float,

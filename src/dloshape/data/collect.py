@@ -321,19 +321,12 @@ def _collect(config: CollectConfig, out: Path, workers: int, backend: str, addre
              overwrite: bool) -> CollectResult:
     from tqdm import tqdm
 
-    from dloshape import __version__
-
     settings = config.settings()
     start = time.perf_counter()
-    if out.exists() and not overwrite:
-        info = read_info(out)  # a foreign or broken file is reported, never replaced silently
-        if info.generator == settings:
-            return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
-        raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    journal = _Journal(out, settings, discard_other=overwrite)
-    journal.drop_damaged(config.episodes)
-    todo = [i for i in range(config.episodes) if not journal.done(i)]
+    opened = open_journal(out, settings, config.episodes, overwrite)
+    if isinstance(opened, CollectResult):
+        return opened
+    journal, todo = opened
     resumed = config.episodes - len(todo)
     bar = tqdm(total=config.episodes, initial=resumed, unit="ep", desc=f"collect {config.cable.name}",
                disable=not progress, smoothing=0.1)
@@ -351,13 +344,35 @@ def _collect(config: CollectConfig, out: Path, workers: int, backend: str, addre
                         "run the same command again to resume") from None
     finally:
         bar.close()
+    return finish_dataset(out, journal, config, settings, len(todo), resumed, start)
+
+
+def open_journal(out: Path, settings: dict[str, Any], episodes: int,
+                 overwrite: bool) -> CollectResult | tuple[_Journal, list[int]]:
+    """The journal of a collection into ``out`` and the episodes still to do, or the finished
+    dataset's result when ``out`` already holds it (a file with other settings is refused)."""
+    if out.exists() and not overwrite:
+        info = read_info(out)  # a foreign or broken file is reported, never replaced silently
+        if info.generator == settings:
+            return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
+        raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    journal = _Journal(out, settings, discard_other=overwrite)
+    journal.drop_damaged(episodes)
+    return journal, [i for i in range(episodes) if not journal.done(i)]
+
+
+def finish_dataset(out: Path, journal: _Journal, config: CollectConfig, settings: dict[str, Any], collected_now: int,
+                   resumed: int, start: float) -> CollectResult:
+    """Stream the journalled episodes into the HDF5 file ``out``, remove the journal, report."""
+    from dloshape import __version__
+
     dropped = journal.dropped_counts(config.episodes)
     n_saved = journal.n_saved(config.episodes)
-    frames = config.frames
     attrs = {"cable": config.cable.to_dict(), "fps": config.fps, "seed": config.seed, "generator": settings,
              "package_version": __version__, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-             "nodes": config.cable.n_nodes, "frames_per_episode": frames, "dropped": dropped,
+             "nodes": config.cable.n_nodes, "frames_per_episode": config.frames, "dropped": dropped,
              "episodes_requested": config.episodes}
     write_dataset(out, attrs, journal.episodes(config.episodes), n_saved)
     shutil.rmtree(journal.dir)
-    return CollectResult(out, n_saved, len(todo), resumed, dropped, time.perf_counter() - start)
+    return CollectResult(out, n_saved, collected_now, resumed, dropped, time.perf_counter() - start)
