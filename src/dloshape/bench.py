@@ -256,7 +256,8 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
     The dataset is ``episodes`` random-motion episodes of the original cable (collected in memory,
     seeds ``seed``); each state is a window of the model's history in one episode, its target the
     settled-or-not shape 2 s later in the same episode. For each state, a fresh MPC with the same
-    seed solves once with the fp32 model and once with :class:`BF16Predictor`; both chosen decision
+    seed solves once with the fp32 model and once with the bfloat16 path (``precision bf16``: the AMX
+    kernel where the CPU has AMX, :class:`BF16Predictor` otherwise; ``bf16_kernel``); both chosen decision
     vectors are then scored by the fp32 model. Reports the relative gap of bf16's cost over fp32's
     (median, 95th percentile, max, min, share within 1 %) beside the same gap for fp32 with another
     seed (the yardstick: how far DE's own randomness moves the choice), and how often bf16's and
@@ -275,7 +276,7 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
     from dloshape.data.collect import CollectConfig, run_episode
     from dloshape.errors import ConfigError
     from dloshape.models import load_model
-    from dloshape.models.fast import BF16Predictor, EagerPredictor, bf16_supported
+    from dloshape.models.fast import EagerPredictor, bf16_kernel, bf16_supported, make_fast
     from dloshape.pretrained import default_checkpoint
     from dloshape.sim import CABLES
 
@@ -301,7 +302,7 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
         windows += [(x[t - m + 1: t + 1], u[t - m + 1: t], x[t + lead]) for t in starts]
     windows = windows[:n_states]
     threshold = MPCConfig().stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
-    eager, bf16 = EagerPredictor(model), BF16Predictor(model)
+    eager, bf16 = EagerPredictor(model), make_fast(model, threads=1, precision="bf16")
     gaps, reseeded, same_first = [], [], 0
     for k, (states, past, target) in enumerate(windows):
         fp32_mpc = MPC(eager, m, target, threshold, MPCConfig(seed=k))
@@ -325,6 +326,7 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
 
     return {"states": len(windows), "episodes": episodes, "seed": seed, "cost_gap_bf16": summary(g),
             "cost_gap_fp32_other_seed": summary(r), "share_same_first_command": same_first / len(windows),
+            "bf16_kernel": bf16_kernel(),
             "checkpoint": str(checkpoint or "bundled")}
 
 

@@ -6,7 +6,7 @@ import torch
 
 from dloshape import ConfigError
 from dloshape.models import ModelSpec, Normalization, build_model, native
-from dloshape.models.fast import FastTimeSeries, bf16_supported
+from dloshape.models.fast import EagerPredictor, FastTimeSeries, bf16_supported
 
 BACKENDS = [pytest.param("native", marks=pytest.mark.skipif(native.load() is None, reason="no C compiler")),
             "numba"]
@@ -176,11 +176,60 @@ def test_the_bf16_path_predicts_what_fp32_does_within_bf16s_precision() -> None:
     bf16.refresh(head_only=True)  # online learning changed the head: the bf16 copy follows
     changed = exact(states, commands) - states[:, -1]
     assert float((bf16(states, commands) - exact(states, commands)).abs().max()) < 0.05 * float(changed.abs().max())
-    assert isinstance(make_fast(model, precision="bf16"), BF16Predictor)
-    assert isinstance(make_fast(model, precision="auto"), BF16Predictor)
-    assert not isinstance(make_fast(model, precision="fp32"), BF16Predictor)
     with pytest.raises(ConfigError, match="precision must be one of"):
         make_fast(model, precision="fp16")
+
+
+def _amx() -> bool:
+    from dloshape.models import native
+
+    return native.amx_available()
+
+
+@pytest.mark.skipif(not _amx(), reason="no AMX-BF16 here (or Linux refused the tile state)")
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("batch", [1, 7, 32, 64])
+def test_the_amx_kernel_predicts_what_fp32_does_within_bf16s_precision(batch: int, threads: int) -> None:
+    model = _model("pos", 5)
+    amx, exact = FastTimeSeries(model, threads=threads, precision="bf16"), EagerPredictor(model)
+    g = torch.Generator().manual_seed(batch)
+    states = model.state_mean + model.state_std * torch.randn(batch, 5, 24, 3, generator=g)
+    commands = torch.randn(batch, 5, 12, generator=g) * 0.3
+    delta = exact(states, commands) - states[:, -1]
+    error = amx(states, commands) - exact(states, commands)
+    assert float(error.abs().max()) < 0.05 * float(delta.abs().max())
+    assert float(error.abs().max()) > 1e-7  # it is bfloat16, not the fp32 kernel under another name
+    # each sample is its own: the same window alone gives the same prediction (no cross-talk between
+    # rows or from the padding of the tiles)
+    torch.testing.assert_close(amx(states[-1:], commands[-1:])[0], amx(states, commands)[-1], rtol=0, atol=1e-6)
+    with torch.no_grad():
+        model.head.bias.add_(0.5)
+    amx.refresh(head_only=True)  # online learning changed the head: the packed bf16 copy follows
+    changed = exact(states, commands) - states[:, -1]
+    assert float((amx(states, commands) - exact(states, commands)).abs().max()) < 0.05 * float(changed.abs().max())
+
+
+def test_precision_picks_amx_then_onednn_then_refuses(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dloshape.models import fast, native
+
+    model = _model("pos", 5)
+    assert isinstance(fast.make_fast(model, precision="fp32"), FastTimeSeries)
+    assert fast.make_fast(model, precision="fp32").precision == "fp32"
+    if _amx():
+        chosen = fast.make_fast(model, precision="bf16")
+        assert isinstance(chosen, FastTimeSeries) and chosen.precision == "bf16"
+        assert fast.make_fast(model, precision="auto").precision == "bf16"
+    monkeypatch.setattr(native, "amx_available", lambda: False)  # a CPU with AVX512-BF16 but no AMX
+    if bf16_supported():
+        assert fast.bf16_kernel() == "onednn"
+        assert isinstance(fast.make_fast(model, precision="bf16"), fast.BF16Predictor)
+    with pytest.raises(ConfigError, match="needs AMX-BF16"):
+        FastTimeSeries(model, precision="bf16")
+    monkeypatch.setattr(fast, "bf16_supported", lambda: False)  # no bfloat16 at all
+    assert fast.bf16_kernel() == "none"
+    assert fast.make_fast(model, precision="auto").precision == "fp32"
+    with pytest.raises(ConfigError, match="no native bfloat16"):
+        fast.make_fast(model, precision="bf16")
 
 
 def test_bf16_keeps_the_mpcs_decisions(tiny_data) -> None:  # type: ignore[no-untyped-def]

@@ -85,6 +85,10 @@ class TrialTask:
         settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("checkpoint", "label")}
         if settings["precision"] == "fp32":  # the default path: keys as before precision was an option
             del settings["precision"]
+        else:  # bf16 trials run on AMX or oneDNN: their journals must not mix
+            from dloshape.models.fast import bf16_kernel
+
+            settings["bf16_kernel"] = bf16_kernel()
         settings.update(model_sha256=model_sha256, cable_spec=cable_named(self.cable).to_dict(),
                         physics_version=PHYSICS_VERSION)
         digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]

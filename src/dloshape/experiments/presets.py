@@ -208,8 +208,7 @@ BASELINE_ROWS = (("original", "jacobian"), ("original", "oracle"))
 REALTIME_ROWS = tuple((cable, method) for cable in ("original", "shorter")
                       for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
 MISMATCH_ROWS = tuple((cable, method) for cable in MISMATCH_CABLES for method in ("mpc", "mpc+ol", "jacobian"))
-PEER_ROWS = tuple((cable, method) for cable in ("original", "shorter")
-                  for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
+PEER_ROWS = tuple(("original", method) for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
 
 TABLE3_PRESETS = {
     # About 20 minutes on 2 cores: every row, 2 targets x 1 trial, 20 s per trial.
@@ -230,8 +229,14 @@ TABLE3_PRESETS = {
     "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, target_motion=(8.0, 14.0)),
     # Yu et al. (T-RO 2023)'s protocol: e = 1.8 cm held for 1 s, T = 30 s, targets at least 15 cm RMS
     # from the start; every controller on the same trials, the oracle as the sanity check.
+    # The MPC's model runs in bf16 (the AMX kernel where the CPU has it; issue 13): 30 x 3 trials of
+    # 30 s, 600 MPC steps each at 20 Hz, are then about 40 minutes on 2 cores instead of about 2 hours.
     "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3, time_limit=30.0, tolerance=0.018,
-                         target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15),
+                         target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15, precision="bf16"),
+    # The same protocol on the shorter cable (its own 30 targets).
+    "peer-shorter": Table3Preset(rows=tuple(("shorter", m) for _, m in PEER_ROWS), targets=30, trials=3,
+                                 time_limit=30.0, tolerance=0.018, target_motion=(8.0, 14.0), hold=1.0,
+                                 min_distance=0.15, precision="bf16"),
     # The paper protocol with the real system's loop: each command computed from the measurement one
     # control step old (K = 1, as at the paper's 5 Hz) and 3 mm of Gaussian noise on every observed
     # node (our stereo perception's errors: mean 1.2-2.3 mm, max 4.3 mm; docs/real_world.md).

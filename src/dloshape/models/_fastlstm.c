@@ -10,6 +10,17 @@
  * Gate order is PyTorch's (i, f, g, o). Normalisation is folded into the first projection and the
  * head by the caller.
  *
+ * bfloat16 on AMX (where the compiler targets a CPU with AMX-BF16, i.e. -march=native on such a CPU,
+ * and dlo_amx_init has asked Linux for the tile state): every matrix product of the forward pass
+ * (input projections, recurrences, head) runs as TDPBF16PS on 16x16 float32 tiles, bfloat16 inputs
+ * and weights, float32 accumulation; gates, cell state, biases and the residual stay float32. The
+ * weights then also come packed for the tiles (dlo_amx_pack, in the same order as above), and
+ * dlo_forward takes that buffer; with a null buffer it runs the float32 path. The bfloat16 path does
+ * not fold the normalisation into the first layer: raw node positions rounded to bfloat16 would lose
+ * millimetres, so the inputs are normalised in float32 first; the float32 buffer then ends with
+ * input mean (K_0) | 1 / input std (K_0) | the first layer's unfolded bias (8H), and the first
+ * layer's bfloat16 weights are the unfolded ones.
+ *
  * With two threads (dlo_forward's last argument 2, after dlo_start_worker) the two directions of
  * every layer run on two cores at once (each core then keeps its half of the weights in its own L2
  * cache) and meet at a barrier after each layer; the head is split by output columns. The second
@@ -162,6 +173,205 @@ static void proj_acc(int M, int K, int N, const float *restrict x, long ldx, con
     }
 }
 
+
+/* ---- bfloat16 on AMX tiles ------------------------------------------------------------------ */
+#include <stdint.h>
+
+static inline int pad_to(int n, int q) { return (n + q - 1) / q * q; }
+
+/* bfloat16 halves one (K, N) matrix takes packed for the tiles: K padded to 32, N to 32 (an even
+ * number of 16-column tiles, so the kernel always works on pairs). */
+long dlo_amx_size(int K, int N) { return (long)pad_to(K, 32) * pad_to(N, 32); }
+
+/* Round-to-nearest-even float32 -> bfloat16 (weights and activations are finite). */
+static inline uint16_t to_bf16(float v) {
+    union { float f; uint32_t u; } x = {v};
+    return (uint16_t)((x.u + 0x7fffu + ((x.u >> 16) & 1u)) >> 16);
+}
+
+/* Packs w (K, N; row-major float32) for TDPBF16PS: tile (nt, kt) is rows k = 32 kt .. 32 kt + 31
+ * and columns 16 nt .. 16 nt + 15 in the pair-interleaved ("VNNI") order the instruction reads,
+ * [kp][n][2] = w[32 kt + 2 kp + e][16 nt + n], 1 KiB per tile; the tiles of one column block are
+ * contiguous ([nt][kt]). Padding is zero. */
+void dlo_amx_pack(int K, int N, const float *w, uint16_t *out) {
+    const int KT = pad_to(K, 32) / 32, NT = pad_to(N, 32) / 16;
+    for (int nt = 0; nt < NT; nt++)
+        for (int kt = 0; kt < KT; kt++) {
+            uint16_t *tile = out + ((long)nt * KT + kt) * 512;
+            for (int kp = 0; kp < 16; kp++)
+                for (int n = 0; n < 16; n++)
+                    for (int e = 0; e < 2; e++) {
+                        const int k = 32 * kt + 2 * kp + e, col = 16 * nt + n;
+                        tile[(kp * 16 + n) * 2 + e] = k < K && col < N ? to_bf16(w[(long)k * N + col]) : 0;
+                    }
+        }
+}
+
+#if defined(__AMX_TILE__) && defined(__AMX_BF16__) && defined(__AVX512BF16__)
+#include <immintrin.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+#define DLO_AMX 1
+
+#define ARCH_GET_XCOMP_PERM 0x1022
+#define ARCH_REQ_XCOMP_PERM 0x1023
+#define XFEATURE_XTILEDATA 18
+
+/* Asks Linux for the AMX tile state (once per process); 1 when the tiles may be used. */
+int dlo_amx_init(void) {
+    unsigned long bitmask = 0;
+    if (syscall(SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) != 0) return 0;
+    if (syscall(SYS_arch_prctl, ARCH_GET_XCOMP_PERM, &bitmask) != 0) return 0;
+    return (bitmask & (1ul << XFEATURE_XTILEDATA)) != 0;
+}
+
+typedef struct {
+    uint8_t palette, start_row, reserved[14];
+    uint16_t colsb[16];
+    uint8_t rows[16];
+} tilecfg_t;
+
+/* Every tile 16 rows x 64 bytes: C tiles 16x16 float32, A 16x32 and B 16x(16x2) bfloat16. */
+static void amx_configure(void) {
+    tilecfg_t cfg;
+    memset(&cfg, 0, sizeof cfg);
+    cfg.palette = 1;
+    for (int t = 0; t < 8; t++) cfg.colsb[t] = 64, cfg.rows[t] = 16;
+    _tile_loadconfig(&cfg);
+}
+
+/* a (pad32(M), pad32(K)) bfloat16 = x (M, K; row stride ldx), rounded to nearest even, zero padded. */
+static void to_bf16_rows(int M, int K, const float *restrict x, long ldx, uint16_t *restrict a) {
+    const int MP = pad_to(M, 32), KP = pad_to(K, 32);
+    for (int r = 0; r < MP; r++) {
+        uint16_t *row = a + (long)r * KP;
+        if (r >= M) {
+            memset(row, 0, sizeof(uint16_t) * KP);
+            continue;
+        }
+        const float *xr = x + (long)r * ldx;
+        for (int k = 0; k < KP; k += 32) {
+            const int n0 = K - k < 16 ? (K - k > 0 ? K - k : 0) : 16;
+            const int n1 = K - k - 16 < 16 ? (K - k - 16 > 0 ? K - k - 16 : 0) : 16;
+            const __m512 lo = _mm512_maskz_loadu_ps((__mmask16)((1u << n0) - 1u), xr + k);
+            const __m512 hi = _mm512_maskz_loadu_ps((__mmask16)((1u << n1) - 1u), xr + k + 16);
+            _mm512_storeu_si512((void *)(row + k), (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
+        }
+    }
+}
+
+/* out (M, N; row stride ldo) += x (M, K; row stride ldx) @ w (K, N; packed by dlo_amx_pack; N may
+ * be the first columns of a wider matrix whose packing had KT k-tiles). a, c: scratch. Works on
+ * 32 x 32 blocks: four accumulator tiles, two A and two B tiles. */
+static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
+                     float *restrict out, long ldo, uint16_t *restrict a, float *restrict c) {
+    const int MP = pad_to(M, 32), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
+    to_bf16_rows(M, K, x, ldx, a);
+    const long sa = (long)KP * 2, sc = (long)NP * 4;
+    for (int m0 = 0; m0 < MP; m0 += 32)
+        for (int n0 = 0; n0 < NP; n0 += 32) {
+            const uint16_t *w0 = w + (long)(n0 / 16) * KT * 512, *w1 = w0 + (long)KT * 512;
+            const uint16_t *a0 = a + (long)m0 * KP, *a1 = a0 + 16L * KP;
+            _tile_zero(0);
+            _tile_zero(1);
+            _tile_zero(2);
+            _tile_zero(3);
+            for (int kt = 0; kt < KT; kt++) {
+                _tile_loadd(4, a0 + kt * 32, sa);
+                _tile_loadd(5, a1 + kt * 32, sa);
+                _tile_loadd(6, w0 + (long)kt * 512, 64);
+                _tile_loadd(7, w1 + (long)kt * 512, 64);
+                _tile_dpbf16ps(0, 4, 6);
+                _tile_dpbf16ps(1, 4, 7);
+                _tile_dpbf16ps(2, 5, 6);
+                _tile_dpbf16ps(3, 5, 7);
+            }
+            float *c0 = c + (long)m0 * NP + n0;
+            _tile_stored(0, c0, sc);
+            _tile_stored(1, c0 + 16, sc);
+            _tile_stored(2, c0 + 16L * NP, sc);
+            _tile_stored(3, c0 + 16L * NP + 16, sc);
+        }
+    for (int r = 0; r < M; r++) {
+        float *restrict o = out + (long)r * ldo;
+        const float *restrict cr = c + (long)r * NP;
+        for (int q = 0; q < N; q++) o[q] += cr[q];
+    }
+}
+
+/* cout = cin + x (M, K; row stride ldx) @ w (K, N; packed) for buffers padded to 32 rows and 32
+ * columns: the accumulator tiles start from cin (row stride ldcin floats; 0 repeats one row, a
+ * bias) and are stored to cout (ldcout), so no pass over the result follows. */
+static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
+                          const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
+    const int MP = pad_to(M, 32), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
+    to_bf16_rows(M, K, x, ldx, a);
+    const long sa = (long)KP * 2, si = ldcin * 4, so = ldcout * 4;
+    for (int m0 = 0; m0 < MP; m0 += 32)
+        for (int n0 = 0; n0 < NP; n0 += 32) {
+            const uint16_t *w0 = w + (long)(n0 / 16) * KT * 512, *w1 = w0 + (long)KT * 512;
+            const uint16_t *a0 = a + (long)m0 * KP, *a1 = a0 + 16L * KP;
+            const float *i0 = cin + m0 * ldcin + n0, *i1 = i0 + 16 * ldcin;
+            _tile_loadd(0, i0, si);
+            _tile_loadd(1, i0 + 16, si);
+            _tile_loadd(2, i1, si);
+            _tile_loadd(3, i1 + 16, si);
+            for (int kt = 0; kt < KT; kt++) {
+                _tile_loadd(4, a0 + kt * 32, sa);
+                _tile_loadd(5, a1 + kt * 32, sa);
+                _tile_loadd(6, w0 + (long)kt * 512, 64);
+                _tile_loadd(7, w1 + (long)kt * 512, 64);
+                _tile_dpbf16ps(0, 4, 6);
+                _tile_dpbf16ps(1, 4, 7);
+                _tile_dpbf16ps(2, 5, 6);
+                _tile_dpbf16ps(3, 5, 7);
+            }
+            float *o0 = cout + m0 * ldcout + n0, *o1 = o0 + 16 * ldcout;
+            _tile_stored(0, o0, so);
+            _tile_stored(1, o0 + 16, so);
+            _tile_stored(2, o1, so);
+            _tile_stored(3, o1 + 16, so);
+        }
+}
+#else
+#define DLO_AMX 0
+int dlo_amx_init(void) { return 0; }
+#endif
+
+/* Halves of bfloat16 scratch (A operand) and floats (C blocks) one lane needs for B samples. */
+static inline long amx_a_scratch(int B, int M, int H, int K0) {
+    const long proj = (long)pad_to(B * M, 32) * pad_to(K0 > 2 * H ? K0 : 2 * H, 32);
+    const long head = (long)pad_to(B, 32) * pad_to(M * 2 * H, 32);
+    return proj > head ? proj : head;
+}
+static inline long amx_c_scratch(int B, int M, int H, int K0) {
+    return (long)pad_to(B * M, 32) * pad_to(4 * H > K0 ? 4 * H : K0, 32);
+}
+
+/* The bfloat16 side of a lane: its packed weights (null: the float32 path) and its scratch. */
+typedef struct {
+    const uint16_t *w;
+    uint16_t *a;
+    float *c;
+} bf16_t;
+
+/* out (M, N; ldo) += x (M, K; ldx) @ W, W given float32-panelled (w32) and, for the bfloat16 path,
+ * packed for the tiles (q.w non-null: wq). */
+static void matmul_acc(int M, int K, int N, const float *restrict x, long ldx, const float *restrict w32,
+                       const uint16_t *wq, const bf16_t *q, float *restrict out, long ldo) {
+#if DLO_AMX
+    if (q->w) {
+        amx_gemm(M, K, N, x, ldx, wq, out, ldo, q->a, q->c);
+        return;
+    }
+#else
+    (void)wq;
+    (void)q;
+#endif
+    if (M == 1) gemv_acc(K, N, x, w32, out);
+    else proj_acc(M, K, N, x, ldx, w32, out, ldo);
+}
+
 /* Floats one panelled (K, N) matrix takes. */
 static inline long panelled(int K, int N) { return (long)panels(N) * K * PW; }
 
@@ -169,19 +379,24 @@ static inline long panelled(int K, int N) { return (long)panels(N) * K * PW; }
  * plus biases; writes y[b, t, col .. col + H) (y is (B, M, 2H)). z: B x 4H, h and c: B x H scratch.
  * With one sample the h @ W_hh product is a matrix-vector product (eight FMA chains over two
  * panels); with several it is a small matrix product, eight rows at a time. */
-static void recurrence(int B, int M, int H, int dir, const float *restrict pre, const float *restrict whh,
-                       float *restrict y, float *restrict z, float *restrict h, float *restrict c) {
+static void recurrence(int B, int M, int H, int dir, const float *restrict pre, long ld, const float *restrict whh,
+                       const uint16_t *whq, const bf16_t *q, float *restrict y, float *restrict z,
+                       float *restrict h, float *restrict c) {
     const int col = H * dir;
     for (int s = 0; s < M; s++) {
         const int t = dir ? M - 1 - s : s;
-        for (int b = 0; b < B; b++)
-            memcpy(z + (long)b * 4 * H, pre + ((long)b * M + t) * 4 * H, sizeof(float) * 4 * H);
-        if (s > 0) {
-            if (B == 1) gemv_acc(H, 4 * H, h, whh, z);
-            else proj_acc(B, H, 4 * H, h, H, whh, z, 4 * H);
+#if DLO_AMX
+        if (q->w && s > 0) {  /* z = pre[:, t] + h @ W_hh on the tiles, straight from pre's rows */
+            amx_gemm_into(B, H, 4 * H, h, H, whq, pre + (long)t * ld, M * ld, z, ld, q->a);
+        } else
+#endif
+        {
+            for (int b = 0; b < B; b++)
+                memcpy(z + (long)b * ld, pre + ((long)b * M + t) * ld, sizeof(float) * 4 * H);
+            if (s > 0) matmul_acc(B, H, 4 * H, h, H, whh, whq, q, z, ld);
         }
         for (int b = 0; b < B; b++) {
-            float *restrict zb = z + (long)b * 4 * H, *restrict hb = h + (long)b * H, *restrict cb = c + (long)b * H;
+            float *restrict zb = z + (long)b * ld, *restrict hb = h + (long)b * H, *restrict cb = c + (long)b * H;
             /* sigmoid(x) = (tanh(x / 2) + 1) / 2; g uses tanh */
             for (int j = 0; j < 2 * H; j++) zb[j] = 0.5f * tanh_r(0.5f * zb[j]) + 0.5f;
             for (int j = 2 * H; j < 3 * H; j++) zb[j] = tanh_r(zb[j]);
@@ -200,10 +415,35 @@ static void recurrence(int B, int M, int H, int dir, const float *restrict pre, 
     }
 }
 
-/* Floats of scratch per lane, and shared, for B samples. */
-static inline long lane_scratch(int B, int M, int H, int K0) {
-    return (long)B * (M * 4L * H + 6L * H + (long)M * K0);
+/* One lane's scratch: the gate pre-activations of every step (pre) and of the current one (z),
+ * rows padded to 32 samples and 32 columns for the tiles (ld floats per row), h, c, the gathered
+ * inputs, and the bfloat16 path's A operand and C blocks; every part 64-byte aligned. */
+typedef struct {
+    float *pre, *z, *h, *c, *xin;
+    uint16_t *a;
+    float *cblk;
+    long ld, size;
+} lane_t;
+
+static inline long al16(long n) { return (n + 15) / 16 * 16; }
+
+static lane_t lane_layout(int B, int M, int H, int K0, float *base) {
+    lane_t l;
+    const long bp = pad_to(B, 32);
+    l.ld = pad_to(4 * H, 32);
+    long o = 0;
+    l.pre = base + o, o += al16(bp * M * l.ld);
+    l.z = base + o, o += al16(bp * l.ld);
+    l.h = base + o, o += al16((long)B * H);
+    l.c = base + o, o += al16((long)B * H);
+    l.xin = base + o, o += al16((long)B * M * K0);
+    l.a = (uint16_t *)(base + o), o += al16((amx_a_scratch(B, M, H, K0) + 1) / 2);
+    l.cblk = base + o, o += al16(amx_c_scratch(B, M, H, K0));
+    l.size = o + 16;  /* + room to align the base */
+    return l;
 }
+
+static inline long lane_scratch(int B, int M, int H, int K0) { return lane_layout(B, M, H, K0, 0).size; }
 static inline long shared_scratch(int B, int M, int H) { return 2L * B * M * 2 * H; }
 
 /* Scratch floats needed by dlo_forward for up to B samples (enough for two lanes). */
@@ -214,6 +454,7 @@ typedef struct {
     int B, M, S, A, MC, H, L, O, lanes;
     const float *states, *commands, *packed;
     float *out, *scratch;
+    const uint16_t *packed_bf16;  /* null: float32 */
 } job_t;
 
 /* A barrier for the two lanes (sense-reversing, spinning: phases last microseconds). */
@@ -236,14 +477,31 @@ static void barrier(int lane) {
     }
 }
 
+/* Where the layers' float32 weights end (the head starts). */
+static const float *body_end(const job_t *j) {
+    const float *p = j->packed;
+    for (int l = 0; l < j->L; l++) {
+        const int K = l == 0 ? j->S + j->A : 2 * j->H;
+        p += 2 * panelled(K, 4 * j->H) + 8 * j->H + 2 * panelled(j->H, 4 * j->H);
+    }
+    return p;
+}
+
 /* One lane's share of the forward pass over the whole batch: both directions with one lane,
  * direction `lane` with two. */
 static void run_lane(const job_t *j, int lane) {
     const int B = j->B, M = j->M, S = j->S, A = j->A, H = j->H, O = j->O, K0 = S + A, BM = B * M;
     float *ya = j->scratch, *yb = ya + (long)BM * 2 * H;
     float *mine = j->scratch + shared_scratch(B, M, H) + lane * lane_scratch(B, M, H, K0);
-    float *pre = mine, *z = pre + (long)BM * 4 * H, *h = z + (long)B * 4 * H, *c = h + (long)B * H;
-    float *xin = c + (long)B * H;
+    mine += (16 - ((unsigned long)mine / sizeof(float)) % 16) % 16;  /* 64-byte aligned */
+    const lane_t ll = lane_layout(B, M, H, K0, mine);
+    float *pre = ll.pre, *z = ll.z, *h = ll.h, *c = ll.c, *xin = ll.xin;
+    const long ld = ll.ld;
+    bf16_t q = {j->packed_bf16, ll.a, ll.cblk};
+#if DLO_AMX
+    if (q.w) amx_configure();
+#endif
+    const uint16_t *pq = j->packed_bf16;
     for (int b = 0; b < B; b++)  /* the input rows [X_t, U_t] of every sample, gathered */
         for (int t = 0; t < M; t++) {
             float *row = xin + ((long)b * M + t) * K0;
@@ -252,17 +510,36 @@ static void run_lane(const job_t *j, int lane) {
         }
     const float *p = j->packed, *x = xin;
     long ldx = K0;
+    const float *bias0 = 0;  /* the bfloat16 path's first-layer bias */
+    if (pq) {  /* normalise the inputs in float32 (the extras follow the head: see the top) */
+        const float *extras = body_end(j) + panelled(M * 2 * H, O) + O;
+        const float *mean = extras, *inv_std = extras + K0;
+        bias0 = extras + 2 * K0;
+        for (long r = 0; r < (long)BM; r++)
+            for (int k = 0; k < K0; k++) xin[r * K0 + k] = (xin[r * K0 + k] - mean[k]) * inv_std[k];
+    }
     float *y = ya;
     for (int l = 0; l < j->L; l++) {
         const int K = l == 0 ? K0 : 2 * H;
-        const float *w_ih = p, *bias = p + 2 * panelled(K, 4 * H);
-        const float *w_hh = bias + 8 * H;
+        const float *w_ih = p, *bias = l == 0 && bias0 ? bias0 : p + 2 * panelled(K, 4 * H);
+        const float *w_hh = p + 2 * panelled(K, 4 * H) + 8 * H;
         p = w_hh + 2 * panelled(H, 4 * H);
+        const uint16_t *q_ih = pq, *q_hh = pq ? pq + 2 * dlo_amx_size(K, 4 * H) : 0;
+        if (pq) pq = q_hh + 2 * dlo_amx_size(H, 4 * H);
         for (int dir = 0; dir < 2; dir++) {
             if (j->lanes == 2 && dir != lane) continue;
-            for (int r = 0; r < BM; r++) memcpy(pre + (long)r * 4 * H, bias + dir * 4 * H, sizeof(float) * 4 * H);
-            proj_acc(BM, K, 4 * H, x, ldx, w_ih + dir * panelled(K, 4 * H), pre, 4 * H);
-            recurrence(B, M, H, dir, pre, w_hh + dir * panelled(H, 4 * H), y, z, h, c);
+#if DLO_AMX
+            if (pq) {  /* pre = bias (one row, repeated) + x @ W_ih, on the tiles */
+                amx_gemm_into(BM, K, 4 * H, x, ldx, q_ih + dir * dlo_amx_size(K, 4 * H), bias + dir * 4 * H, 0,
+                              pre, ld, q.a);
+            } else
+#endif
+            {
+                for (int r = 0; r < BM; r++) memcpy(pre + (long)r * ld, bias + dir * 4 * H, sizeof(float) * 4 * H);
+                matmul_acc(BM, K, 4 * H, x, ldx, w_ih + dir * panelled(K, 4 * H), 0, &q, pre, ld);
+            }
+            recurrence(B, M, H, dir, pre, ld, w_hh + dir * panelled(H, 4 * H),
+                       pq ? q_hh + dir * dlo_amx_size(H, 4 * H) : 0, &q, y, z, h, c);
         }
         if (j->lanes == 2) barrier(lane);
         x = y;
@@ -272,7 +549,8 @@ static void run_lane(const job_t *j, int lane) {
     /* the head, split by output panels between the lanes: out = last state + b + y_flat @ W */
     const int KH = M * 2 * H;
     const float *w_head = p, *b_head = p + panelled(KH, O);
-    const int np = panels(O), split = j->lanes == 2 ? (np + 1) / 2 : np;
+    /* (the bfloat16 path splits at a multiple of 32 columns: its tiles come in pairs) */
+    const int np = panels(O), split = j->lanes == 2 ? (pq ? 2 * ((np + 3) / 4) : (np + 1) / 2) : np;
     const int p0 = lane == 0 ? 0 : split, p1 = lane == 0 ? split : np;
     const int c0 = p0 * PW, c1 = p1 * PW < O ? p1 * PW : O;
     if (c1 > c0) {
@@ -281,8 +559,8 @@ static void run_lane(const job_t *j, int lane) {
             const float *last = j->states + ((long)b * M + M - 1) * S;
             for (int q = c0; q < c1; q++) ob[q] = b_head[q] + last[q];
         }
-        if (B == 1) gemv_acc(KH, c1 - c0, x, w_head + (long)p0 * KH * PW, j->out + c0);
-        else proj_acc(B, KH, c1 - c0, x, KH, w_head + (long)p0 * KH * PW, j->out + c0, O);
+        matmul_acc(B, KH, c1 - c0, x, KH, w_head + (long)p0 * KH * PW,
+                   pq ? pq + (long)p0 * (pad_to(KH, 32) / 32) * 512 : 0, &q, j->out + c0, O);
     }
     if (j->lanes == 2) barrier(lane);
 }
@@ -349,12 +627,14 @@ int dlo_start_worker(void) {
     return started;
 }
 
-/* out (B, S) = states[:, M-1] + head(bi-LSTM(states, commands)).
+/* out (B, S) = states[:, M-1] + head(bi-LSTM(states, commands)); packed_bf16: the same weights packed
+ * for the tiles (dlo_amx_pack), or null for float32 (always float32 where AMX was not compiled in).
  * states (B, M, S), commands (B, MC, A) with MC >= M (the first M steps are used).
  * threads: 1, or 2 to run the directions on two cores (needs dlo_start_worker() first). */
 void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const float *states,
-                 const float *commands, const float *packed, float *out, float *scratch, int threads) {
-    job_t j = {B, M, S, A, MC, H, L, O, 1, states, commands, packed, out, scratch};
+                 const float *commands, const float *packed, float *out, float *scratch, int threads,
+                 const uint16_t *packed_bf16) {
+    job_t j = {B, M, S, A, MC, H, L, O, 1, states, commands, packed, out, scratch, DLO_AMX ? packed_bf16 : 0};
     pthread_mutex_lock(&call_mu);  /* one call at a time: the lanes share the pool */
     if (threads >= 2 && pool_started) {
         j.lanes = 2;

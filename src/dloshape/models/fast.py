@@ -26,7 +26,8 @@ from dloshape.models import native
 from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.timeseries import TimeSeriesBiLSTM
 
-__all__ = ["PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor", "bf16_supported",
+__all__ = ["PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor", "bf16_kernel",
+           "bf16_supported",
            "default_threads", "fast_available", "make_fast"]
 
 PRECISIONS = ("fp32", "bf16", "auto")
@@ -189,6 +190,15 @@ def bf16_supported() -> bool:
         return False
 
 
+def bf16_kernel() -> str:
+    """Which bfloat16 path ``precision bf16`` takes here: ``amx`` (the native kernel on AMX tiles),
+    ``onednn`` (:class:`BF16Predictor`: PyTorch's oneDNN kernels, AVX512-BF16 where AMX is missing)
+    or ``none``."""
+    if native.amx_available():
+        return "amx"
+    return "onednn" if bf16_supported() else "none"
+
+
 class BF16Predictor:
     """A model's network in bfloat16, its normalisation and residual add in float32.
 
@@ -241,7 +251,7 @@ class FastTimeSeries:
     NATIVE_MAX_BATCH = 64  # the native kernel takes the whole batch in one pass (an MPC population)
     NUMBA_MAX_BATCH = 4
 
-    def __init__(self, model: DynamicsModel, backend: str = "auto", threads: int = 1):
+    def __init__(self, model: DynamicsModel, backend: str = "auto", threads: int = 1, precision: str = "fp32"):
         if not isinstance(model, TimeSeriesBiLSTM):
             raise ConfigError(f"the fast path supports the timeseries model, not {model.spec.model!r}")
         if backend not in ("auto", "native", "numba"):
@@ -255,6 +265,12 @@ class FastTimeSeries:
             raise ConfigError(f"the fast path runs on 1 or 2 threads, not {threads}")
         if threads == 2 and (lib is None or not lib.dlo_start_worker()):
             raise ConfigError("two fast-path threads need the native backend (a C compiler) and pthreads")
+        if precision not in ("fp32", "bf16"):
+            raise ConfigError(f"the fast path runs in fp32 or bf16, not {precision!r}")
+        if precision == "bf16" and (lib is None or not native.amx_available()):
+            raise ConfigError("the fast path's bf16 needs AMX-BF16 (a CPU with AMX, Linux granting the tile state) "
+                              "and a C compiler; use precision fp32")
+        self.precision = precision
         self._lib = lib
         self.max_batch = self.NATIVE_MAX_BATCH if lib is not None else self.NUMBA_MAX_BATCH
         self.threads = threads
@@ -307,14 +323,42 @@ class FastTimeSeries:
             body = np.concatenate(parts)
             size = spec.nodes * spec.dim
             head_size = _panelled_size(spec.history * 2 * lstm.hidden_size, size) + size
-            self._packed = np.concatenate([body, np.zeros(head_size, np.float32)])
+            extras = np.zeros(0, np.float32)
+            if self.precision == "bf16":  # see _fastlstm.c: the bf16 path normalises its inputs itself
+                w0, b0 = layers[0][0].double(), layers[0][1].double()  # folded: w / std, b - (w / std) @ mean
+                extras = np.concatenate([in_mean.numpy(), 1.0 / in_std.numpy(),
+                                         (b0 + in_mean @ w0).numpy(), np.zeros(32)]).astype(np.float32)
+                # (the zeros: the tiles read a bias row up to 32 columns past its end)
+            self._packed = np.concatenate([body, np.zeros(head_size, np.float32), extras])
             self._head_offset = body.size
             self._packed_ptr = self._packed.ctypes.data
             self._hidden, self._num_layers = lstm.hidden_size, lstm.num_layers
             self._scratch = np.zeros(self._lib.dlo_scratch_size(self.max_batch, spec.history, lstm.hidden_size,
                                                                 size + N_COMMANDS), np.float32)
             self._scratch_ptr = self._scratch.ctypes.data
+            self._bf16_ptr = None
+            if self.precision == "bf16":
+                unfolded = [(w * in_std[:, None].float() if i == 0 else w, wf, wb)
+                            for i, (w, _, wf, wb) in enumerate(layers)]
+                self._pack_bf16([m for w, wf, wb in unfolded
+                                 for m in (w.numpy()[:, :four_h], w.numpy()[:, four_h:], wf, wb)])
         self.refresh_head()
+
+    def _pack_bf16(self, matrices: list[np.ndarray]) -> None:
+        """The AMX path's copy of the weights: every matrix of the body (in the kernel's order) and
+        room for the head, in bfloat16 tiles (``dlo_amx_pack``); the head is packed by refresh_head."""
+        assert self._lib is not None
+        lib = self._lib
+        sizes = [lib.dlo_amx_size(*w.shape) for w in matrices]
+        head_k, head_n = self.spec.history * 2 * self._hidden, self.spec.nodes * self.spec.dim
+        self._bf16 = np.zeros(sum(sizes) + lib.dlo_amx_size(head_k, head_n), np.uint16)
+        offset = 0
+        for w, size in zip(matrices, sizes):
+            w = np.ascontiguousarray(w, np.float32)
+            lib.dlo_amx_pack(w.shape[0], w.shape[1], w.ctypes.data, self._bf16.ctypes.data + 2 * offset)
+            offset += size
+        self._bf16_head_offset = offset
+        self._bf16_ptr = self._bf16.ctypes.data
 
     def refresh_head(self) -> None:
         """Re-read only the head (what online learning changes), scaled to the physical change of state."""
@@ -329,6 +373,10 @@ class FastTimeSeries:
             o = self._head_offset
             self._packed[o:o + w.size] = w
             self._packed[o + w.size:o + w.size + b.size] = b
+            if self.precision == "bf16":
+                head = np.ascontiguousarray(self._head[0].numpy(), np.float32)
+                self._lib.dlo_amx_pack(head.shape[0], head.shape[1], head.ctypes.data,
+                                       self._bf16.ctypes.data + 2 * self._bf16_head_offset)
 
     def _forward_native(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
         b, m = states.shape[:2]
@@ -339,7 +387,7 @@ class FastTimeSeries:
         assert self._lib is not None
         self._lib.dlo_forward(b, m, size, u.shape[-1], u.shape[1], self._hidden, self._num_layers, size,
                               s.data_ptr(), u.data_ptr(), self._packed_ptr, out.data_ptr(), self._scratch_ptr,
-                              self.threads)
+                              self.threads, self._bf16_ptr)
         return out
 
     def forward_unchecked(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
@@ -372,6 +420,8 @@ def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -
     if precision not in PRECISIONS:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision == "bf16" or (precision == "auto" and bf16_supported()):
+        if bf16_kernel() == "amx" and isinstance(model, TimeSeriesBiLSTM):
+            return FastTimeSeries(model, threads=2 if threads >= 2 else 1, precision="bf16")
         return BF16Predictor(model)
     if isinstance(model, TimeSeriesBiLSTM) and (numba is not None or native.load() is not None):
         two = threads >= 2 and native.load() is not None

@@ -21,7 +21,7 @@ from functools import cache
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["cache_dir", "load"]
+__all__ = ["amx_available", "cache_dir", "load"]
 
 log = logging.getLogger(__name__)
 
@@ -88,10 +88,27 @@ def load() -> ctypes.CDLL | None:
             return None
     lib = ctypes.CDLL(str(target))
     c_int, ptr = ctypes.c_int, ctypes.c_void_p
-    lib.dlo_forward.argtypes = [c_int] * 8 + [ptr] * 5 + [c_int]
+    lib.dlo_forward.argtypes = [c_int] * 8 + [ptr] * 5 + [c_int, ptr]
     lib.dlo_forward.restype = None
+    lib.dlo_amx_init.argtypes = []
+    lib.dlo_amx_init.restype = c_int
+    lib.dlo_amx_size.argtypes = [c_int, c_int]
+    lib.dlo_amx_size.restype = ctypes.c_long
+    lib.dlo_amx_pack.argtypes = [c_int, c_int, ptr, ptr]
+    lib.dlo_amx_pack.restype = None
     lib.dlo_scratch_size.argtypes = [c_int, c_int, c_int, c_int]
     lib.dlo_scratch_size.restype = ctypes.c_long
     lib.dlo_start_worker.argtypes = []
     lib.dlo_start_worker.restype = c_int
     return lib
+
+
+@cache
+def amx_available() -> bool:
+    """Whether the kernel's bfloat16 path runs here: built for a CPU with AMX-BF16 (``-march=native``
+    on one) and granted the tile state by Linux (``arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)``,
+    asked once per process). ``DLOSHAPE_AMX=0`` turns it off."""
+    if os.environ.get("DLOSHAPE_AMX", "1") == "0":
+        return False
+    lib = load()
+    return lib is not None and bool(lib.dlo_amx_init())
