@@ -336,7 +336,7 @@ class FastTimeSeries:
             self._scratch = np.zeros(self._lib.dlo_scratch_size(self.max_batch, spec.history, lstm.hidden_size,
                                                                 size + N_COMMANDS), np.float32)
             self._scratch_ptr = self._scratch.ctypes.data
-            self._bf16_ptr = None
+            self._bf16_ptr: int | None = None
             if self.precision == "bf16":
                 unfolded = [(w * in_std[:, None].float() if i == 0 else w, wf, wb)
                             for i, (w, _, wf, wb) in enumerate(layers)]
@@ -353,7 +353,7 @@ class FastTimeSeries:
         head_k, head_n = self.spec.history * 2 * self._hidden, self.spec.nodes * self.spec.dim
         self._bf16 = np.zeros(sum(sizes) + lib.dlo_amx_size(head_k, head_n), np.uint16)
         offset = 0
-        for w, size in zip(matrices, sizes):
+        for w, size in zip(matrices, sizes, strict=True):
             w = np.ascontiguousarray(w, np.float32)
             lib.dlo_amx_pack(w.shape[0], w.shape[1], w.ctypes.data, self._bf16.ctypes.data + 2 * offset)
             offset += size
