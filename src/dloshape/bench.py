@@ -160,16 +160,20 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
 
     All in this process, on the same observation and seed, each controller's steps back to back:
 
-    - ``mpc_step_ms``: the package's MPC (the fp32 fast path, on two threads where there are two cores);
-    - ``mpc_step_ms_bf16``: the same with the bfloat16 path (where the CPU has it natively);
+    - ``mpc_step_ms``: the package's MPC as ``dloshape control`` runs it by default (``precision auto``:
+      the AMX bfloat16 kernel where the CPU has AMX, else oneDNN's bfloat16 where it has AVX512-BF16,
+      else the fp32 fast path; two threads where there are two cores); ``precision`` says which;
+    - ``mpc_step_ms_fp32``: the same forced to fp32 (the exact fast path);
+    - ``mpc_step_ms_bf16_onednn``: the same on PyTorch's oneDNN bfloat16 kernels (where the CPU has them);
     - ``batched_eager_ms``: a plain eager-PyTorch DE-MPC, the whole population rolled out as one
       batch, PyTorch's default threads: what a user would write first;
     - ``per_candidate_ms``: the textbook objective, each candidate rolled out alone at batch 1 (as
       ``scipy.optimize.differential_evolution`` does with a non-vectorised objective).
 
-    ``speedup`` is against ``batched_eager_ms``; ``max_command_diff`` compares the fast path's and the
-    baselines' commands (the same decisions), ``bf16_cost_gap`` the fp32-evaluated cost of bf16's
-    command against fp32's (relative). PyTorch's thread count is restored after.
+    ``speedup`` (and ``speedup_fp32``) is against ``batched_eager_ms``; ``max_command_diff`` compares
+    the fp32 fast path's and the baselines' commands (the same decisions), ``bf16_cost_gap`` the
+    fp32-evaluated cost of the default path's command against fp32's (relative; 0 where the default is
+    fp32). PyTorch's thread count is restored after.
     """
     _at_least("steps", steps, 1)
     with torch_threads(threads):
@@ -183,7 +187,8 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
-    from dloshape.models.fast import BF16Predictor, EagerPredictor, bf16_supported, make_fast
+    from dloshape.control.loop import TrialConfig
+    from dloshape.models.fast import BF16Predictor, EagerPredictor, bf16_kernel, bf16_supported, make_fast
     from dloshape.sim import CABLES, DualArmCableEnv
 
     torch.manual_seed(0)
@@ -225,27 +230,33 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                 ms.append(controller.last_solve_ms)
         return ms, commands, controller
 
-    fast = make_fast(model, threads=fast_threads)
+    precision = TrialConfig().precision
+    default = make_fast(model, threads=fast_threads, precision=precision)
+    fast = make_fast(model, threads=fast_threads, precision="fp32")
     # The fast kernel's two threads take both cores; torch's own (idle-spinning) pool would contend.
-    fast_ms, fast_u, _ = timed(lambda: MPC(fast, m, target, threshold, config), 1 if fast_threads == 2 else None)
+    quiet_torch = 1 if fast_threads == 2 else None
+    default_ms, default_u, _ = timed(lambda: MPC(default, m, target, threshold, config),
+                                     default_threads if isinstance(default, BF16Predictor) else quiet_torch)
+    fast_ms, fast_u, _ = timed(lambda: MPC(fast, m, target, threshold, config), quiet_torch)
     eager = EagerPredictor(model)
     batched_ms, batched_u, scorer = timed(lambda: MPC(eager, m, target, threshold, config), default_threads)
     plain_ms, plain_u, _ = timed(lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads,
                                  warm=1)
     diff = max(float(np.abs(a - b).max()) for other in (batched_u, plain_u)
                for a, b in zip(fast_u, other, strict=True))
-    fast_med = float(np.median(fast_ms))
+    step_ms, fast_med, eager_med = float(np.median(default_ms)), float(np.median(fast_ms)), float(np.median(batched_ms))
+    kernel = bf16_kernel() if precision == "bf16" or (precision == "auto" and bf16_supported()) else "none"
     result: dict[str, Any] = {
-        "mpc_step_ms": fast_med, "batched_eager_ms": float(np.median(batched_ms)),
-        "per_candidate_ms": float(np.median(plain_ms)), "speedup": float(np.median(batched_ms)) / fast_med,
-        "speedup_vs_per_candidate": float(np.median(plain_ms)) / fast_med, "max_command_diff": diff,
+        "mpc_step_ms": step_ms, "precision": "fp32" if kernel == "none" else f"bf16 ({kernel})",
+        "mpc_step_ms_fp32": fast_med, "batched_eager_ms": eager_med, "per_candidate_ms": float(np.median(plain_ms)),
+        "speedup": eager_med / step_ms, "speedup_fp32": eager_med / fast_med,
+        "speedup_vs_per_candidate": float(np.median(plain_ms)) / step_ms, "max_command_diff": diff,
+        "bf16_cost_gap": _cost_gap(scorer, states, past, fast_u[0], default_u[0]),
         "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
-        "steps": steps, "threads": default_threads, "fast_threads": fast_threads, "bf16": bf16_supported()}
-    if bf16_supported():
-        bf_ms, bf_u, _ = timed(lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads)
-        result["mpc_step_ms_bf16"] = float(np.median(bf_ms))
-        result["speedup_bf16"] = result["batched_eager_ms"] / result["mpc_step_ms_bf16"]
-        result["bf16_cost_gap"] = _cost_gap(scorer, states, past, fast_u[0], bf_u[0])
+        "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
+    if bf16_supported() and not isinstance(default, BF16Predictor):
+        bf_ms, _, _ = timed(lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads)
+        result["mpc_step_ms_bf16_onednn"] = float(np.median(bf_ms))
     return result
 
 

@@ -80,8 +80,8 @@ class TrialConfig:
         fast_threads: Threads of the model's fast path (1, or 2 where a core is free: not in
             parallel trials).
         precision: The model's arithmetic in the MPC: ``fp32`` (exact), ``bf16`` (bfloat16 GEMMs on
-            AMX or AVX512-BF16, float32 accumulation and residual) or ``auto`` (bf16 where the CPU
-            has it).
+            AMX or AVX512-BF16, float32 accumulation and residual) or ``auto`` (the default: bf16
+            where the CPU has it natively, fp32 elsewhere and on a GPU).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
             model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
             run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).
@@ -100,13 +100,13 @@ class TrialConfig:
     jacobian: JacobianConfig = field(default_factory=JacobianConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
     fast_threads: int = 1
-    precision: str = "fp32"
+    precision: str = "auto"
     device: str = "cpu"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
         check_device(self.device)  # a device this machine lacks is refused before any trial starts
-        if self.device != "cpu" and self.precision != "fp32":
+        if self.device != "cpu" and self.precision == "bf16":
             raise ConfigError(f"precision {self.precision} is the CPU's bfloat16 path; on {self.device} use fp32")
         if self.precision not in PRECISIONS:
             raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
