@@ -272,3 +272,28 @@ def test_the_decision_benchmark_scores_both_choices_with_the_fp32_model() -> Non
         # Scored by fp32 against fp32's own choice: better or worse, but not absurdly so on the bundled model.
         assert abs(gap["median"]) < 0.5
     assert 0.0 <= result["share_same_first_command"] <= 1.0
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_the_fused_rollout_is_the_step_by_step_one(precision: str) -> None:
+    from dloshape.models.base import rollout
+
+    if precision == "bf16" and not _amx():
+        pytest.skip("no AMX-BF16 here")
+    model = _model("pos", 5)
+    fast = FastTimeSeries(model, precision=precision)
+    g = torch.Generator().manual_seed(4)
+    states = model.state_mean + model.state_std * torch.randn(32, 5, 24, 3, generator=g)
+    commands = torch.randn(32, 5 - 1 + 6, 12, generator=g) * 0.3
+    fused = fast.rollout(states, commands, 6)
+    assert fused is not None and fused.shape == (32, 6, 24, 3)
+    # rollout() takes the fused path; a plain callable around the same predictor goes step by step
+    torch.testing.assert_close(rollout(fast, states, commands, 6), fused, rtol=0, atol=0)
+    torch.testing.assert_close(rollout(lambda s, u: fast(s, u), states, commands, 6), fused, rtol=0, atol=0)
+    with torch.no_grad():
+        exact = rollout(model, states, commands, 6)
+    assert float((fused - exact).abs().max()) < (1e-5 if precision == "fp32" else 0.05 * float(exact.abs().max()))
+    big = states.repeat(3, 1, 1, 1)
+    assert fast.rollout(big, commands.repeat(3, 1, 1), 6) is None  # beyond the kernel's batch: step by step
+    with pytest.raises(ConfigError, match="needs 10 commands"):
+        fast.rollout(states, commands[:, :8], 6)

@@ -452,6 +452,7 @@ long dlo_scratch_size(int B, int M, int H, int K0) { return shared_scratch(B, M,
 
 typedef struct {
     int B, M, S, A, MC, H, L, O, lanes;
+    int MS, LDO;  /* state frames per sample in `states` (>= M; the first M are used), out's row stride */
     const float *states, *commands, *packed;
     float *out, *scratch;
     const uint16_t *packed_bf16;  /* null: float32 */
@@ -505,7 +506,7 @@ static void run_lane(const job_t *j, int lane) {
     for (int b = 0; b < B; b++)  /* the input rows [X_t, U_t] of every sample, gathered */
         for (int t = 0; t < M; t++) {
             float *row = xin + ((long)b * M + t) * K0;
-            memcpy(row, j->states + ((long)b * M + t) * S, sizeof(float) * S);
+            memcpy(row, j->states + ((long)b * j->MS + t) * S, sizeof(float) * S);
             memcpy(row + S, j->commands + ((long)b * j->MC + t) * A, sizeof(float) * A);
         }
     const float *p = j->packed, *x = xin;
@@ -555,12 +556,12 @@ static void run_lane(const job_t *j, int lane) {
     const int c0 = p0 * PW, c1 = p1 * PW < O ? p1 * PW : O;
     if (c1 > c0) {
         for (int b = 0; b < B; b++) {
-            float *ob = j->out + (long)b * O;
-            const float *last = j->states + ((long)b * M + M - 1) * S;
+            float *ob = j->out + (long)b * j->LDO;
+            const float *last = j->states + ((long)b * j->MS + M - 1) * S;
             for (int q = c0; q < c1; q++) ob[q] = b_head[q] + last[q];
         }
         matmul_acc(B, KH, c1 - c0, x, KH, w_head + (long)p0 * KH * PW,
-                   pq ? pq + (long)p0 * (pad_to(KH, 32) / 32) * 512 : 0, &q, j->out + c0, O);
+                   pq ? pq + (long)p0 * (pad_to(KH, 32) / 32) * 512 : 0, &q, j->out + c0, j->LDO);
     }
     if (j->lanes == 2) barrier(lane);
 }
@@ -627,6 +628,23 @@ int dlo_start_worker(void) {
     return started;
 }
 
+/* Runs one job on one lane, or on both (threads >= 2, after dlo_start_worker). */
+static void run_job(job_t *j, int threads) {
+    if (threads >= 2 && pool_started) {
+        j->lanes = 2;
+        pool_job = *j;
+        const int gen = atomic_fetch_add_explicit(&pool_gen, 1, memory_order_acq_rel) + 1;
+        pthread_mutex_lock(&pool_mu);
+        pthread_cond_signal(&pool_cv);
+        pthread_mutex_unlock(&pool_mu);
+        run_lane(j, 0);
+        while (atomic_load_explicit(&pool_done, memory_order_acquire) != gen) cpu_relax();
+    } else {
+        j->lanes = 1;
+        run_lane(j, 0);
+    }
+}
+
 /* out (B, S) = states[:, M-1] + head(bi-LSTM(states, commands)); packed_bf16: the same weights packed
  * for the tiles (dlo_amx_pack), or null for float32 (always float32 where AMX was not compiled in).
  * states (B, M, S), commands (B, MC, A) with MC >= M (the first M steps are used).
@@ -634,19 +652,23 @@ int dlo_start_worker(void) {
 void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const float *states,
                  const float *commands, const float *packed, float *out, float *scratch, int threads,
                  const uint16_t *packed_bf16) {
-    job_t j = {B, M, S, A, MC, H, L, O, 1, states, commands, packed, out, scratch, DLO_AMX ? packed_bf16 : 0};
+    job_t j = {B, M, S, A, MC, H, L, O, 1, M, O, states, commands, packed, out, scratch,
+               DLO_AMX ? packed_bf16 : 0};
     pthread_mutex_lock(&call_mu);  /* one call at a time: the lanes share the pool */
-    if (threads >= 2 && pool_started) {
-        j.lanes = 2;
-        pool_job = j;
-        const int gen = atomic_fetch_add_explicit(&pool_gen, 1, memory_order_acq_rel) + 1;
-        pthread_mutex_lock(&pool_mu);
-        pthread_cond_signal(&pool_cv);
-        pthread_mutex_unlock(&pool_mu);
-        run_lane(&j, 0);
-        while (atomic_load_explicit(&pool_done, memory_order_acquire) != gen) cpu_relax();
-    } else {
-        run_lane(&j, 0);
+    run_job(&j, threads);
+    pthread_mutex_unlock(&call_mu);
+}
+
+/* A rollout of HZ steps, predictions fed back, in one call: traj (B, M + HZ, S) holds the measured
+ * states in its first M frames and gets the predictions in the others; commands (B, M - 1 + HZ, A);
+ * step i sees frames i .. i + M - 1 and commands i .. i + M - 1 (as models.base.rollout). */
+void dlo_rollout(int B, int M, int HZ, int S, int A, int H, int L, float *traj, const float *commands,
+                 const float *packed, float *scratch, int threads, const uint16_t *packed_bf16) {
+    pthread_mutex_lock(&call_mu);
+    for (int i = 0; i < HZ; i++) {
+        job_t j = {B, M, S, A, M - 1 + HZ, H, L, S, 1, M + HZ, (M + HZ) * S, traj + (long)i * S,
+                   commands + (long)i * A, packed, traj + (long)(M + i) * S, scratch, DLO_AMX ? packed_bf16 : 0};
+        run_job(&j, threads);
     }
     pthread_mutex_unlock(&call_mu);
 }

@@ -185,6 +185,11 @@ def rollout(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], state
             commands: torch.Tensor, horizon: int) -> torch.Tensor:
     """Roll any batched predictor out: ``states (B, M, N, D)``, ``commands (B, M - 1 + H, A)`` ->
     ``(B, H, N, D)``; step i sees the last M states (predictions fed back) and commands i .. i + M - 1."""
+    fused = getattr(predict, "rollout", None)  # a predictor that rolls out in one call (the native fast path)
+    if fused is not None and not isinstance(predict, DynamicsModel):
+        result = fused(states, commands, horizon)
+        if result is not None:
+            return result
     m = states.shape[1]
     window = states
     out = []

@@ -402,6 +402,24 @@ class FastTimeSeries:
         delta = torch.addmm(self._head[1], x.reshape(b, -1), self._head[0])
         return states[:, -1] + delta.reshape(b, *self._out_shape)
 
+    def rollout(self, states: torch.Tensor, commands: torch.Tensor, horizon: int) -> torch.Tensor | None:
+        """:func:`~dloshape.models.base.rollout` in one native call (the window shifted in C, no Python
+        between the steps): ``states (B, M, N, D)``, ``commands (B, M - 1 + H, A)`` -> ``(B, H, N, D)``.
+        None where the native kernel does not take the batch (the caller then rolls out step by step)."""
+        b, m = states.shape[:2]
+        if self._lib is None or b > self.max_batch or states.requires_grad or commands.requires_grad:
+            return None
+        self.model.check_inputs(states, commands[:, :m])
+        if commands.shape[1] < m - 1 + horizon:
+            raise ConfigError(f"a rollout of {horizon} steps needs {m - 1 + horizon} commands, got {commands.shape[1]}")
+        size = self.spec.nodes * self.spec.dim
+        traj = torch.empty(b, m + horizon, size)
+        traj[:, :m] = states.detach().cpu().float().reshape(b, m, size)
+        u = commands[:, :m - 1 + horizon].detach().cpu().float().contiguous()
+        self._lib.dlo_rollout(b, m, horizon, size, u.shape[-1], self._hidden, self._num_layers, traj.data_ptr(),
+                              u.data_ptr(), self._packed_ptr, self._scratch_ptr, self.threads, self._bf16_ptr)
+        return traj[:, m:].reshape(b, horizon, *self._out_shape)
+
     def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
         """X_k (B, N, D) from ``states (B, M, N, D)`` and ``commands (B, >=M, A)``, like the model."""
         self.model.check_inputs(states, commands)
