@@ -105,7 +105,9 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     ``latency_ms`` / ``speedup`` compare both on ``threads`` threads (default one). Where the machine
     has two cores, batch 1 is also timed on two: ``fast_2threads`` runs the native kernel's two
     directions on two cores, and ``speedup_2threads`` divides eager's better time (one or two torch
-    threads) by it. PyTorch's thread count is restored after.
+    threads) by it. Where the CPU has AMX, the kernel's bfloat16 path is timed too (``fast_bf16``,
+    ``speedup_bf16``; its error against fp32 is bfloat16's, ``max_abs_diff_bf16``). PyTorch's thread
+    count is restored after.
     """
     _at_least("repeats", repeats, 1)
     with torch_threads(threads):
@@ -116,7 +118,7 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
     import torch
 
     from dloshape.evaluate import latency_ms
-    from dloshape.models import ModelSpec, build_model
+    from dloshape.models import ModelSpec, build_model, native
     from dloshape.models.base import N_COMMANDS
     from dloshape.models.fast import FastTimeSeries
 
@@ -126,7 +128,8 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
     two = FastTimeSeries(model, threads=2) if fast.backend == "native" and (os.cpu_count() or 1) >= 2 else None
     result: dict[str, Any] = {"model": "timeseries", "state": state, "history": history, "nodes": nodes,
                               "threads": threads, "backend": fast.backend}
-    worst = 0.0
+    bf16 = FastTimeSeries(model, precision="bf16") if native.amx_available() else None
+    worst = worst_bf16 = 0.0
     for batch in (1, 32):
         states = torch.randn(batch, history, nodes, model.spec.dim) * 0.1
         commands = torch.randn(batch, history, N_COMMANDS) * 0.1
@@ -145,6 +148,12 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
         key = "" if batch == 1 else f"_batch{batch}"
         result[f"latency_ms{key}"] = {"eager": eager_ms, "fast": fast_ms}
         result[f"speedup{key}"] = eager_ms / fast_ms
+        if bf16 is not None:
+            with torch.inference_mode():
+                worst_bf16 = max(worst_bf16, float((bf16(states, commands) - model(states, commands)).abs().max()))
+            bf16_ms = latency_ms(model, repeats=repeats, fn=lambda s, u: quick(s, u, f=bf16))
+            result[f"latency_ms{key}"]["fast_bf16"] = bf16_ms
+            result[f"speedup_bf16{key}"] = eager_ms / bf16_ms
         if batch == 1 and two is not None:
             with torch_threads(2):
                 eager2_ms = latency_ms(model, repeats=repeats, fn=eager)
@@ -152,6 +161,8 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
             result["latency_ms"].update(eager_2threads=eager2_ms, fast_2threads=fast2_ms)
             result["speedup_2threads"] = min(eager_ms, eager2_ms) / fast2_ms
     result["max_abs_diff"] = worst
+    if bf16 is not None:
+        result["max_abs_diff_bf16"] = worst_bf16
     return result
 
 
@@ -183,11 +194,11 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
 def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     import torch
 
+    from dloshape.control.loop import TrialConfig
     from dloshape.control.mpc import MPC, MPCConfig, rollout
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
-    from dloshape.control.loop import TrialConfig
     from dloshape.models.fast import BF16Predictor, EagerPredictor, bf16_kernel, bf16_supported, make_fast
     from dloshape.sim import CABLES, DualArmCableEnv
 

@@ -200,8 +200,9 @@ def test_the_amx_kernel_predicts_what_fp32_does_within_bf16s_precision(batch: in
     assert float(error.abs().max()) < 0.05 * float(delta.abs().max())
     assert float(error.abs().max()) > 1e-7  # it is bfloat16, not the fp32 kernel under another name
     # each sample is its own: the same window alone gives the same prediction (no cross-talk between
-    # rows or from the padding of the tiles)
-    torch.testing.assert_close(amx(states[-1:], commands[-1:])[0], amx(states, commands)[-1], rtol=0, atol=1e-6)
+    # rows or from the padding of the tiles; alone it may take the few-row dot-product path, whose
+    # float32 sums run in another order: differences of float32 rounding, far below bfloat16's)
+    torch.testing.assert_close(amx(states[-1:], commands[-1:])[0], amx(states, commands)[-1], rtol=0, atol=2e-5)
     with torch.no_grad():
         model.head.bias.add_(0.5)
     amx.refresh(head_only=True)  # online learning changed the head: the packed bf16 copy follows

@@ -240,9 +240,9 @@ static void amx_configure(void) {
     _tile_loadconfig(&cfg);
 }
 
-/* a (pad32(M), pad32(K)) bfloat16 = x (M, K; row stride ldx), rounded to nearest even, zero padded. */
-static void to_bf16_rows(int M, int K, const float *restrict x, long ldx, uint16_t *restrict a) {
-    const int MP = pad_to(M, 32), KP = pad_to(K, 32);
+/* a (MP, pad32(K)) bfloat16 = x (M, K; row stride ldx), rounded to nearest even, zero padded. */
+static void to_bf16_rows(int M, int MP, int K, const float *restrict x, long ldx, uint16_t *restrict a) {
+    const int KP = pad_to(K, 32);
     for (int r = 0; r < MP; r++) {
         uint16_t *row = a + (long)r * KP;
         if (r >= M) {
@@ -260,13 +260,63 @@ static void to_bf16_rows(int M, int K, const float *restrict x, long ldx, uint16
     }
 }
 
+/* Few rows (a batch of one: the recurrence's single h, the head): a tile of 16 rows would be mostly
+ * padding, so the same packed weights feed AVX512-BF16 dot products instead (VDPBF16PS: 16 columns x
+ * one pair of k per instruction; a tile row of the packing is exactly one such vector).
+ * cout = cin + x @ w, only the N real columns written. */
+#define DP_ROWS 8
+static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
+                         const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
+    const int KP = pad_to(K, 32), KT = KP / 32, NT = (N + 15) / 16;
+    to_bf16_rows(M, M, K, x, ldx, a);
+    for (int n0 = 0; n0 < NT; n0 += 4) {  /* four column tiles at a time: four independent chains */
+        const int nb = NT - n0 < 4 ? NT - n0 : 4;
+        __mmask16 mask[4];
+        for (int i = 0; i < 4; i++) {
+            const int cols = i < nb ? (N - 16 * (n0 + i) < 16 ? N - 16 * (n0 + i) : 16) : 0;
+            mask[i] = (__mmask16)((1u << cols) - 1u);
+        }
+        const uint16_t *w0 = w + (long)n0 * KT * 512;
+        const long step = (long)KT * 512;  /* one column tile to the next */
+        for (int r = 0; r < M; r++) {
+            const uint32_t *xr = (const uint32_t *)(a + (long)r * KP);
+            const float *ci = cin + r * ldcin + 16 * n0;
+            __m512 acc[4];
+            for (int i = 0; i < 4; i++) acc[i] = _mm512_maskz_loadu_ps(mask[i], ci + 16 * i);
+            if (nb == 4) {
+                for (int kp = 0; kp < KP / 2; kp++) {
+                    const __m512bh xv = (__m512bh)_mm512_set1_epi32((int)xr[kp]);
+                    const uint16_t *wk = w0 + (long)kp * 32;
+                    acc[0] = _mm512_dpbf16_ps(acc[0], xv, (__m512bh)_mm512_loadu_si512((const void *)wk));
+                    acc[1] = _mm512_dpbf16_ps(acc[1], xv, (__m512bh)_mm512_loadu_si512((const void *)(wk + step)));
+                    acc[2] = _mm512_dpbf16_ps(acc[2], xv, (__m512bh)_mm512_loadu_si512((const void *)(wk + 2 * step)));
+                    acc[3] = _mm512_dpbf16_ps(acc[3], xv, (__m512bh)_mm512_loadu_si512((const void *)(wk + 3 * step)));
+                }
+            } else {
+                for (int kp = 0; kp < KP / 2; kp++) {
+                    const __m512bh xv = (__m512bh)_mm512_set1_epi32((int)xr[kp]);
+                    for (int i = 0; i < nb; i++)
+                        acc[i] = _mm512_dpbf16_ps(acc[i], xv, (__m512bh)_mm512_loadu_si512(
+                                                                  (const void *)(w0 + i * step + (long)kp * 32)));
+                }
+            }
+            float *co = cout + r * ldcout + 16 * n0;
+            for (int i = 0; i < nb; i++) _mm512_mask_storeu_ps(co + 16 * i, mask[i], acc[i]);
+        }
+    }
+}
+
 /* out (M, N; row stride ldo) += x (M, K; row stride ldx) @ w (K, N; packed by dlo_amx_pack; N may
  * be the first columns of a wider matrix whose packing had KT k-tiles). a, c: scratch. Works on
  * 32 x 32 blocks: four accumulator tiles, two A and two B tiles. */
 static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
                      float *restrict out, long ldo, uint16_t *restrict a, float *restrict c) {
+    if (M <= DP_ROWS) {
+        bf16_dp_into(M, K, N, x, ldx, w, out, ldo, out, ldo, a);
+        return;
+    }
     const int MP = pad_to(M, 32), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
-    to_bf16_rows(M, K, x, ldx, a);
+    to_bf16_rows(M, MP, K, x, ldx, a);
     const long sa = (long)KP * 2, sc = (long)NP * 4;
     for (int m0 = 0; m0 < MP; m0 += 32)
         for (int n0 = 0; n0 < NP; n0 += 32) {
@@ -304,8 +354,12 @@ static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, con
  * bias) and are stored to cout (ldcout), so no pass over the result follows. */
 static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
                           const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
+    if (M <= DP_ROWS) {
+        bf16_dp_into(M, K, N, x, ldx, w, cin, ldcin, cout, ldcout, a);
+        return;
+    }
     const int MP = pad_to(M, 32), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
-    to_bf16_rows(M, K, x, ldx, a);
+    to_bf16_rows(M, MP, K, x, ldx, a);
     const long sa = (long)KP * 2, si = ldcin * 4, so = ldcout * 4;
     for (int m0 = 0; m0 < MP; m0 += 32)
         for (int n0 = 0; n0 < NP; n0 += 32) {
