@@ -97,6 +97,11 @@ ROWS = [
     _row("bench-mpc-empty-checkpoint", "bench mpc --checkpoint empty.pt", "empty.pt: an empty file"),
     _row("demo-empty-checkpoint", "demo --checkpoint empty.pt --out d", "empty.pt: an empty file"),
     _row("reproduce-empty-checkpoint", "reproduce online --checkpoint empty.pt --out r", "empty.pt: an empty file"),
+    # options a table would ignore
+    _row("reproduce-finetune-checkpoint", "reproduce finetune --checkpoint empty.pt --out r",
+         "reproduce finetune does not take --checkpoint"),
+    _row("reproduce-table1-cable", "reproduce table1 --cable heavier --out r", "reproduce table1 does not take --cable"),
+    _row("reproduce-online-data", "reproduce online --data d --out r", "reproduce online does not take --data"),
     # 2. an output that cannot be written: under a file, in a read-only folder
     _row("collect-out-under-file", "collect --out file.txt/x.h5", "--out file.txt/x.h5: file.txt is a file"),
     _row("train-out-under-file", "train --data tiny.h5 --out file.txt/x.pt", "--out file.txt/x.pt: file.txt is a file"),

@@ -305,9 +305,11 @@ def _add_model_args(p: argparse.ArgumentParser, history_default: int = 5) -> Non
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
-    from dloshape.experiments.reproduce import reproduce
+    from dloshape.experiments.reproduce import check_options, reproduce
     from dloshape.locks import output_lock
     from dloshape.results import default_results_dir, publish
+
+    check_options(args.table, args.checkpoint, args.cable, args.data)
 
     out = _check_output(args.out or f"runs/{args.table}-{args.preset}", "--out", folder=True, lock=True)
     if args.results:
@@ -715,7 +717,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="table3: where trials run")
     p.add_argument("--checkpoint", help="table3: the model (default: the bundled pretrained model); table4: a "
                    "model of the real cables (n = 7), required")
-    p.add_argument("--cable", default="shorter", help="online: the cable to replay (default: %(default)s)")
+    p.add_argument("--cable", help="online: the cable to replay (default: shorter)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--results", metavar="DIR", help="also publish the table, stamped with date, machine and command, "
                    "into DIR (default: docs/results/ of a checkout when --out is the default)")

@@ -24,8 +24,21 @@ TABLES = ("table1", "table2", "table3", "table4", "interpolation", "online", "fi
 ONLINE_SIZES = {"quick": (200, 3), "paper": (1400, 10)}  # (steps, episodes); the paper's T = 70 s at 20 fps
 
 
+# Which tables read the options that only some of them take.
+_TAKES = {"--checkpoint": ("table3", "table4", "interpolation", "online"), "--cable": ("online",), "--data": ("table3",)}
+
+
+def check_options(table: str, checkpoint: object = None, cable: object = None, data: object = None) -> None:
+    """A one-line error for an option ``table`` would ignore (e.g. ``--checkpoint`` for finetune)."""
+    from dloshape.errors import ConfigError
+
+    for flag, value in (("--checkpoint", checkpoint), ("--cable", cable), ("--data", data)):
+        if value is not None and table in TABLES and table not in _TAKES[flag]:
+            raise ConfigError(f"reproduce {table} does not take {flag} (only {', '.join(_TAKES[flag])} do)")
+
+
 def reproduce(table: str, preset: str, out: str | Path, *, checkpoint: str | Path | None = None, workers: int = 2,
-              backend: str = "processes", cable: str = "shorter", quiet: bool = False,
+              backend: str = "processes", cable: str | None = None, quiet: bool = False,
               data: str | Path | None = None) -> Path:
     """Run (or resume) one of :data:`TABLES` into ``out``; returns the Markdown file written.
 
@@ -35,6 +48,7 @@ def reproduce(table: str, preset: str, out: str | Path, *, checkpoint: str | Pat
     """
     from dloshape.errors import ConfigError
 
+    check_options(table, checkpoint, cable, data)
     if table in ("table3", "table4", "interpolation"):
         from dloshape.experiments.campaign import run_interpolation_comparison, run_table3, run_table4
 
@@ -50,7 +64,7 @@ def reproduce(table: str, preset: str, out: str | Path, *, checkpoint: str | Pat
         if preset not in ONLINE_SIZES:
             raise ConfigError(f"online has the presets {', '.join(ONLINE_SIZES)}, not {preset!r}")
         steps, episodes = ONLINE_SIZES[preset]
-        result = online_ablation(checkpoint or default_checkpoint(), cable, steps=steps, episodes=episodes,
+        result = online_ablation(checkpoint or default_checkpoint(), cable or "shorter", steps=steps, episodes=episodes,
                                  quiet=quiet)
         return write_online_ablation(result, out)
     if table == "finetune":
