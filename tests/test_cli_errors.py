@@ -100,7 +100,8 @@ ROWS = [
     # options a table would ignore
     _row("reproduce-finetune-checkpoint", "reproduce finetune --checkpoint empty.pt --out r",
          "reproduce finetune does not take --checkpoint"),
-    _row("reproduce-table1-cable", "reproduce table1 --cable heavier --out r", "reproduce table1 does not take --cable"),
+    _row("reproduce-table1-cable", "reproduce table1 --cable heavier --out r",
+         "reproduce table1 does not take --cable"),
     _row("reproduce-online-data", "reproduce online --data d --out r", "reproduce online does not take --data"),
     # 2. an output that cannot be written: under a file, in a read-only folder
     _row("collect-out-under-file", "collect --out file.txt/x.h5", "--out file.txt/x.h5: file.txt is a file"),

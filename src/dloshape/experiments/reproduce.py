@@ -25,7 +25,8 @@ ONLINE_SIZES = {"quick": (200, 3), "paper": (1400, 10)}  # (steps, episodes); th
 
 
 # Which tables read the options that only some of them take.
-_TAKES = {"--checkpoint": ("table3", "table4", "interpolation", "online"), "--cable": ("online",), "--data": ("table3",)}
+_TAKES = {"--checkpoint": ("table3", "table4", "interpolation", "online"), "--cable": ("online",),
+          "--data": ("table3",)}
 
 
 def check_options(table: str, checkpoint: object = None, cable: object = None, data: object = None) -> None:
