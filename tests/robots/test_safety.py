@@ -130,7 +130,7 @@ def test_hardware_drivers_need_their_extras(driver: type, module: str, extra: st
         driver("192.0.2.1")
 
 
-def test_real_cell_assembly_with_simulated_robots_and_cameras(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_real_cell_assembly_with_simulated_robots_and_cameras(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     import json
 
     from dloshape.cells.real import build_real_cell, load_real_config
@@ -162,6 +162,23 @@ def test_real_cell_assembly_with_simulated_robots_and_cameras(tmp_path) -> None:
     assert obs.status.ok and np.abs(obs.velocities).max() > 0
     cell.stop()
     assert np.all(arms.pending == 0)
+
+    # A camera pair the cell opens itself, it closes (with both arms stopped); one passed in is the
+    # caller's to close.
+    class OwnedCameras(SimCameras):
+        closed = 0
+
+        def close(self) -> None:
+            OwnedCameras.closed += 1
+
+    monkeypatch.setattr("dloshape.cells.real.open_camera_pair", lambda _config: OwnedCameras())
+    owned = build_real_cell(config, cable, drivers=(arms.driver("left"), arms.driver("right")),
+                            wait=lambda _dt: arms.tick())
+    owned.step(np.full(12, 0.1))
+    owned.close()
+    assert OwnedCameras.closed == 1 and np.all(arms.pending == 0)
+    cell.close()
+    assert OwnedCameras.closed == 1
     renderer.close()
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(ConfigError, match="missing calibration, rb5_host, ur_host"):

@@ -139,11 +139,9 @@ def _collect_real(config: CollectConfig, cell_config: Any, out: Path, dry_run: b
             journal.save(_episode(cell, planner, home, config, index, settle, home_timeout))
             bar.update(1)
     finally:  # also on Ctrl-C: both arms stop, the episode in progress is not journalled
-        cell.stop()
-        cell.left.close()
-        cell.right.close()
+        cell.close()  # both arms stopped and closed, and the camera pair the cell opened
         bar.close()
-        if cameras is not None:
+        if cameras is not None:  # the dry run's simulated pair, which it passed in
             cameras.close()
     return finish_dataset(out, journal, config, settings, len(todo), resumed, start)
 

@@ -61,12 +61,14 @@ class RealCell:
             harness advances the simulator instead).
         clock: Seconds, for the periods and the observations' times (``time.monotonic``; the dry
             run passes the simulator's clock).
+        owned: What :meth:`close` closes besides the arms (the camera pair the cell opened itself).
     """
 
     def __init__(self, left: SafeArm, right: SafeArm, nodes: NodeSource, cable: CableSpec, control_period: float = 0.2,
                  overextension_ratio: float = D_L_RATIO, wait: Callable[[float], None] = time.sleep,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, owned: tuple[Callable[[], None], ...] = ()):
         self.left, self.right = left, right
+        self._owned = owned
         self.nodes = nodes
         self.cable = cable
         self._period = control_period
@@ -128,6 +130,14 @@ class RealCell:
     def stop(self) -> None:
         self.left.stop()
         self.right.stop()
+
+    def close(self) -> None:
+        """Stop both arms, close their connections and what the cell opened itself (its cameras)."""
+        try:
+            self.stop()
+        finally:
+            for close in (self.left.close, self.right.close, *self._owned):
+                close()
 
 
 @dataclass(frozen=True)
@@ -237,6 +247,8 @@ def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPai
     left_driver, right_driver = drivers or (URDriver(config.ur_host, watchdog_hz=1 / (2 * config.control_period)),
                                             RB5Driver(config.rb5_host))
     camera_pair = cameras or open_camera_pair(config.cameras)
+    if cameras is None:  # opened here: the cell closes them
+        cell_kw = {**cell_kw, "owned": (*cell_kw.get("owned", ()), camera_pair.close)}
     model, index = build_scene(cable)
     ranges = model.jnt_range[[model.dof_jntid[d] for d in index.arm_dof]]
     left = SafeArm(left_driver, ranges[:6], config.safety, "ur5e")

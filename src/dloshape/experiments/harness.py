@@ -144,9 +144,18 @@ def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, 
         env = None
         real_cell = build_real_cell(real, cable)
         cell: Cell = real_cell
-        first = real_cell.observe()
-    else:
-        env, cell, first = trial_cell(cable, fps, start, perception=perception)
+        try:
+            first = real_cell.observe()
+            return _run_on(cell, env, first, model, target, cable, config, outputs, target_joints, log)
+        finally:  # also on an error or Ctrl-C: the arms stop, connections and cameras are closed
+            real_cell.close()
+    env, cell, first = trial_cell(cable, fps, start, perception=perception)
+    return _run_on(cell, env, first, model, target, cable, config, outputs, target_joints, log)
+
+
+def _run_on(cell: Cell, env: Any, first: Observation, model: Any, target: Any, cable: CableSpec, config: Any,
+            outputs: Any, target_joints: Any, log: Callable[[str], None]) -> TrialRun:
+    """The trial on a built cell (simulated or real), with its video, plot and progress lines."""
     if first.status.perception_lost:
         result = getattr(cell, "last_result", None)
         detail = f" ({result.status})" if result is not None else ""

@@ -30,6 +30,10 @@ class CameraPair(Protocol):
         """One (near-)simultaneous RGB image from each camera, first camera first."""
         ...
 
+    def close(self) -> None:
+        """Release both devices."""
+        ...
+
 
 class OpenCVCameraPair:
     """Two ``cv2.VideoCapture`` devices."""
