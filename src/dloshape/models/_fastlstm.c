@@ -634,7 +634,9 @@ static double now_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-#define SPIN_SECONDS 2e-4 /* how long the idle second thread spins before it sleeps */
+#define SPIN_SECONDS 3e-3 /* how long the idle second thread spins before it sleeps: longer than the
+                            * Python between two rollouts of an MPC step (~0.7 ms), whose wake-ups
+                            * otherwise cost about 1 ms each */
 
 static void *worker_main(void *arg) {
     (void)arg;
