@@ -169,7 +169,8 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
 def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -> dict[str, Any]:
     """One MPC step (default settings: P = 32, G = 10, H = 5), against the baselines a user would write.
 
-    All in this process, on the same observation and seed, each controller's steps back to back:
+    All in this process, on the same observation and seed, the controllers' steps interleaved (one
+    step of each in turn, ``steps`` rounds, medians):
 
     - ``mpc_step_ms``: the package's MPC as ``dloshape control`` runs it by default (``precision auto``:
       the AMX bfloat16 kernel where the CPU has AMX, else oneDNN's bfloat16 where it has AVX512-BF16,
@@ -229,45 +230,51 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                     costs.append(super()._cost(pred))
             return np.concatenate(costs)
 
-    def timed(make: Any, torch_pool: int | None, warm: int = 2) -> tuple[list[float], list[np.ndarray], Any]:
-        controller = make()
-        with torch_threads(torch_pool):
-            for _ in range(warm):  # first-call costs, the second thread, caches
-                controller.step(states, past)
-            controller = make()  # a fresh controller: the same seed, no warm start from the warm-up
-            ms, commands = [], []
-            for _ in range(steps):
-                commands.append(controller.step(states, past))
-                ms.append(controller.last_solve_ms)
-        return ms, commands, controller
-
     precision = TrialConfig().precision
     default = make_fast(model, threads=fast_threads, precision=precision)
     fast = make_fast(model, threads=fast_threads, precision="fp32")
+    eager = EagerPredictor(model)
     # The fast kernel's two threads take both cores; torch's own (idle-spinning) pool would contend.
     quiet_torch = 1 if fast_threads == 2 else None
-    default_ms, default_u, _ = timed(lambda: MPC(default, m, target, threshold, config),
-                                     default_threads if isinstance(default, BF16Predictor) else quiet_torch)
-    fast_ms, fast_u, _ = timed(lambda: MPC(fast, m, target, threshold, config), quiet_torch)
-    eager = EagerPredictor(model)
-    batched_ms, batched_u, scorer = timed(lambda: MPC(eager, m, target, threshold, config), default_threads)
-    plain_ms, plain_u, _ = timed(lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads,
-                                 warm=1)
-    diff = max(float(np.abs(a - b).max()) for other in (batched_u, plain_u)
-               for a, b in zip(fast_u, other, strict=True))
-    step_ms, fast_med, eager_med = float(np.median(default_ms)), float(np.median(fast_ms)), float(np.median(batched_ms))
+    # name -> (a fresh controller, torch's threads while it runs, warm-up steps)
+    makers: dict[str, tuple[Any, int | None, int]] = {
+        "default": (lambda: MPC(default, m, target, threshold, config),
+                    default_threads if isinstance(default, BF16Predictor) else quiet_torch, 2),
+        "fp32": (lambda: MPC(fast, m, target, threshold, config), quiet_torch, 2),
+        "batched": (lambda: MPC(eager, m, target, threshold, config), default_threads, 2),
+        "per_candidate": (lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads, 1)}
+    if bf16_supported() and not isinstance(default, BF16Predictor):
+        makers["onednn"] = (lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads, 2)
+    controllers = {}
+    for name, (make, pool, warm) in makers.items():
+        controller = make()
+        with torch_threads(pool):
+            for _ in range(warm):  # first-call costs, the second thread, caches
+                controller.step(states, past)
+        controllers[name] = make()  # a fresh controller: the same seed, no warm start from the warm-up
+    # Interleaved, one step of each in turn: a machine whose speed drifts (shared cores, clocks)
+    # moves every controller alike, so the ratios hold even where the absolute times do not.
+    ms: dict[str, list[float]] = {name: [] for name in controllers}
+    commands: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
+    for _ in range(steps):
+        for name, controller in controllers.items():
+            with torch_threads(makers[name][1]):
+                commands[name].append(controller.step(states, past))
+            ms[name].append(controller.last_solve_ms)
+    med = {name: float(np.median(v)) for name, v in ms.items()}
+    diff = max(float(np.abs(a - b).max()) for other in ("batched", "per_candidate")
+               for a, b in zip(commands["fp32"], commands[other], strict=True))
     kernel = bf16_kernel() if precision == "bf16" or (precision == "auto" and bf16_supported()) else "none"
     result: dict[str, Any] = {
-        "mpc_step_ms": step_ms, "precision": "fp32" if kernel == "none" else f"bf16 ({kernel})",
-        "mpc_step_ms_fp32": fast_med, "batched_eager_ms": eager_med, "per_candidate_ms": float(np.median(plain_ms)),
-        "speedup": eager_med / step_ms, "speedup_fp32": eager_med / fast_med,
-        "speedup_vs_per_candidate": float(np.median(plain_ms)) / step_ms, "max_command_diff": diff,
-        "bf16_cost_gap": _cost_gap(scorer, states, past, fast_u[0], default_u[0]),
+        "mpc_step_ms": med["default"], "precision": "fp32" if kernel == "none" else f"bf16 ({kernel})",
+        "mpc_step_ms_fp32": med["fp32"], "batched_eager_ms": med["batched"], "per_candidate_ms": med["per_candidate"],
+        "speedup": med["batched"] / med["default"], "speedup_fp32": med["batched"] / med["fp32"],
+        "speedup_vs_per_candidate": med["per_candidate"] / med["default"], "max_command_diff": diff,
+        "bf16_cost_gap": _cost_gap(controllers["batched"], states, past, commands["fp32"][0], commands["default"][0]),
         "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
         "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
-    if bf16_supported() and not isinstance(default, BF16Predictor):
-        bf_ms, _, _ = timed(lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads)
-        result["mpc_step_ms_bf16_onednn"] = float(np.median(bf_ms))
+    if "onednn" in med:
+        result["mpc_step_ms_bf16_onednn"] = med["onednn"]
     return result
 
 
