@@ -169,8 +169,8 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
 def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -> dict[str, Any]:
     """One MPC step (default settings: P = 32, G = 10, H = 5), against the baselines a user would write.
 
-    All in this process, on the same observation and seed, the controllers' steps interleaved (one
-    step of each in turn, ``steps`` rounds, medians):
+    All in this process, on the same observation and seed, in ``steps`` rounds; in each, every
+    controller runs a block of steps back to back (medians over all rounds):
 
     - ``mpc_step_ms``: the package's MPC as ``dloshape control`` runs it by default (``precision auto``:
       the AMX bfloat16 kernel where the CPU has AMX, else oneDNN's bfloat16 where it has AVX512-BF16,
@@ -252,18 +252,24 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
             for _ in range(warm):  # first-call costs, the second thread, caches
                 controller.step(states, past)
         controllers[name] = make()  # a fresh controller: the same seed, no warm start from the warm-up
-    # Interleaved, one step of each in turn: a machine whose speed drifts (shared cores, clocks)
-    # moves every controller alike, so the ratios hold even where the absolute times do not.
+    # In rounds: each controller in turn runs a block of steps back to back (as a control loop runs
+    # it; the per-candidate baseline one step, it takes seconds), so a machine whose speed drifts
+    # (shared cores, clocks) moves every controller alike and the ratios hold where absolute times
+    # do not. The first step of a block is not timed (caches, thread pools waking up).
     ms: dict[str, list[float]] = {name: [] for name in controllers}
     commands: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
     for _ in range(steps):
         for name, controller in controllers.items():
+            block = 1 if name == "per_candidate" else 4
             with torch_threads(makers[name][1]):
-                commands[name].append(controller.step(states, past))
-            ms[name].append(controller.last_solve_ms)
+                for k in range(block):
+                    commands[name].append(controller.step(states, past))
+                    if k > 0 or block == 1:
+                        ms[name].append(controller.last_solve_ms)
     med = {name: float(np.median(v)) for name, v in ms.items()}
+    # the same decisions: every controller's k-th step (the per-candidate one has fewer)
     diff = max(float(np.abs(a - b).max()) for other in ("batched", "per_candidate")
-               for a, b in zip(commands["fp32"], commands[other], strict=True))
+               for a, b in zip(commands["fp32"], commands[other], strict=False))
     kernel = bf16_kernel() if precision == "bf16" or (precision == "auto" and bf16_supported()) else "none"
     result: dict[str, Any] = {
         "mpc_step_ms": med["default"], "precision": "fp32" if kernel == "none" else f"bf16 ({kernel})",
