@@ -387,6 +387,50 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
             _tile_stored(3, o1 + 16, so);
         }
 }
+
+/* tanh_r on 16 lanes, its division as a reciprocal estimate refined by one Newton step (relative
+ * error ~1e-7 either way, far below bfloat16's; VDIVPS is the gates' bottleneck otherwise). */
+static inline __m512 tanh_v(__m512 v) {
+    const __m512 lim = _mm512_set1_ps(7.90531110763549805f);
+    v = _mm512_min_ps(_mm512_max_ps(v, _mm512_sub_ps(_mm512_setzero_ps(), lim)), lim);
+    const __m512 v2 = _mm512_mul_ps(v, v);
+    __m512 p = _mm512_fmadd_ps(v2, _mm512_set1_ps(-2.76076847742355e-16f), _mm512_set1_ps(2.00018790482477e-13f));
+    p = _mm512_fmadd_ps(p, v2, _mm512_set1_ps(-8.60467152213735e-11f));
+    p = _mm512_fmadd_ps(p, v2, _mm512_set1_ps(5.12229709037114e-08f));
+    p = _mm512_fmadd_ps(p, v2, _mm512_set1_ps(1.48572235717979e-05f));
+    p = _mm512_fmadd_ps(p, v2, _mm512_set1_ps(6.37261928875436e-04f));
+    p = _mm512_fmadd_ps(p, v2, _mm512_set1_ps(4.89352455891786e-03f));
+    __m512 q = _mm512_fmadd_ps(v2, _mm512_set1_ps(1.19825839466702e-06f), _mm512_set1_ps(1.18534705686654e-04f));
+    q = _mm512_fmadd_ps(q, v2, _mm512_set1_ps(2.26843463243900e-03f));
+    q = _mm512_fmadd_ps(q, v2, _mm512_set1_ps(4.89352518554385e-03f));
+    __m512 r = _mm512_rcp14_ps(q);
+    r = _mm512_mul_ps(r, _mm512_fnmadd_ps(q, r, _mm512_set1_ps(2.0f)));
+    return _mm512_mul_ps(_mm512_mul_ps(v, p), r);
+}
+
+static inline __mmask16 tail16(int left) { return left >= 16 ? (__mmask16)0xffff : (__mmask16)((1u << left) - 1u); }
+
+/* The gates of one sample (the bfloat16 path): z (4H) pre-activations in, c and h updated, y = h. */
+static void gates_v(int H, int first, float *restrict z, float *restrict c, float *restrict h, float *restrict y) {
+    const __m512 half = _mm512_set1_ps(0.5f);
+    for (int j = 0; j < H; j += 16) {
+        const __mmask16 m = tail16(H - j);
+        const __m512 i = _mm512_fmadd_ps(half, tanh_v(_mm512_mul_ps(half, _mm512_maskz_loadu_ps(m, z + j))), half);
+        const __m512 g = tanh_v(_mm512_maskz_loadu_ps(m, z + 2 * H + j));
+        const __m512 o = _mm512_fmadd_ps(half, tanh_v(_mm512_mul_ps(half, _mm512_maskz_loadu_ps(m, z + 3 * H + j))),
+                                         half);
+        __m512 cv = _mm512_mul_ps(i, g);
+        if (!first) {
+            const __m512 f = _mm512_fmadd_ps(half, tanh_v(_mm512_mul_ps(half, _mm512_maskz_loadu_ps(m, z + H + j))),
+                                             half);
+            cv = _mm512_fmadd_ps(f, _mm512_maskz_loadu_ps(m, c + j), cv);
+        }
+        _mm512_mask_storeu_ps(c + j, m, cv);
+        const __m512 hv = _mm512_mul_ps(o, tanh_v(cv));
+        _mm512_mask_storeu_ps(h + j, m, hv);
+        _mm512_mask_storeu_ps(y + j, m, hv);
+    }
+}
 #else
 #define DLO_AMX 0
 int dlo_amx_init(void) { return 0; }
@@ -449,6 +493,13 @@ static void recurrence(int B, int M, int H, int dir, const float *restrict pre, 
                 memcpy(z + (long)b * ld, pre + ((long)b * M + t) * ld, sizeof(float) * 4 * H);
             if (s > 0) matmul_acc(B, H, 4 * H, h, H, whh, whq, q, z, ld);
         }
+#if DLO_AMX
+        if (q->w) {
+            for (int b = 0; b < B; b++)
+                gates_v(H, s == 0, z + (long)b * ld, c + (long)b * H, h + (long)b * H, y + ((long)b * M + t) * 2 * H + col);
+            continue;
+        }
+#endif
         for (int b = 0; b < B; b++) {
             float *restrict zb = z + (long)b * ld, *restrict hb = h + (long)b * H, *restrict cb = c + (long)b * H;
             /* sigmoid(x) = (tanh(x / 2) + 1) / 2; g uses tanh */
