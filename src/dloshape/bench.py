@@ -173,8 +173,8 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     controller runs a block of steps back to back (medians over all rounds):
 
     - ``mpc_step_ms``: the package's MPC as ``dloshape control`` runs it by default (``precision auto``:
-      the AMX bfloat16 kernel where the CPU has AMX, else oneDNN's bfloat16 where it has AVX512-BF16,
-      else the fp32 fast path; two threads where there are two cores); ``precision`` says which;
+      the AMX bfloat16 kernel where the CPU has AMX, else the fp32 fast path; two threads where
+      there are two cores); ``precision`` says which;
     - ``mpc_step_ms_fp32``: the same forced to fp32 (the exact fast path);
     - ``mpc_step_ms_bf16_onednn``: the same on PyTorch's oneDNN bfloat16 kernels (where the CPU has them);
     - ``batched_eager_ms``: a plain eager-PyTorch DE-MPC, the whole population rolled out as one
@@ -200,7 +200,14 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
-    from dloshape.models.fast import BF16Predictor, EagerPredictor, bf16_kernel, bf16_supported, make_fast
+    from dloshape.models.fast import (
+        BF16Predictor,
+        EagerPredictor,
+        bf16_kernel,
+        bf16_supported,
+        make_fast,
+        resolve_precision,
+    )
     from dloshape.sim import CABLES, DualArmCableEnv
 
     torch.manual_seed(0)
@@ -270,7 +277,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     # the same decisions: every controller's k-th step (the per-candidate one has fewer)
     diff = max(float(np.abs(a - b).max()) for other in ("batched", "per_candidate")
                for a, b in zip(commands["fp32"], commands[other], strict=False))
-    kernel = bf16_kernel() if precision == "bf16" or (precision == "auto" and bf16_supported()) else "none"
+    kernel = bf16_kernel() if resolve_precision(model, precision) == "bf16" else "none"
     result: dict[str, Any] = {
         "mpc_step_ms": med["default"], "precision": "fp32" if kernel == "none" else f"bf16 ({kernel})",
         "mpc_step_ms_fp32": med["fp32"], "batched_eager_ms": med["batched"], "per_candidate_ms": med["per_candidate"],

@@ -665,7 +665,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "the simulator's ground truth")
     p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default=trial.precision,
                    help="the model's arithmetic in the MPC: fp32 (exact), bf16 (AMX / AVX512-BF16 GEMMs, fp32 "
-                   "accumulation) or auto (bf16 where the CPU has it; default: %(default)s)")
+                   "accumulation) or auto (bf16 on AMX tiles where the CPU has them, else fp32; default: %(default)s)")
     p.add_argument("--threads", type=int, choices=[1, 2], help="threads of the model's fast path (default: 2 "
                    "where the machine has two cores; use 1 when running trials in parallel)")
     p.add_argument("--device", default=trial.device, help="where the model runs: cpu (the fast paths), cuda or "

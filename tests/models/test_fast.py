@@ -224,6 +224,8 @@ def test_precision_picks_amx_then_onednn_then_refuses(monkeypatch: pytest.Monkey
     if bf16_supported():
         assert fast.bf16_kernel() == "onednn"
         assert isinstance(fast.make_fast(model, precision="bf16"), fast.BF16Predictor)
+        # auto does not take oneDNN's bf16: it measured slower than the fp32 kernel
+        assert fast.make_fast(model, precision="auto").precision == "fp32"
     with pytest.raises(ConfigError, match="needs AMX-BF16"):
         FastTimeSeries(model, precision="bf16")
     monkeypatch.setattr(fast, "bf16_supported", lambda: False)  # no bfloat16 at all

@@ -81,7 +81,7 @@ class TrialConfig:
             parallel trials).
         precision: The model's arithmetic in the MPC: ``fp32`` (exact), ``bf16`` (bfloat16 GEMMs on
             AMX or AVX512-BF16, float32 accumulation and residual) or ``auto`` (the default: bf16
-            where the CPU has it natively, fp32 elsewhere and on a GPU).
+            where the native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
             model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
             run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).

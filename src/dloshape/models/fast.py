@@ -28,7 +28,7 @@ from dloshape.models.timeseries import TimeSeriesBiLSTM
 
 __all__ = ["PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor", "bf16_kernel",
            "bf16_supported",
-           "default_threads", "fast_available", "make_fast"]
+           "default_threads", "fast_available", "make_fast", "resolve_precision"]
 
 PRECISIONS = ("fp32", "bf16", "auto")
 
@@ -429,15 +429,25 @@ class FastTimeSeries:
             return self.forward_unchecked(states.detach().cpu().float(), commands.detach().cpu().float())
 
 
+def resolve_precision(model: DynamicsModel, precision: str) -> str:
+    """What ``precision`` means for ``model`` here: ``auto`` is ``bf16`` where the native kernel runs
+    the model on AMX tiles, else ``fp32`` (oneDNN's bfloat16, the other bf16 path, measured slower
+    than the fp32 kernel on the MPC's batches: ``dloshape bench mpc``)."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    return "bf16" if isinstance(model, TimeSeriesBiLSTM) and bf16_kernel() == "amx" else "fp32"
+
+
 def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -> Predictor:
     """The fast path where one exists for ``model`` (timeseries, with a C compiler or numba), else
     the model's own forward pass (:class:`EagerPredictor`). ``threads=2`` asks for the two-core
     native kernel and falls back to one thread where it cannot run. ``precision``: ``fp32`` (exact,
-    the default), ``bf16`` (:class:`BF16Predictor`; refused where the CPU lacks it) or ``auto``
-    (bf16 where the CPU has it natively, else fp32)."""
-    if precision not in PRECISIONS:
-        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    if precision == "bf16" or (precision == "auto" and bf16_supported()):
+    the default), ``bf16`` (the native kernel on AMX tiles where the CPU has AMX, else
+    :class:`BF16Predictor` on oneDNN; refused where the CPU has no native bfloat16) or ``auto``
+    (:func:`resolve_precision`: bf16 on AMX, else fp32)."""
+    if resolve_precision(model, precision) == "bf16":
         if bf16_kernel() == "amx" and isinstance(model, TimeSeriesBiLSTM):
             return FastTimeSeries(model, threads=2 if threads >= 2 else 1, precision="bf16")
         return BF16Predictor(model)
