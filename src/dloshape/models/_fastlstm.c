@@ -30,6 +30,7 @@
 #include <pthread.h>
 #include <stdatomic.h>
 #include <string.h>
+#include <sched.h>
 #include <time.h>
 
 /* tanh as a rational function on [-7.9, 7.9] (the float32 kernel Eigen uses), error ~1e-7. */
@@ -573,13 +574,21 @@ static inline void cpu_relax(void) {
 #endif
 }
 
+/* One turn of a wait for the other lane: spin first (phases last microseconds), then yield the core,
+ * so that on an oversubscribed machine (parallel trials, a campaign beside a trial) the other lane,
+ * descheduled, gets to run instead of being spun against. */
+static inline void wait_turn(unsigned spins) {
+    if (spins < 4096) cpu_relax();
+    else sched_yield();
+}
+
 static void barrier(int lane) {
     const int sense = lane_sense[lane] = !lane_sense[lane];
     if (atomic_fetch_add_explicit(&bar_count, 1, memory_order_acq_rel) == 1) {
         atomic_store_explicit(&bar_count, 0, memory_order_relaxed);
         atomic_store_explicit(&bar_sense, sense, memory_order_release);
     } else {
-        while (atomic_load_explicit(&bar_sense, memory_order_acquire) != sense) cpu_relax();
+        for (unsigned spins = 1; atomic_load_explicit(&bar_sense, memory_order_acquire) != sense; spins++) wait_turn(spins);
     }
 }
 
@@ -745,7 +754,7 @@ static void run_job(job_t *j, int threads) {
         pthread_cond_signal(&pool_cv);
         pthread_mutex_unlock(&pool_mu);
         run_lane(j, 0);
-        while (atomic_load_explicit(&pool_done, memory_order_acquire) != gen) cpu_relax();
+        for (unsigned spins = 1; atomic_load_explicit(&pool_done, memory_order_acquire) != gen; spins++) wait_turn(spins);
     } else {
         j->lanes = 1;
         run_lane(j, 0);
