@@ -315,7 +315,7 @@ def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(set
                             data=data)
 
 
-def test_precision_is_part_of_a_trials_key_only_when_it_is_not_the_default() -> None:
+def test_precision_and_horizon_are_part_of_a_trials_key_only_when_not_the_default() -> None:
     from dloshape.experiments.campaign import TrialTask
 
     base = TrialTask("original", "mpc", 0, 0, "m.pt", 20.0, 0.04)
@@ -329,10 +329,16 @@ def test_precision_is_part_of_a_trials_key_only_when_it_is_not_the_default() -> 
     from dloshape.experiments.presets import cable_named
     from dloshape.sim.scene import PHYSICS_VERSION
 
-    settings = {k: v for k, v in dataclasses.asdict(base).items() if k not in ("checkpoint", "label", "precision")}
+    settings = {k: v for k, v in dataclasses.asdict(base).items()
+                if k not in ("checkpoint", "label", "precision", "horizon")}
     settings.update(model_sha256="sha", cable_spec=cable_named("original").to_dict(), physics_version=PHYSICS_VERSION)
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
     assert base.key("sha") == f"original|mpc|t0|s0|{digest}"
+    # the MPC's horizon likewise: in the key only when it is not the default 5
+    assert dataclasses.replace(base, horizon=10).key("sha") != base.key("sha")
+    assert dataclasses.replace(bf16, horizon=10).key("sha") not in (bf16.key("sha"), base.key("sha"))
+    assert dataclasses.replace(TABLE3_PRESETS["peer-h10"], horizon=5, rows=TABLE3_PRESETS["peer"].rows[:1]) == \
+        dataclasses.replace(TABLE3_PRESETS["peer"], rows=TABLE3_PRESETS["peer"].rows[:1])
     assert TABLE3_PRESETS["quick-bf16"].precision == "bf16"
     assert dataclasses.replace(TABLE3_PRESETS["quick-bf16"], precision="fp32") == TABLE3_PRESETS["quick"]
 

@@ -52,6 +52,7 @@ class TrialTask:
             the generator's target ``target``.
         home_start: Start from the nominal home configuration (trials then differ by their DE seed).
         precision: The MPC model's arithmetic (:class:`~dloshape.control.loop.TrialConfig`).
+        horizon: The MPC's horizon H (steps).
         label: Tells apart trials of the same row run with other settings in one journal (the
             interpolation study runs each trial twice).
     """
@@ -75,6 +76,7 @@ class TrialTask:
     home_start: bool = False
     label: str = ""
     precision: str = "fp32"
+    horizon: int = 5
 
     def key(self, model_sha256: str) -> str:
         """The journal key: the trial, and a digest of everything else that changes its result (the
@@ -89,6 +91,8 @@ class TrialTask:
             from dloshape.models.fast import bf16_kernel
 
             settings["bf16_kernel"] = bf16_kernel()
+        if settings["horizon"] == 5:  # likewise the default horizon (MPCConfig's, the paper's H)
+            del settings["horizon"]
         settings.update(model_sha256=model_sha256, cable_spec=cable_named(self.cable).to_dict(),
                         physics_version=PHYSICS_VERSION)
         digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
@@ -170,7 +174,7 @@ def _trial(key: str, task: TrialTask) -> TrialRecord:
     else:
         made = make_target(cable, task.target, motion_seconds=task.target_motion)
         positions, joints = made.positions, made.joint_positions
-    mpc = MPCConfig(seed=task.trial) if task.home_start else MPCConfig()
+    mpc = MPCConfig(seed=task.trial if task.home_start else 0, horizon=task.horizon)
     config = TrialConfig(method=Method.parse(task.method), time_limit=task.time_limit, tolerance=task.tolerance,
                          hold=task.hold, latency=task.latency, noise=task.noise, interpolation=task.interpolation,
                          online=OnlineConfig() if task.online_lr is None else OnlineConfig(lr=task.online_lr), mpc=mpc,
@@ -225,7 +229,8 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
     tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion, hold=p.hold, latency=p.latency,
-                       noise=p.noise, online_lr=p.online_lr, home_start=p.home_start, precision=p.precision, **given)
+                       noise=p.noise, online_lr=p.online_lr, home_start=p.home_start, precision=p.precision,
+                       horizon=p.horizon, **given)
              for c, m in p.rows for t, given in _targets(c, p, data) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"
@@ -343,7 +348,8 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
                f"latency K = {preset.latency}" if preset.latency else "",
                f"noise {100 * preset.noise:g} cm" if preset.noise else "",
                f"targets >= {100 * preset.min_distance:g} cm from the start" if preset.min_distance else "",
-               f"MPC model in {preset.precision}" if preset.precision != "fp32" else ""]
+               f"MPC model in {preset.precision}" if preset.precision != "fp32" else "",
+               f"MPC horizon H = {preset.horizon}" if preset.horizon != 5 else ""]
     extra = "".join(f", {o}" for o in options if o)
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
             f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "

@@ -176,6 +176,7 @@ class Table3Preset:
     target_min_time: float = 2.0  # dataset targets: settled frames at least this far (s) into their episode
     home_start: bool = False  # every trial from the nominal home configuration (trials differ by DE seed)
     precision: str = "fp32"  # the MPC model's arithmetic: fp32, or bf16 (AMX / AVX512-BF16)
+    horizon: int = 5  # the MPC's horizon H (the paper's 5)
 
 
 def _mismatch(name: str, **scale: float) -> CableSpec:
@@ -233,6 +234,10 @@ TABLE3_PRESETS = {
     # 30 s, 600 MPC steps each at 20 Hz, are then about 40 minutes on 2 cores instead of about 2 hours.
     "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3, time_limit=30.0, tolerance=0.018,
                          target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15, precision="bf16"),
+    # peer's MPC row with a horizon of 10 steps (0.5 s) instead of 5: scripts/peer_diagnosis.py found
+    # the reached-but-not-held trials held with H = 10 and not with 4x the DE budget.
+    "peer-h10": Table3Preset(rows=(("original", "mpc"),), targets=30, trials=3, time_limit=30.0, tolerance=0.018,
+                             target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15, precision="bf16", horizon=10),
     # The same protocol on the shorter cable (its own 30 targets).
     "peer-shorter": Table3Preset(rows=tuple(("shorter", m) for _, m in PEER_ROWS), targets=30, trials=3,
                                  time_limit=30.0, tolerance=0.018, target_motion=(8.0, 14.0), hold=1.0,
