@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dloshape.experiments.presets import Table3Preset
+
 
 def main() -> None:
     from dloshape.control.differential_evolution import DEConfig
@@ -112,17 +114,15 @@ def main() -> None:
         print("published:", publish(md, "peer-diagnosis", args.results))
 
 
-def _current_keys(rows: list[dict], preset: object) -> set[str]:
+def _current_keys(rows: list[dict], preset: Table3Preset) -> set[str]:
     """The journal keys the `peer` preset's trials have now (the model, the settings, the kernel)."""
-    from dloshape.experiments.campaign import TrialTask, _file_digest
+    from dloshape.experiments.campaign import _file_digest, preset_task
     from dloshape.pretrained import default_checkpoint
 
-    p = preset
     ckpt = str(default_checkpoint())
     sha = _file_digest(ckpt)
-    return {TrialTask(r["cable"], r["method"], r["target"], r["trial"], ckpt, p.time_limit, p.tolerance,  # type: ignore[attr-defined]
-                      p.target_motion, hold=p.hold, latency=p.latency, noise=p.noise, online_lr=p.online_lr,  # type: ignore[attr-defined]
-                      home_start=p.home_start, precision=p.precision).key(sha) for r in rows}  # type: ignore[attr-defined]
+    return {preset_task(preset, r["cable"], r["method"], r["target"], r["trial"], ckpt).key(sha)
+            for r in rows}
 
 
 if __name__ == "__main__":

@@ -28,8 +28,8 @@ from dloshape.experiments.presets import (
 )
 from dloshape.jobs import Journal, run_jobs
 
-__all__ = ["TrialRecord", "TrialTask", "plot_success_vs_distance", "run_interpolation_comparison", "run_table3",
-           "run_table4", "table3_markdown", "trial_key", "wilson_interval"]
+__all__ = ["TrialRecord", "TrialTask", "plot_success_vs_distance", "preset_task", "run_interpolation_comparison",
+           "run_table3", "run_table4", "table3_markdown", "trial_key", "wilson_interval"]
 
 
 def trial_key(cable: str, method: str, target: int, trial: int) -> str:
@@ -218,6 +218,15 @@ def _campaign(tasks: list[TrialTask], out: Path, workers: int, backend: str, qui
 DEFAULT_TARGET_DATA = Path("data")
 
 
+def preset_task(p: Table3Preset, cable: str, method: str, target: int, trial: int, checkpoint: str,
+                **given: Any) -> TrialTask:
+    """Trial ``(target, trial)`` of row ``(cable, method)`` with preset ``p``'s settings (``given``:
+    a target given as data)."""
+    return TrialTask(cable, method, target, trial, checkpoint, p.time_limit, p.tolerance, p.target_motion, hold=p.hold,
+                     latency=p.latency, noise=p.noise, online_lr=p.online_lr, home_start=p.home_start,
+                     precision=p.precision, horizon=p.horizon, **given)
+
+
 def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
                backend: str = "processes", quiet: bool = False, data: str | Path | None = None) -> Path:
     """Run (or resume) the campaign and write ``table3.md``; returns its path. ``data``: the folder
@@ -228,9 +237,7 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
-    tasks = [TrialTask(c, m, t, j, ckpt, p.time_limit, p.tolerance, p.target_motion, hold=p.hold, latency=p.latency,
-                       noise=p.noise, online_lr=p.online_lr, home_start=p.home_start, precision=p.precision,
-                       horizon=p.horizon, **given)
+    tasks = [preset_task(p, c, m, t, j, ckpt, **given)
              for c, m in p.rows for t, given in _targets(c, p, data) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"

@@ -153,8 +153,9 @@ def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, 
     return _run_on(cell, env, first, model, target, cable, config, outputs, target_joints, log)
 
 
-def _run_on(cell: Cell, env: Any, first: Observation, model: Any, target: Any, cable: CableSpec, config: Any,
-            outputs: Any, target_joints: Any, log: Callable[[str], None]) -> TrialRun:
+def _run_on(cell: Cell, env: DualArmCableEnv | None, first: Observation, model: DynamicsModel, target: np.ndarray,
+            cable: CableSpec, config: TrialConfig, outputs: TrialOutputs, target_joints: np.ndarray | None,
+            log: Callable[[str], None]) -> TrialRun:
     """The trial on a built cell (simulated or real), with its video, plot and progress lines."""
     if first.status.perception_lost:
         result = getattr(cell, "last_result", None)

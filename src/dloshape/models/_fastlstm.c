@@ -264,7 +264,7 @@ static void to_bf16_rows(int M, int MP, int K, const float *restrict x, long ldx
 /* Few rows (a batch of one: the recurrence's single h, the head): a tile of 16 rows would be mostly
  * padding, so the same packed weights feed AVX512-BF16 dot products instead (VDPBF16PS: 16 columns x
  * one pair of k per instruction; a tile row of the packing is exactly one such vector).
- * cout = cin + x @ w, only the N real columns written. */
+ * cout = cin + x @ w (a null cin: zero), only the N real columns written. */
 #define DP_ROWS 8
 static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
                          const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
@@ -281,9 +281,9 @@ static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const ui
         const long step = (long)KT * 512;  /* one column tile to the next */
         for (int r = 0; r < M; r++) {
             const uint32_t *xr = (const uint32_t *)(a + (long)r * KP);
-            const float *ci = cin + r * ldcin + 16 * n0;
             __m512 acc[4];
-            for (int i = 0; i < 4; i++) acc[i] = _mm512_maskz_loadu_ps(mask[i], ci + 16 * i);
+            for (int i = 0; i < 4; i++)
+                acc[i] = cin ? _mm512_maskz_loadu_ps(mask[i], cin + r * ldcin + 16 * (n0 + i)) : _mm512_setzero_ps();
             if (nb == 4) {
                 for (int kp = 0; kp < KP / 2; kp++) {
                     const __m512bh xv = (__m512bh)_mm512_set1_epi32((int)xr[kp]);
@@ -307,52 +307,11 @@ static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const ui
     }
 }
 
-/* out (M, N; row stride ldo) += x (M, K; row stride ldx) @ w (K, N; packed by dlo_amx_pack; N may
- * be the first columns of a wider matrix whose packing had KT k-tiles). a, c: scratch. Works on
- * 32 x 32 blocks: four accumulator tiles, two A and two B tiles. */
-static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
-                     float *restrict out, long ldo, uint16_t *restrict a, float *restrict c) {
-    if (M <= DP_ROWS) {
-        bf16_dp_into(M, K, N, x, ldx, w, out, ldo, out, ldo, a);
-        return;
-    }
-    const int MP = pad_to(M, 32), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
-    to_bf16_rows(M, MP, K, x, ldx, a);
-    const long sa = (long)KP * 2, sc = (long)NP * 4;
-    for (int m0 = 0; m0 < MP; m0 += 32)
-        for (int n0 = 0; n0 < NP; n0 += 32) {
-            const uint16_t *w0 = w + (long)(n0 / 16) * KT * 512, *w1 = w0 + (long)KT * 512;
-            const uint16_t *a0 = a + (long)m0 * KP, *a1 = a0 + 16L * KP;
-            _tile_zero(0);
-            _tile_zero(1);
-            _tile_zero(2);
-            _tile_zero(3);
-            for (int kt = 0; kt < KT; kt++) {
-                _tile_loadd(4, a0 + kt * 32, sa);
-                _tile_loadd(5, a1 + kt * 32, sa);
-                _tile_loadd(6, w0 + (long)kt * 512, 64);
-                _tile_loadd(7, w1 + (long)kt * 512, 64);
-                _tile_dpbf16ps(0, 4, 6);
-                _tile_dpbf16ps(1, 4, 7);
-                _tile_dpbf16ps(2, 5, 6);
-                _tile_dpbf16ps(3, 5, 7);
-            }
-            float *c0 = c + (long)m0 * NP + n0;
-            _tile_stored(0, c0, sc);
-            _tile_stored(1, c0 + 16, sc);
-            _tile_stored(2, c0 + 16L * NP, sc);
-            _tile_stored(3, c0 + 16L * NP + 16, sc);
-        }
-    for (int r = 0; r < M; r++) {
-        float *restrict o = out + (long)r * ldo;
-        const float *restrict cr = c + (long)r * NP;
-        for (int q = 0; q < N; q++) o[q] += cr[q];
-    }
-}
-
-/* cout = cin + x (M, K; row stride ldx) @ w (K, N; packed) for buffers padded to 32 rows and 32
- * columns: the accumulator tiles start from cin (row stride ldcin floats; 0 repeats one row, a
- * bias) and are stored to cout (ldcout), so no pass over the result follows. */
+/* cout = cin + x (M, K; row stride ldx) @ w (K, N; packed by dlo_amx_pack; N may be the first
+ * columns of a wider matrix whose packing had KT k-tiles), for buffers padded to 32 rows and 32
+ * columns. The accumulator tiles start from cin (row stride ldcin floats; 0 repeats one row, a
+ * bias; a null cin starts them at zero) and are stored to cout (ldcout), so no pass over the result
+ * follows. Works on 32 x 32 blocks: four accumulator tiles, two A and two B tiles. */
 static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
                           const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
     if (M <= DP_ROWS) {
@@ -366,11 +325,18 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
         for (int n0 = 0; n0 < NP; n0 += 32) {
             const uint16_t *w0 = w + (long)(n0 / 16) * KT * 512, *w1 = w0 + (long)KT * 512;
             const uint16_t *a0 = a + (long)m0 * KP, *a1 = a0 + 16L * KP;
-            const float *i0 = cin + m0 * ldcin + n0, *i1 = i0 + 16 * ldcin;
-            _tile_loadd(0, i0, si);
-            _tile_loadd(1, i0 + 16, si);
-            _tile_loadd(2, i1, si);
-            _tile_loadd(3, i1 + 16, si);
+            if (cin) {
+                const float *i0 = cin + m0 * ldcin + n0, *i1 = i0 + 16 * ldcin;
+                _tile_loadd(0, i0, si);
+                _tile_loadd(1, i0 + 16, si);
+                _tile_loadd(2, i1, si);
+                _tile_loadd(3, i1 + 16, si);
+            } else {
+                _tile_zero(0);
+                _tile_zero(1);
+                _tile_zero(2);
+                _tile_zero(3);
+            }
             for (int kt = 0; kt < KT; kt++) {
                 _tile_loadd(4, a0 + kt * 32, sa);
                 _tile_loadd(5, a1 + kt * 32, sa);
@@ -387,6 +353,23 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
             _tile_stored(2, o1, so);
             _tile_stored(3, o1 + 16, so);
         }
+}
+
+/* out (M, N; row stride ldo) += x @ w into an unpadded output (the head writes the caller's tensor):
+ * the product goes to the padded scratch c first, then is added. a, c: scratch. */
+static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
+                     float *restrict out, long ldo, uint16_t *restrict a, float *restrict c) {
+    if (M <= DP_ROWS) {
+        bf16_dp_into(M, K, N, x, ldx, w, out, ldo, out, ldo, a);
+        return;
+    }
+    const int NP = pad_to(N, 32);
+    amx_gemm_into(M, K, N, x, ldx, w, 0, 0, c, NP, a);
+    for (int r = 0; r < M; r++) {
+        float *restrict o = out + (long)r * ldo;
+        const float *restrict cr = c + (long)r * NP;
+        for (int q = 0; q < N; q++) o[q] += cr[q];
+    }
 }
 
 /* tanh_r on 16 lanes, its division as a reciprocal estimate refined by one Newton step (relative

@@ -27,8 +27,7 @@ from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.timeseries import TimeSeriesBiLSTM
 
 __all__ = ["PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor", "bf16_kernel",
-           "bf16_supported",
-           "default_threads", "fast_available", "make_fast", "resolve_precision"]
+           "bf16_supported", "default_threads", "fast_available", "make_fast", "resolve_precision"]
 
 PRECISIONS = ("fp32", "bf16", "auto")
 
