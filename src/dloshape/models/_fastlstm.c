@@ -265,7 +265,7 @@ static void to_bf16_rows(int M, int MP, int K, const float *restrict x, long ldx
  * padding, so the same packed weights feed AVX512-BF16 dot products instead (VDPBF16PS: 16 columns x
  * one pair of k per instruction; a tile row of the packing is exactly one such vector).
  * cout = cin + x @ w (a null cin: zero), only the N real columns written. */
-#define DP_ROWS 8
+#define DP_ROWS 4
 static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
                          const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
     const int KP = pad_to(K, 32), KT = KP / 32, NT = (N + 15) / 16;
@@ -284,15 +284,18 @@ static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const ui
             __m512 acc[4];
             for (int i = 0; i < 4; i++)
                 acc[i] = cin ? _mm512_maskz_loadu_ps(mask[i], cin + r * ldcin + 16 * (n0 + i)) : _mm512_setzero_ps();
-            if (nb == 4) {
-                for (int kp = 0; kp < KP / 2; kp++) {
+            if (nb == 4) {  /* eight chains: even and odd pairs of k into separate sums (KP / 2 is even) */
+                __m512 odd[4] = {_mm512_setzero_ps(), _mm512_setzero_ps(), _mm512_setzero_ps(), _mm512_setzero_ps()};
+                for (int kp = 0; kp < KP / 2; kp += 2) {
                     const __m512bh xv = (__m512bh)_mm512_set1_epi32((int)xr[kp]);
+                    const __m512bh xw = (__m512bh)_mm512_set1_epi32((int)xr[kp + 1]);
                     const uint16_t *wk = w0 + (long)kp * 32;
-                    acc[0] = _mm512_dpbf16_ps(acc[0], xv, (__m512bh)_mm512_loadu_si512((const void *)wk));
-                    acc[1] = _mm512_dpbf16_ps(acc[1], xv, (__m512bh)_mm512_loadu_si512((const void *)(wk + step)));
-                    acc[2] = _mm512_dpbf16_ps(acc[2], xv, (__m512bh)_mm512_loadu_si512((const void *)(wk + 2 * step)));
-                    acc[3] = _mm512_dpbf16_ps(acc[3], xv, (__m512bh)_mm512_loadu_si512((const void *)(wk + 3 * step)));
+                    for (int i = 0; i < 4; i++) {
+                        acc[i] = _mm512_dpbf16_ps(acc[i], xv, (__m512bh)_mm512_loadu_si512((const void *)(wk + i * step)));
+                        odd[i] = _mm512_dpbf16_ps(odd[i], xw, (__m512bh)_mm512_loadu_si512((const void *)(wk + i * step + 32)));
+                    }
                 }
+                for (int i = 0; i < 4; i++) acc[i] = _mm512_add_ps(acc[i], odd[i]);
             } else {
                 for (int kp = 0; kp < KP / 2; kp++) {
                     const __m512bh xv = (__m512bh)_mm512_set1_epi32((int)xr[kp]);
@@ -318,10 +321,11 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
         bf16_dp_into(M, K, N, x, ldx, w, cin, ldcin, cout, ldcout, a);
         return;
     }
-    const int MP = pad_to(M, 32), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
+    const int MP = pad_to(M, 16), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
     to_bf16_rows(M, MP, K, x, ldx, a);
     const long sa = (long)KP * 2, si = ldcin * 4, so = ldcout * 4;
-    for (int m0 = 0; m0 < MP; m0 += 32)
+    for (int m0 = 0; m0 < MP; m0 += 32) {
+        const int two = MP - m0 >= 32;  /* a 32-row block, or the last 16 rows (M % 32 <= 16) */
         for (int n0 = 0; n0 < NP; n0 += 32) {
             const uint16_t *w0 = w + (long)(n0 / 16) * KT * 512, *w1 = w0 + (long)KT * 512;
             const uint16_t *a0 = a + (long)m0 * KP, *a1 = a0 + 16L * KP;
@@ -329,30 +333,45 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
                 const float *i0 = cin + m0 * ldcin + n0, *i1 = i0 + 16 * ldcin;
                 _tile_loadd(0, i0, si);
                 _tile_loadd(1, i0 + 16, si);
-                _tile_loadd(2, i1, si);
-                _tile_loadd(3, i1 + 16, si);
+                if (two) {
+                    _tile_loadd(2, i1, si);
+                    _tile_loadd(3, i1 + 16, si);
+                }
             } else {
                 _tile_zero(0);
                 _tile_zero(1);
                 _tile_zero(2);
                 _tile_zero(3);
             }
-            for (int kt = 0; kt < KT; kt++) {
-                _tile_loadd(4, a0 + kt * 32, sa);
-                _tile_loadd(5, a1 + kt * 32, sa);
-                _tile_loadd(6, w0 + (long)kt * 512, 64);
-                _tile_loadd(7, w1 + (long)kt * 512, 64);
-                _tile_dpbf16ps(0, 4, 6);
-                _tile_dpbf16ps(1, 4, 7);
-                _tile_dpbf16ps(2, 5, 6);
-                _tile_dpbf16ps(3, 5, 7);
+            if (two) {
+                for (int kt = 0; kt < KT; kt++) {
+                    _tile_loadd(4, a0 + kt * 32, sa);
+                    _tile_loadd(5, a1 + kt * 32, sa);
+                    _tile_loadd(6, w0 + (long)kt * 512, 64);
+                    _tile_loadd(7, w1 + (long)kt * 512, 64);
+                    _tile_dpbf16ps(0, 4, 6);
+                    _tile_dpbf16ps(1, 4, 7);
+                    _tile_dpbf16ps(2, 5, 6);
+                    _tile_dpbf16ps(3, 5, 7);
+                }
+            } else {
+                for (int kt = 0; kt < KT; kt++) {
+                    _tile_loadd(4, a0 + kt * 32, sa);
+                    _tile_loadd(6, w0 + (long)kt * 512, 64);
+                    _tile_loadd(7, w1 + (long)kt * 512, 64);
+                    _tile_dpbf16ps(0, 4, 6);
+                    _tile_dpbf16ps(1, 4, 7);
+                }
             }
             float *o0 = cout + m0 * ldcout + n0, *o1 = o0 + 16 * ldcout;
             _tile_stored(0, o0, so);
             _tile_stored(1, o0 + 16, so);
-            _tile_stored(2, o1, so);
-            _tile_stored(3, o1 + 16, so);
+            if (two) {
+                _tile_stored(2, o1, so);
+                _tile_stored(3, o1 + 16, so);
+            }
         }
+    }
 }
 
 /* out (M, N; row stride ldo) += x @ w into an unpadded output (the head writes the caller's tensor):
