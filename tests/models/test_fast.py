@@ -300,3 +300,42 @@ def test_the_fused_rollout_is_the_step_by_step_one(precision: str) -> None:
     assert fast.rollout(big, commands.repeat(3, 1, 1), 6) is None  # beyond the kernel's batch: step by step
     with pytest.raises(ConfigError, match="needs 10 commands"):
         fast.rollout(states, commands[:, :8], 6)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("batch", [2, 7, 33])
+def test_a_population_sharing_its_history_computes_the_shared_steps_once(precision: str, threads: int,
+                                                                         batch: int) -> None:
+    if precision == "bf16" and not _amx():
+        pytest.skip("no AMX-BF16 here")
+    if native.load() is None:
+        pytest.skip("no C compiler")
+    model = _model("pos", 5)
+    fast = FastTimeSeries(model, precision=precision, threads=threads)
+    g = torch.Generator().manual_seed(5)
+    states = (model.state_mean + model.state_std * torch.randn(1, 5, 24, 3, generator=g)).expand(batch, -1, -1, -1)
+    past = (torch.randn(1, 4, 12, generator=g) * 0.3).expand(batch, -1, -1)
+    commands = torch.cat([past, torch.randn(batch, 6, 12, generator=g) * 0.3], dim=1)
+    shared = fast.rollout(states, commands, 6)
+    fast.share_prefix = False
+    separate = fast.rollout(states, commands, 6)
+    assert shared is not None and separate is not None
+    with torch.no_grad():
+        exact = torch.stack([model.rollout(states[b:b + 1], commands[b:b + 1], 6)[0] for b in range(batch)])
+    scale = float(exact.abs().max())
+    # the same arithmetic in another order: float rounding apart, and each row its own candidate's
+    tol = 1e-5 if precision == "fp32" else 2e-3 * scale
+    assert float((shared - separate).abs().max()) < tol
+    assert float((shared - exact).abs().max()) < (1e-5 if precision == "fp32" else 0.05 * scale)
+    # rows that differ in their history are not treated as shared
+    fast.share_prefix = True
+    varied = states.clone()
+    varied[-1, 0] += 2 * model.state_std
+    with torch.no_grad():
+        last = model.rollout(varied[-1:], commands[-1:], 6)[0]
+    got = fast.rollout(varied, commands, 6)
+    assert got is not None
+    assert float((got[-1] - last).abs().max()) < (1e-5 if precision == "fp32" else 0.05 * scale)
+    if precision == "fp32":  # (bf16's rounding is as large as what the oldest frame changes here)
+        assert float((got[-1] - shared[-1]).abs().max()) > 10 * tol

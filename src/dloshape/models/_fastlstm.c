@@ -479,31 +479,45 @@ static inline long panelled(int K, int N) { return (long)panels(N) * K * PW; }
 /* One direction of one layer for B samples. pre (B, M, 4H): that direction's input projections
  * plus biases; writes y[b, t, col .. col + H) (y is (B, M, 2H)). z: B x 4H, h and c: B x H scratch.
  * With one sample the h @ W_hh product is a matrix-vector product (eight FMA chains over two
- * panels); with several it is a small matrix product, eight rows at a time. */
-static void recurrence(int B, int M, int H, int dir, const float *restrict pre, long ld, const float *restrict whh,
-                       const uint16_t *whq, const bf16_t *q, float *restrict y, float *restrict z,
-                       float *restrict h, float *restrict c) {
+ * panels); with several it is a small matrix product, eight rows at a time.
+ * P > 0 (a shared prefix, the first layer of an MPC population): the first P time steps of every
+ * sample are sample 0's, and pre holds them only in sample 0's rows. The forward direction then
+ * runs those steps for sample 0 alone and hands its h, c and outputs to the others; the backward
+ * direction reads sample 0's rows there. */
+static void recurrence(int B, int M, int H, int dir, int P, const float *restrict pre, long ld,
+                       const float *restrict whh, const uint16_t *whq, const bf16_t *q, float *restrict y,
+                       float *restrict z, float *restrict h, float *restrict c) {
     const int col = H * dir;
     for (int s = 0; s < M; s++) {
         const int t = dir ? M - 1 - s : s;
+        if (dir == 0 && P > 0 && s == P)  /* the prefix is done: every sample starts from sample 0's state */
+            for (int b = 1; b < B; b++) {
+                memcpy(h + (long)b * H, h, sizeof(float) * H);
+                memcpy(c + (long)b * H, c, sizeof(float) * H);
+                for (int u = 0; u < P; u++)
+                    memcpy(y + ((long)b * M + u) * 2 * H + col, y + (long)u * 2 * H + col, sizeof(float) * H);
+            }
+        const int BS = dir == 0 && s < P ? 1 : B;  /* samples this step runs */
+        const int own = t >= P;                    /* pre has this step's rows for every sample */
+        const long ldp = own ? (long)M * ld : 0;
 #if DLO_AMX
         if (q->w && s > 0) {  /* z = pre[:, t] + h @ W_hh on the tiles, straight from pre's rows */
-            amx_gemm_into(B, H, 4 * H, h, H, whq, pre + (long)t * ld, M * ld, z, ld, q->a);
+            amx_gemm_into(BS, H, 4 * H, h, H, whq, pre + (long)t * ld, ldp, z, ld, q->a);
         } else
 #endif
         {
-            for (int b = 0; b < B; b++)
-                memcpy(z + (long)b * ld, pre + ((long)b * M + t) * ld, sizeof(float) * 4 * H);
-            if (s > 0) matmul_acc(B, H, 4 * H, h, H, whh, whq, q, z, ld);
+            for (int b = 0; b < BS; b++)
+                memcpy(z + (long)b * ld, pre + (long)b * ldp + (long)t * ld, sizeof(float) * 4 * H);
+            if (s > 0) matmul_acc(BS, H, 4 * H, h, H, whh, whq, q, z, ld);
         }
 #if DLO_AMX
         if (q->w) {
-            for (int b = 0; b < B; b++)
+            for (int b = 0; b < BS; b++)
                 gates_v(H, s == 0, z + (long)b * ld, c + (long)b * H, h + (long)b * H, y + ((long)b * M + t) * 2 * H + col);
             continue;
         }
 #endif
-        for (int b = 0; b < B; b++) {
+        for (int b = 0; b < BS; b++) {
             float *restrict zb = z + (long)b * ld, *restrict hb = h + (long)b * H, *restrict cb = c + (long)b * H;
             /* sigmoid(x) = (tanh(x / 2) + 1) / 2; g uses tanh */
             for (int j = 0; j < 2 * H; j++) zb[j] = 0.5f * tanh_r(0.5f * zb[j]) + 0.5f;
@@ -564,6 +578,7 @@ typedef struct {
     const float *states, *commands, *packed;
     float *out, *scratch;
     const uint16_t *packed_bf16;  /* null: float32 */
+    int P;  /* leading time steps every sample shares (states and commands alike; 0: none) */
 } job_t;
 
 /* A barrier for the two lanes (sense-reversing, spinning: phases last microseconds). */
@@ -643,19 +658,28 @@ static void run_lane(const job_t *j, int lane) {
         p = w_hh + 2 * panelled(H, 4 * H);
         const uint16_t *q_ih = pq, *q_hh = pq ? pq + 2 * dlo_amx_size(K, 4 * H) : 0;
         if (pq) pq = q_hh + 2 * dlo_amx_size(H, 4 * H);
+        const int P = l == 0 && B > 1 ? j->P : 0;  /* only the first layer's inputs are shared */
         for (int dir = 0; dir < 2; dir++) {
             if (j->lanes == 2 && dir != lane) continue;
+            /* pre = bias + x @ W_ih: every row, or with a shared prefix sample 0's M rows and the
+             * others' rows from step P on, one time step (B - 1 rows, stride M) at a time */
+            const int calls = P > 0 ? 1 + M - P : 1;
+            for (int k = 0; k < calls; k++) {
+                const int rows = P == 0 ? BM : (k == 0 ? M : B - 1);
+                const long first = P == 0 || k == 0 ? 0 : M + P + k - 1, step = P == 0 || k == 0 ? 1 : M;
+                const float *xk = x + first * ldx, *bk = bias + dir * 4 * H;
+                float *pk = pre + first * ld;
 #if DLO_AMX
-            if (pq) {  /* pre = bias (one row, repeated) + x @ W_ih, on the tiles */
-                amx_gemm_into(BM, K, 4 * H, x, ldx, q_ih + dir * dlo_amx_size(K, 4 * H), bias + dir * 4 * H, 0,
-                              pre, ld, q.a);
-            } else
+                if (pq) {
+                    amx_gemm_into(rows, K, 4 * H, xk, step * ldx, q_ih + dir * dlo_amx_size(K, 4 * H), bk, 0,
+                                  pk, step * ld, q.a);
+                    continue;
+                }
 #endif
-            {
-                for (int r = 0; r < BM; r++) memcpy(pre + (long)r * ld, bias + dir * 4 * H, sizeof(float) * 4 * H);
-                matmul_acc(BM, K, 4 * H, x, ldx, w_ih + dir * panelled(K, 4 * H), 0, &q, pre, ld);
+                for (int r = 0; r < rows; r++) memcpy(pk + r * step * ld, bk, sizeof(float) * 4 * H);
+                matmul_acc(rows, K, 4 * H, xk, step * ldx, w_ih + dir * panelled(K, 4 * H), 0, &q, pk, step * ld);
             }
-            recurrence(B, M, H, dir, pre, ld, w_hh + dir * panelled(H, 4 * H),
+            recurrence(B, M, H, dir, P, pre, ld, w_hh + dir * panelled(H, 4 * H),
                        pq ? q_hh + dir * dlo_amx_size(H, 4 * H) : 0, &q, y, z, h, c);
         }
         if (j->lanes == 2) barrier(lane);
@@ -771,7 +795,7 @@ void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const 
                  const float *commands, const float *packed, float *out, float *scratch, int threads,
                  const uint16_t *packed_bf16) {
     job_t j = {B, M, S, A, MC, H, L, O, 1, M, O, states, commands, packed, out, scratch,
-               DLO_AMX ? packed_bf16 : 0};
+               DLO_AMX ? packed_bf16 : 0, 0};
     pthread_mutex_lock(&call_mu);  /* one call at a time: the lanes share the pool */
     run_job(&j, threads);
     pthread_mutex_unlock(&call_mu);
@@ -779,13 +803,17 @@ void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const 
 
 /* A rollout of HZ steps, predictions fed back, in one call: traj (B, M + HZ, S) holds the measured
  * states in its first M frames and gets the predictions in the others; commands (B, M - 1 + HZ, A);
- * step i sees frames i .. i + M - 1 and commands i .. i + M - 1 (as models.base.rollout). */
+ * step i sees frames i .. i + M - 1 and commands i .. i + M - 1 (as models.base.rollout).
+ * shared: 1 when every sample has the same measured states and the same first M - 1 commands (an
+ * MPC population: only the candidate commands differ); step i's first M - 1 - i time steps are
+ * then computed once (see recurrence). */
 void dlo_rollout(int B, int M, int HZ, int S, int A, int H, int L, float *traj, const float *commands,
-                 const float *packed, float *scratch, int threads, const uint16_t *packed_bf16) {
+                 const float *packed, float *scratch, int threads, const uint16_t *packed_bf16, int shared) {
     pthread_mutex_lock(&call_mu);
     for (int i = 0; i < HZ; i++) {
+        const int P = shared && M - 1 - i > 0 ? M - 1 - i : 0;
         job_t j = {B, M, S, A, M - 1 + HZ, H, L, S, 1, M + HZ, (M + HZ) * S, traj + (long)i * S,
-                   commands + (long)i * A, packed, traj + (long)(M + i) * S, scratch, DLO_AMX ? packed_bf16 : 0};
+                   commands + (long)i * A, packed, traj + (long)(M + i) * S, scratch, DLO_AMX ? packed_bf16 : 0, P};
         run_job(&j, threads);
     }
     pthread_mutex_unlock(&call_mu);

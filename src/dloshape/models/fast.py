@@ -270,6 +270,7 @@ class FastTimeSeries:
             raise ConfigError("the fast path's bf16 needs AMX-BF16 (a CPU with AMX, Linux granting the tile state) "
                               "and a C compiler; use precision fp32")
         self.precision = precision
+        self.share_prefix = True
         self._lib = lib
         self.max_batch = self.NATIVE_MAX_BATCH if lib is not None else self.NUMBA_MAX_BATCH
         self.threads = threads
@@ -310,6 +311,7 @@ class FastTimeSeries:
             layers.append((w_ih.t().contiguous().float(), bias.float(), arr(p["weight_hh"].T), arr(r["weight_hh"].T)))
         self._layers = layers
         self._out_shape = (spec.nodes, spec.dim)
+        self._size = spec.nodes * spec.dim
         if self._lib is not None:
             # One buffer in the kernel's order: per layer w_ih fwd (K, 4H) | w_ih bwd | bias (8H) |
             # w_hh fwd (H, 4H) | w_hh bwd,
@@ -381,10 +383,9 @@ class FastTimeSeries:
         b, m = states.shape[:2]
         s = states.contiguous()
         u = commands.contiguous()
-        size = self.spec.nodes * self.spec.dim
         out = torch.empty(b, *self._out_shape)
         assert self._lib is not None
-        self._lib.dlo_forward(b, m, size, u.shape[-1], u.shape[1], self._hidden, self._num_layers, size,
+        self._lib.dlo_forward(b, m, self._size, u.shape[-1], u.shape[1], self._hidden, self._num_layers, self._size,
                               s.data_ptr(), u.data_ptr(), self._packed_ptr, out.data_ptr(), self._scratch_ptr,
                               self.threads, self._bf16_ptr)
         return out
@@ -404,7 +405,12 @@ class FastTimeSeries:
     def rollout(self, states: torch.Tensor, commands: torch.Tensor, horizon: int) -> torch.Tensor | None:
         """:func:`~dloshape.models.base.rollout` in one native call (the window shifted in C, no Python
         between the steps): ``states (B, M, N, D)``, ``commands (B, M - 1 + H, A)`` -> ``(B, H, N, D)``.
-        None where the native kernel does not take the batch (the caller then rolls out step by step)."""
+        None where the native kernel does not take the batch (the caller then rolls out step by step).
+
+        Where every sample has the same measured states and past commands (an MPC population, whose
+        candidates differ only in the commands they try), the first layer's forward direction runs
+        the shared time steps once and the input projections skip their copies (``share_prefix``,
+        on by default; the same arithmetic, so the result differs only by float rounding)."""
         b, m = states.shape[:2]
         if self._lib is None or b > self.max_batch or states.requires_grad or commands.requires_grad:
             return None
@@ -415,17 +421,29 @@ class FastTimeSeries:
         traj = torch.empty(b, m + horizon, size)
         traj[:, :m] = states.detach().cpu().float().reshape(b, m, size)
         u = commands[:, :m - 1 + horizon].detach().cpu().float().contiguous()
+        x = traj[:, :m]
+        shared = (self.share_prefix and b > 1 and torch.equal(x, x[:1].expand_as(x))
+                  and torch.equal(u[:, :m - 1], u[:1, :m - 1].expand(b, -1, -1)))
         self._lib.dlo_rollout(b, m, horizon, size, u.shape[-1], self._hidden, self._num_layers, traj.data_ptr(),
-                              u.data_ptr(), self._packed_ptr, self._scratch_ptr, self.threads, self._bf16_ptr)
+                              u.data_ptr(), self._packed_ptr, self._scratch_ptr, self.threads, self._bf16_ptr,
+                              int(shared))
         return traj[:, m:].reshape(b, horizon, *self._out_shape)
 
     def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
         """X_k (B, N, D) from ``states (B, M, N, D)`` and ``commands (B, >=M, A)``, like the model."""
         self.model.check_inputs(states, commands)
-        with torch.no_grad():
-            if states.shape[0] > self.max_batch:  # large batches: PyTorch's batched kernels are faster
+        if states.shape[0] > self.max_batch:  # large batches: PyTorch's batched kernels are faster
+            with torch.no_grad():
                 return self.model(states, commands)
-            return self.forward_unchecked(states.detach().cpu().float(), commands.detach().cpu().float())
+        return self.forward_unchecked(_plain(states), _plain(commands))
+
+
+def _plain(t: torch.Tensor) -> torch.Tensor:
+    """``t`` as a float32 CPU tensor outside autograd (itself when it is one already: no copies on the
+    fast path's batch-1 calls, where each tensor operation costs about a microsecond)."""
+    if t.dtype is torch.float32 and t.device.type == "cpu" and not t.requires_grad:
+        return t
+    return t.detach().cpu().float()
 
 
 def resolve_precision(model: DynamicsModel, precision: str) -> str:

@@ -90,7 +90,7 @@ def load() -> ctypes.CDLL | None:
     c_int, ptr = ctypes.c_int, ctypes.c_void_p
     lib.dlo_forward.argtypes = [c_int] * 8 + [ptr] * 5 + [c_int, ptr]
     lib.dlo_forward.restype = None
-    lib.dlo_rollout.argtypes = [c_int] * 7 + [ptr] * 4 + [c_int, ptr]
+    lib.dlo_rollout.argtypes = [c_int] * 7 + [ptr] * 4 + [c_int, ptr, c_int]
     lib.dlo_rollout.restype = None
     lib.dlo_amx_init.argtypes = []
     lib.dlo_amx_init.restype = c_int
