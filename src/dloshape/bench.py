@@ -180,7 +180,11 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     - ``batched_eager_ms``: a plain eager-PyTorch DE-MPC, the whole population rolled out as one
       batch, PyTorch's default threads: what a user would write first;
     - ``per_candidate_ms``: the textbook objective, each candidate rolled out alone at batch 1 (as
-      ``scipy.optimize.differential_evolution`` does with a non-vectorised objective).
+      ``scipy.optimize.differential_evolution`` does with a non-vectorised objective);
+    - ``mpc_step_ms_unshared``: the default with the shared-history saving off (``share_prefix``:
+      the candidates' common history computed for each of them), ``shared_prefix_saving`` the share
+      of the step it saves; and where the default runs two threads, both again on one thread
+      (``mpc_step_ms_1thread``, ``mpc_step_ms_1thread_unshared``: a campaign's worker).
 
     ``speedup`` (and ``speedup_fp32``) is against ``batched_eager_ms``; ``max_command_diff`` compares
     the fp32 fast path's and the baselines' commands (the same decisions), ``bf16_cost_gap`` the
@@ -203,6 +207,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     from dloshape.models.fast import (
         BF16Predictor,
         EagerPredictor,
+        FastTimeSeries,
         bf16_kernel,
         bf16_supported,
         make_fast,
@@ -250,6 +255,17 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "fp32": (lambda: MPC(fast, m, target, threshold, config), quiet_torch, 2),
         "batched": (lambda: MPC(eager, m, target, threshold, config), default_threads, 2),
         "per_candidate": (lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads, 1)}
+    if isinstance(default, FastTimeSeries) and default.backend == "native":
+        unshared = make_fast(model, threads=fast_threads, precision=precision)
+        assert isinstance(unshared, FastTimeSeries)
+        unshared.share_prefix = False
+        makers["unshared"] = (lambda: MPC(unshared, m, target, threshold, config), quiet_torch, 2)
+        if fast_threads == 2:
+            one, one_unshared = (make_fast(model, threads=1, precision=precision) for _ in range(2))
+            assert isinstance(one_unshared, FastTimeSeries)
+            one_unshared.share_prefix = False
+            makers["1thread"] = (lambda: MPC(one, m, target, threshold, config), 1, 2)
+            makers["1thread_unshared"] = (lambda: MPC(one_unshared, m, target, threshold, config), 1, 2)
     if bf16_supported() and not isinstance(default, BF16Predictor):
         makers["onednn"] = (lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads, 2)
     controllers = {}
@@ -288,6 +304,12 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
     if "onednn" in med:
         result["mpc_step_ms_bf16_onednn"] = med["onednn"]
+    if "unshared" in med:
+        result["mpc_step_ms_unshared"] = med["unshared"]
+        result["shared_prefix_saving"] = 1 - med["default"] / med["unshared"]
+    for name in ("1thread", "1thread_unshared"):
+        if name in med:
+            result[f"mpc_step_ms_{name}"] = med[name]
     return result
 
 
