@@ -181,10 +181,10 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
       batch, PyTorch's default threads: what a user would write first;
     - ``per_candidate_ms``: the textbook objective, each candidate rolled out alone at batch 1 (as
       ``scipy.optimize.differential_evolution`` does with a non-vectorised objective);
-    - ``mpc_step_ms_unshared``: the default with the shared-history saving off (``share_prefix``:
-      the candidates' common history computed for each of them), ``shared_prefix_saving`` the share
-      of the step it saves; and where the default runs two threads, both again on one thread
-      (``mpc_step_ms_1thread``, ``mpc_step_ms_1thread_unshared``: a campaign's worker).
+    - ``mpc_step_ms_{1,2}thread_shared_prefix`` and ``..._unshared``: the default precision on one
+      thread (a campaign's worker) and on the default's threads, with the shared-history saving on
+      and off (``FastTimeSeries.share_prefix``: the candidates' common history computed once, or
+      for each of them); ``shared_prefix_saving_{1,2}thread`` the share of a step it saves.
 
     ``speedup`` (and ``speedup_fp32``) is against ``batched_eager_ms``; ``max_command_diff`` compares
     the fp32 fast path's and the baselines' commands (the same decisions), ``bf16_cost_gap`` the
@@ -256,16 +256,14 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "batched": (lambda: MPC(eager, m, target, threshold, config), default_threads, 2),
         "per_candidate": (lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads, 1)}
     if isinstance(default, FastTimeSeries) and default.backend == "native":
-        unshared = make_fast(model, threads=fast_threads, precision=precision)
-        assert isinstance(unshared, FastTimeSeries)
-        unshared.share_prefix = False
-        makers["unshared"] = (lambda: MPC(unshared, m, target, threshold, config), quiet_torch, 2)
-        if fast_threads == 2:
-            one, one_unshared = (make_fast(model, threads=1, precision=precision) for _ in range(2))
-            assert isinstance(one_unshared, FastTimeSeries)
-            one_unshared.share_prefix = False
-            makers["1thread"] = (lambda: MPC(one, m, target, threshold, config), 1, 2)
-            makers["1thread_unshared"] = (lambda: MPC(one_unshared, m, target, threshold, config), 1, 2)
+        # the shared-history saving, on (one thread's default) and off, on one thread and on the default's
+        for threads in sorted({1, fast_threads}):
+            for share in (True, False):
+                predictor = make_fast(model, threads=threads, precision=precision)
+                assert isinstance(predictor, FastTimeSeries)
+                predictor.share_prefix = share
+                makers[f"{threads}thread{'' if share else '_unshared'}"] = (
+                    lambda p=predictor: MPC(p, m, target, threshold, config), 1, 2)
     if bf16_supported() and not isinstance(default, BF16Predictor):
         makers["onednn"] = (lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads, 2)
     controllers = {}
@@ -304,12 +302,12 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
     if "onednn" in med:
         result["mpc_step_ms_bf16_onednn"] = med["onednn"]
-    if "unshared" in med:
-        result["mpc_step_ms_unshared"] = med["unshared"]
-        result["shared_prefix_saving"] = 1 - med["default"] / med["unshared"]
-    for name in ("1thread", "1thread_unshared"):
-        if name in med:
-            result[f"mpc_step_ms_{name}"] = med[name]
+    for threads in (1, 2):
+        if f"{threads}thread" in med:
+            shared, unshared = med[f"{threads}thread"], med[f"{threads}thread_unshared"]
+            result[f"mpc_step_ms_{threads}thread_shared_prefix"] = shared
+            result[f"mpc_step_ms_{threads}thread_unshared"] = unshared
+            result[f"shared_prefix_saving_{threads}thread"] = 1 - shared / unshared
     return result
 
 
@@ -334,19 +332,39 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
 
 
 def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed: int) -> dict[str, Any]:
-    import torch
-
-    from dloshape.control.mpc import MPC, MPCConfig
-    from dloshape.data.collect import CollectConfig, run_episode
+    from dloshape.core import N_JOINTS
     from dloshape.errors import ConfigError
     from dloshape.models import load_model
     from dloshape.models.fast import EagerPredictor, bf16_kernel, bf16_supported, make_fast
     from dloshape.pretrained import default_checkpoint
-    from dloshape.sim import CABLES
 
     if not bf16_supported():
         raise ConfigError("bench decisions compares the bfloat16 path with fp32; this CPU has no native bfloat16")
     model = load_model(checkpoint or default_checkpoint())
+    states = decision_states(model, n_states, episodes, seed)
+    eager = EagerPredictor(model)
+    reference = decisions(model, eager, states)
+    reseeded = decisions(model, eager, states, seed_offset=100_000)
+    bf16 = decisions(model, make_fast(model, threads=1, precision="bf16"), states)
+    # The yardstick: fp32 with another seed, i.e. how much DE's own randomness moves the choice.
+    g, r = decision_gaps(reference, bf16), decision_gaps(reference, reseeded)
+    same_first = float(np.mean([np.allclose(a[:N_JOINTS], b[:N_JOINTS])
+                                for a, b in zip(reference["decisions"], bf16["decisions"], strict=True)]))
+    return {"states": len(states), "episodes": episodes, "seed": seed, "cost_gap_bf16": gap_summary(g),
+            "cost_gap_fp32_other_seed": gap_summary(r), "share_same_first_command": same_first,
+            "bf16_kernel": bf16_kernel(),
+            "checkpoint": str(checkpoint or "bundled")}
+
+
+def decision_states(model: Any, n_states: int = 200, episodes: int = 10,
+                    seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``bench decisions``' states: ``n_states`` windows (the model's history of states, the past
+    commands, the target: the shape 2 s later) spread over ``episodes`` random-motion episodes of
+    the original cable, collected in memory with ``seed``."""
+    from dloshape.data.collect import CollectConfig, run_episode
+    from dloshape.errors import ConfigError
+    from dloshape.sim import CABLES
+
     m = model.spec.history
     cable = CABLES["original"]
     fps = model.checkpoint.fps if model.checkpoint is not None else CollectConfig.fps
@@ -364,34 +382,44 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
         x, u = arrays["positions"], arrays["commands"]
         starts = np.linspace(m - 1, len(x) - 1 - lead, per_episode).astype(int)
         windows += [(x[t - m + 1: t + 1], u[t - m + 1: t], x[t + lead]) for t in starts]
-    windows = windows[:n_states]
+    return windows[:n_states]
+
+
+def decisions(model: Any, predictor: Any, states: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+              seed_offset: int = 0) -> dict[str, np.ndarray]:
+    """For each state, a fresh default MPC (DE seed: the state's index + ``seed_offset``) solves once
+    with ``predictor``; returns its decision vectors and their costs scored by ``model`` in fp32."""
+    import torch
+
+    from dloshape.control.mpc import MPC, MPCConfig
+    from dloshape.models.fast import EagerPredictor
+    from dloshape.sim import CABLES
+
+    m = model.spec.history
+    cable = CABLES["original"]
     threshold = MPCConfig().stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
-    eager, bf16 = EagerPredictor(model), make_fast(model, threads=1, precision="bf16")
-    gaps, reseeded, same_first = [], [], 0
-    for k, (states, past, target) in enumerate(windows):
-        fp32_mpc = MPC(eager, m, target, threshold, MPCConfig(seed=k))
-        bf16_mpc = MPC(bf16, m, target, threshold, MPCConfig(seed=k))
-        # The yardstick: fp32 with another seed, i.e. how much DE's own randomness moves the choice.
-        other_mpc = MPC(eager, m, target, threshold, MPCConfig(seed=k + 100_000))
-        u32, u16 = fp32_mpc.step(states, past), bf16_mpc.step(states, past)
-        other_mpc.step(states, past)
-        same_first += bool(np.allclose(u32, u16))
-        s = torch.as_tensor(np.asarray(states, dtype=np.float32))[None]
+    scorer = EagerPredictor(model)
+    chosen, costs = [], []
+    for k, (x, past, target) in enumerate(states):
+        mpc = MPC(predictor, m, target, threshold, MPCConfig(seed=k + seed_offset))
+        mpc.step(x, past)
+        judge = MPC(scorer, m, target, threshold, MPCConfig(seed=k + seed_offset))
+        s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
         pc = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
-        costs = fp32_mpc.evaluate(s, pc, np.stack([fp32_mpc.last_decision, bf16_mpc.last_decision,
-                                                   other_mpc.last_decision]))
-        gaps.append(float((costs[1] - costs[0]) / abs(costs[0])))
-        reseeded.append(float((costs[2] - costs[0]) / abs(costs[0])))
-    g, r = np.asarray(gaps), np.asarray(reseeded)
+        chosen.append(mpc.last_decision)
+        costs.append(float(judge.evaluate(s, pc, mpc.last_decision[None])[0]))
+    return {"decisions": np.stack(chosen), "costs": np.asarray(costs)}
 
-    def summary(x: np.ndarray) -> dict[str, float]:
-        return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "max": float(x.max()),
-                "min": float(x.min()), "share_within_1pct": float(np.mean(x <= 0.01))}
 
-    return {"states": len(windows), "episodes": episodes, "seed": seed, "cost_gap_bf16": summary(g),
-            "cost_gap_fp32_other_seed": summary(r), "share_same_first_command": same_first / len(windows),
-            "bf16_kernel": bf16_kernel(),
-            "checkpoint": str(checkpoint or "bundled")}
+def decision_gaps(reference: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> np.ndarray:
+    """The relative gap of ``other``'s fp32-scored costs over ``reference``'s, per state."""
+    return (other["costs"] - reference["costs"]) / np.abs(reference["costs"])
+
+
+def gap_summary(x: np.ndarray) -> dict[str, float]:
+    """Median, 95th percentile, max, min and the share within 1 % (a gap of at most 0.01)."""
+    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "max": float(x.max()),
+            "min": float(x.min()), "share_within_1pct": float(np.mean(x <= 0.01))}
 
 
 def _cost_gap(scorer: Any, states: np.ndarray, past: np.ndarray, reference: np.ndarray, other: np.ndarray) -> float:

@@ -277,6 +277,21 @@ def test_the_decision_benchmark_scores_both_choices_with_the_fp32_model() -> Non
     assert 0.0 <= result["share_same_first_command"] <= 1.0
 
 
+def test_decisions_of_the_same_predictor_and_seed_are_the_same() -> None:
+    from dloshape.bench import decision_gaps, decision_states, decisions, gap_summary
+    from dloshape.models import load_model
+    from dloshape.pretrained import default_checkpoint
+
+    model = load_model(default_checkpoint())
+    states = decision_states(model, 3, episodes=1)
+    assert len(states) == 3 and states[0][0].shape == (model.spec.history, 24, 3)
+    first, again = (decisions(model, EagerPredictor(model), states) for _ in range(2))
+    np.testing.assert_array_equal(first["decisions"], again["decisions"])
+    assert gap_summary(decision_gaps(first, again))["share_within_1pct"] == 1.0
+    other = decisions(model, EagerPredictor(model), states, seed_offset=7)  # another DE seed: other samples
+    assert not np.array_equal(other["decisions"], first["decisions"])
+
+
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_the_fused_rollout_is_the_step_by_step_one(precision: str) -> None:
     from dloshape.models.base import rollout
@@ -317,12 +332,14 @@ def test_a_population_sharing_its_history_computes_the_shared_steps_once(precisi
     states = (model.state_mean + model.state_std * torch.randn(1, 5, 24, 3, generator=g)).expand(batch, -1, -1, -1)
     past = (torch.randn(1, 4, 12, generator=g) * 0.3).expand(batch, -1, -1)
     commands = torch.cat([past, torch.randn(batch, 6, 12, generator=g) * 0.3], dim=1)
+    assert fast.share_prefix == (threads == 1)  # the default: on where it pays (bench mpc)
+    fast.share_prefix = True
     shared = fast.rollout(states, commands, 6)
     fast.share_prefix = False
     separate = fast.rollout(states, commands, 6)
     assert shared is not None and separate is not None
     with torch.no_grad():
-        exact = torch.stack([model.rollout(states[b:b + 1], commands[b:b + 1], 6)[0] for b in range(batch)])
+        exact = model.rollout(states, commands, 6)
     scale = float(exact.abs().max())
     # the same arithmetic in another order: float rounding apart, and each row its own candidate's
     tol = 1e-5 if precision == "fp32" else 2e-3 * scale

@@ -270,7 +270,9 @@ class FastTimeSeries:
             raise ConfigError("the fast path's bf16 needs AMX-BF16 (a CPU with AMX, Linux granting the tile state) "
                               "and a C compiler; use precision fp32")
         self.precision = precision
-        self.share_prefix = True
+        # Pays on one thread (bench mpc: ~4 % of a step); on two the lanes split by direction, and
+        # only the forward lane gets shorter, so there it is off.
+        self.share_prefix = threads == 1
         self._lib = lib
         self.max_batch = self.NATIVE_MAX_BATCH if lib is not None else self.NUMBA_MAX_BATCH
         self.threads = threads
@@ -410,7 +412,8 @@ class FastTimeSeries:
         Where every sample has the same measured states and past commands (an MPC population, whose
         candidates differ only in the commands they try), the first layer's forward direction runs
         the shared time steps once and the input projections skip their copies (``share_prefix``,
-        on by default; the same arithmetic, so the result differs only by float rounding)."""
+        on by default with one thread; the same arithmetic, so the result differs only by float
+        rounding)."""
         b, m = states.shape[:2]
         if self._lib is None or b > self.max_batch or states.requires_grad or commands.requires_grad:
             return None
