@@ -332,9 +332,9 @@ def test_a_population_sharing_its_history_computes_the_shared_steps_once(precisi
     states = (model.state_mean + model.state_std * torch.randn(1, 5, 24, 3, generator=g)).expand(batch, -1, -1, -1)
     past = (torch.randn(1, 4, 12, generator=g) * 0.3).expand(batch, -1, -1)
     commands = torch.cat([past, torch.randn(batch, 6, 12, generator=g) * 0.3], dim=1)
-    assert fast.share_prefix == (threads == 1)  # the default: on where it pays (bench mpc)
-    fast.share_prefix = True
+    assert fast.share_prefix  # the default
     shared = fast.rollout(states, commands, 6)
+    assert torch.equal(shared, fast.rollout(states.contiguous(), commands, 6))  # found by value, not by stride
     fast.share_prefix = False
     separate = fast.rollout(states, commands, 6)
     assert shared is not None and separate is not None

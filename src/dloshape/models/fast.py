@@ -270,9 +270,7 @@ class FastTimeSeries:
             raise ConfigError("the fast path's bf16 needs AMX-BF16 (a CPU with AMX, Linux granting the tile state) "
                               "and a C compiler; use precision fp32")
         self.precision = precision
-        # Pays on one thread (bench mpc: ~4 % of a step); on two the lanes split by direction, and
-        # only the forward lane gets shorter, so there it is off.
-        self.share_prefix = threads == 1
+        self.share_prefix = True  # see rollout; bench mpc measures what it saves
         self._lib = lib
         self.max_batch = self.NATIVE_MAX_BATCH if lib is not None else self.NUMBA_MAX_BATCH
         self.threads = threads
@@ -412,8 +410,7 @@ class FastTimeSeries:
         Where every sample has the same measured states and past commands (an MPC population, whose
         candidates differ only in the commands they try), the first layer's forward direction runs
         the shared time steps once and the input projections skip their copies (``share_prefix``,
-        on by default with one thread; the same arithmetic, so the result differs only by float
-        rounding)."""
+        on by default; the same arithmetic, so the result differs only by float rounding)."""
         b, m = states.shape[:2]
         if self._lib is None or b > self.max_batch or states.requires_grad or commands.requires_grad:
             return None
@@ -425,7 +422,8 @@ class FastTimeSeries:
         traj[:, :m] = states.detach().cpu().float().reshape(b, m, size)
         u = commands[:, :m - 1 + horizon].detach().cpu().float().contiguous()
         x = traj[:, :m]
-        shared = (self.share_prefix and b > 1 and torch.equal(x, x[:1].expand_as(x))
+        shared = (self.share_prefix and b > 1
+                  and (states.stride(0) == 0 or torch.equal(x, x[:1].expand_as(x)))  # stride 0: expanded
                   and torch.equal(u[:, :m - 1], u[:1, :m - 1].expand(b, -1, -1)))
         self._lib.dlo_rollout(b, m, horizon, size, u.shape[-1], self._hidden, self._num_layers, traj.data_ptr(),
                               u.data_ptr(), self._packed_ptr, self._scratch_ptr, self.threads, self._bf16_ptr,
