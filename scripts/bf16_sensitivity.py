@@ -74,6 +74,8 @@ class RoundingPredictor:
                     w_hh.append(rounded(getattr(lstm, f"weight_hh_l{k}{sfx}").float(), cfg[f"whh{k}"]).t())
                     bias.append((getattr(lstm, f"bias_ih_l{k}{sfx}") + getattr(lstm, f"bias_hh_l{k}{sfx}")).float())
                 self.layers.append((torch.cat(w_ih, 1), torch.stack(w_hh), torch.cat(bias)))
+            # (the kernel rounds the head's weights after scaling them by the state change's std:
+            # the same relative rounding, other boundaries)
             self.head_w = rounded(model.head.weight.float(), cfg["headw"]).t()
             self.head_b = model.head.bias.float()
 

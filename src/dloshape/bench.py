@@ -256,7 +256,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "batched": (lambda: MPC(eager, m, target, threshold, config), default_threads, 2),
         "per_candidate": (lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads, 1)}
     if isinstance(default, FastTimeSeries) and default.backend == "native":
-        # the shared-history saving, on (one thread's default) and off, on one thread and on the default's
+        # the shared-history saving, on (the default) and off, on one thread and on the default's threads
         for threads in sorted({1, fast_threads}):
             for share in (True, False):
                 predictor = make_fast(model, threads=threads, precision=precision)

@@ -356,3 +356,23 @@ def test_a_population_sharing_its_history_computes_the_shared_steps_once(precisi
     assert float((got[-1] - last).abs().max()) < (1e-5 if precision == "fp32" else 0.05 * scale)
     if precision == "fp32":  # (bf16's rounding is as large as what the oldest frame changes here)
         assert float((got[-1] - shared[-1]).abs().max()) > 10 * tol
+
+
+@pytest.mark.parametrize("batch", [18, 32, 64])
+def test_a_shared_history_longer_than_the_tiles_stays_in_its_buffer(batch: int) -> None:
+    # With a shared prefix the projections store the tiles' padding rows at a stride of M rows; with
+    # a long history (M = 49) a row past the buffer would land in the kernel's inputs.
+    if not _amx():
+        pytest.skip("no AMX-BF16 here")
+    model = _model("pos", 49, hidden=16)
+    fast = FastTimeSeries(model, precision="bf16")
+    g = torch.Generator().manual_seed(6)
+    states = (model.state_mean + model.state_std * torch.randn(1, 49, 24, 3, generator=g)).expand(batch, -1, -1, -1)
+    past = (torch.randn(1, 48, 12, generator=g) * 0.3).expand(batch, -1, -1)
+    commands = torch.cat([past, torch.randn(batch, 3, 12, generator=g) * 0.3], dim=1)
+    shared = fast.rollout(states, commands, 3)
+    fast.share_prefix = False
+    separate = fast.rollout(states, commands, 3)
+    assert shared is not None and separate is not None
+    change = float((separate - states[:, -1:]).abs().max())
+    assert float((shared - separate).abs().max()) < 0.01 * change

@@ -554,7 +554,10 @@ static lane_t lane_layout(int B, int M, int H, int K0, float *base) {
     const long bp = pad_to(B, 32);
     l.ld = pad_to(4 * H, 32);
     long o = 0;
-    l.pre = base + o, o += al16(bp * M * l.ld);
+    /* pre: one sample more than the padded batch: with a shared prefix the projections write the
+     * rows of samples 1 .. B - 1 at a stride of M rows, and the tiles also store their padding
+     * rows, up to sample pad16(B - 1) <= bp */
+    l.pre = base + o, o += al16((bp + 1) * M * l.ld);
     l.z = base + o, o += al16(bp * l.ld);
     l.h = base + o, o += al16((long)B * H);
     l.c = base + o, o += al16((long)B * H);
