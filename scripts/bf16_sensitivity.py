@@ -16,7 +16,6 @@ Usage (about a minute of one core per variant and seed offset):
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +122,7 @@ KERNEL = "the AMX bf16 kernel (as run)"
 
 def main() -> None:
     from dloshape.bench import decision_gaps, decision_states, decisions
+    from dloshape.jobs import Journal
     from dloshape.models import load_model
     from dloshape.models.fast import EagerPredictor, make_fast, resolve_precision
     from dloshape.pretrained import default_checkpoint
@@ -140,14 +140,10 @@ def main() -> None:
     model = load_model(default_checkpoint())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    journal = out / "results.jsonl"
-    done = {}
-    if journal.exists():
-        for line in journal.read_text().splitlines():
-            r = json.loads(line)
-            done[(r["variant"], r["offset"])] = r
+    journal = Journal(out / "results.jsonl")
+    done = {(r["variant"], r["offset"]): r for r in journal.load().values()}
     names = list(VARIANTS) + ([KERNEL] if resolve_precision(model, "auto") == "bf16" else [])
-    with torch_threads(1), journal.open("a") as sink:
+    with torch_threads(1):
         states = decision_states(model, args.states)
         x, u = torch.randn(4, 5, 24, 3) * 0.1 + model.state_mean, torch.randn(4, 5, 12)
         emulated = RoundingPredictor(model, config("f"))(x, u)
@@ -162,11 +158,10 @@ def main() -> None:
                 predictor = (make_fast(model, threads=1, precision="bf16") if name == KERNEL
                              else RoundingPredictor(model, VARIANTS[name]))
                 gaps = decision_gaps(reference, decisions(model, predictor, states, seed_offset=offset))
-                record = {"variant": name, "offset": offset, "states": len(gaps),
+                record = {"key": f"{name}|{offset}", "variant": name, "offset": offset, "states": len(gaps),
                           "within_1pct": int(np.sum(gaps <= 0.01)), "p95": float(np.percentile(gaps, 95)),
                           "max": float(gaps.max())}
-                sink.write(json.dumps(record) + "\n")
-                sink.flush()
+                journal.append(record)
                 done[(name, offset)] = record
                 print(f"{name:55s} seed +{offset}: {record['within_1pct']}/{record['states']}", flush=True)
     head = " | ".join(f"seeds +{o}" for o in args.offsets)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,7 @@ def main() -> None:
     from dloshape.experiments.harness import run_shape_trial
     from dloshape.experiments.presets import TABLE3_PRESETS, cable_named
     from dloshape.experiments.targets import make_target
+    from dloshape.jobs import Journal
     from dloshape.models import load_model
     from dloshape.pretrained import default_checkpoint
     from dloshape.results import publish
@@ -48,7 +48,7 @@ def main() -> None:
     args = parser.parse_args()
 
     preset = TABLE3_PRESETS["peer"]
-    rows = [json.loads(line) for line in Path(args.journal).read_text().splitlines()]
+    rows = list(Journal(args.journal).load().values())
     current = _current_keys(rows, preset)  # the journal may also hold trials of earlier settings
     picked = sorted({(r["cable"], r["target"], r["trial"]) for r in rows
                      if r["key"] in current and r["method"] == "mpc" and r["failure"] == "timeout"
@@ -64,13 +64,9 @@ def main() -> None:
     model = load_model(default_checkpoint())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    journal = out / "results.jsonl"
-    done = {}
-    if journal.exists():
-        for line in journal.read_text().splitlines():
-            r = json.loads(line)
-            done[(r["variant"], r["cable"], r["target"], r["trial"])] = r
-    with torch_threads(1), journal.open("a") as sink:
+    journal = Journal(out / "results.jsonl")
+    done = {(r["variant"], r["cable"], r["target"], r["trial"]): r for r in journal.load().values()}
+    with torch_threads(1):
         for cable_name, target, trial in picked:
             cable = cable_named(cable_name)
             made = make_target(cable, target, motion_seconds=preset.target_motion)
@@ -83,13 +79,13 @@ def main() -> None:
                 first = res.time_to_threshold_s
                 k0 = 0 if first is None else round(first / run.control_period)
                 below = float(np.mean(errors[k0:] < config.tolerance)) if first is not None else 0.0
-                record = {"variant": name, "cable": cable_name, "target": target, "trial": trial,
+                record = {"key": f"{name}|{cable_name}|{target}|{trial}", "variant": name, "cable": cable_name,
+                          "target": target, "trial": trial,
                           "success": res.success, "failure": res.failure, "final_error_m": res.final_error_m,
                           "time_to_threshold_s": first, "share_below_after_first": below,
                           "last_5s_error_std_m": float(errors[-int(5 / run.control_period):].std()),
                           "mpc_step_ms_mean": res.mpc_step_ms_mean}
-                sink.write(json.dumps(record) + "\n")
-                sink.flush()
+                journal.append(record)
                 done[(name, cable_name, target, trial)] = record
                 print(name, cable_name, target, trial, res.success, res.failure, f"{100 * res.final_error_m:.2f} cm")
     lines = ["# Why DE-MPC loses under `peer`: the reached-but-not-held trials re-run", "",
