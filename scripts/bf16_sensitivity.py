@@ -147,7 +147,9 @@ def main() -> None:
         states = decision_states(model, args.states)
         x, u = torch.randn(4, 5, 24, 3) * 0.1 + model.state_mean, torch.randn(4, 5, 12)
         emulated = RoundingPredictor(model, config("f"))(x, u)
-        assert float((emulated - model(x, u)).abs().max()) < 1e-5, "the emulation is not the model"
+        with torch.no_grad():
+            exact = model(x, u)
+        assert float((emulated - exact).abs().max()) < 1e-5, "the emulation is not the model"
         for offset in args.offsets:
             reference = None
             for name in names:
