@@ -417,7 +417,7 @@ class FastTimeSeries:
         self.model.check_inputs(states, commands[:, :m])
         if commands.shape[1] < m - 1 + horizon:
             raise ConfigError(f"a rollout of {horizon} steps needs {m - 1 + horizon} commands, got {commands.shape[1]}")
-        size = self.spec.nodes * self.spec.dim
+        size = self._size
         traj = torch.empty(b, m + horizon, size)
         traj[:, :m] = states.detach().cpu().float().reshape(b, m, size)
         u = commands[:, :m - 1 + horizon].detach().cpu().float().contiguous()
