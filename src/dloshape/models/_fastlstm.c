@@ -343,24 +343,16 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
                 _tile_zero(2);
                 _tile_zero(3);
             }
-            if (two) {
-                for (int kt = 0; kt < KT; kt++) {
-                    _tile_loadd(4, a0 + kt * 32, sa);
+            for (int kt = 0; kt < KT; kt++) {
+                _tile_loadd(4, a0 + kt * 32, sa);
+                _tile_loadd(6, w0 + (long)kt * 512, 64);
+                _tile_loadd(7, w1 + (long)kt * 512, 64);
+                _tile_dpbf16ps(0, 4, 6);
+                _tile_dpbf16ps(1, 4, 7);
+                if (two) {
                     _tile_loadd(5, a1 + kt * 32, sa);
-                    _tile_loadd(6, w0 + (long)kt * 512, 64);
-                    _tile_loadd(7, w1 + (long)kt * 512, 64);
-                    _tile_dpbf16ps(0, 4, 6);
-                    _tile_dpbf16ps(1, 4, 7);
                     _tile_dpbf16ps(2, 5, 6);
                     _tile_dpbf16ps(3, 5, 7);
-                }
-            } else {
-                for (int kt = 0; kt < KT; kt++) {
-                    _tile_loadd(4, a0 + kt * 32, sa);
-                    _tile_loadd(6, w0 + (long)kt * 512, 64);
-                    _tile_loadd(7, w1 + (long)kt * 512, 64);
-                    _tile_dpbf16ps(0, 4, 6);
-                    _tile_dpbf16ps(1, 4, 7);
                 }
             }
             float *o0 = cout + m0 * ldcout + n0, *o1 = o0 + 16 * ldcout;
