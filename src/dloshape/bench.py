@@ -232,7 +232,8 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         return torch.cat([model(s[i:i + 1], u[i:i + 1]) for i in range(s.shape[0])])
 
     class PerCandidateMPC(MPC):
-        def evaluate(self, st: torch.Tensor, pc: torch.Tensor, candidates: np.ndarray) -> np.ndarray:
+        def evaluate(self, st: torch.Tensor, pc: torch.Tensor, candidates: np.ndarray,
+                     predict: Any = None) -> np.ndarray:
             seq = self._sequences(candidates)
             costs = []
             with torch.no_grad():

@@ -537,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     from dloshape.data.collect import CollectConfig
     from dloshape.demo import DEMO_METHODS, DEMO_TIME_LIMIT
     from dloshape.models.base import LIMITS
+    from dloshape.models.fast import PRECISIONS
 
     # The defaults of the options below are the dataclasses' own.
     trial, mpc = TrialConfig(), MPCConfig()
@@ -663,9 +664,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perception", choices=["none", "stereo"], default="none",
                    help="stereo: observe the cable through the two virtual cameras and its markers instead of "
                         "the simulator's ground truth")
-    p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default=trial.precision,
+    p.add_argument("--precision", choices=list(PRECISIONS), default=trial.precision,
                    help="the model's arithmetic in the MPC: fp32 (exact), bf16 (AMX / AVX512-BF16 GEMMs, fp32 "
-                   "accumulation) or auto (bf16 on AMX tiles where the CPU has them, else fp32; default: %(default)s)")
+                   "accumulation), bf16-checked (bf16, with DE's comparisons that bf16's error could decide "
+                   "otherwise settled in fp32: fp32's decisions, slower) or auto (bf16 on AMX tiles where the CPU "
+                   "has them, else fp32; default: %(default)s)")
     p.add_argument("--threads", type=int, choices=[1, 2], help="threads of the model's fast path (default: 2 "
                    "where the machine has two cores; use 1 when running trials in parallel)")
     p.add_argument("--device", default=trial.device, help="where the model runs: cpu (the fast paths), cuda or "

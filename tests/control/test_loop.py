@@ -58,6 +58,21 @@ def test_trial_reports_timeout_and_its_figures(model_path: Path) -> None:
     assert result.to_dict() == {k: getattr(result, k) for k in result.to_dict()}
 
 
+def test_a_checked_bf16_trial_learns_online_and_runs_to_its_limit(model_path: Path) -> None:
+    from dloshape.models.fast import bf16_supported
+
+    if not bf16_supported():
+        pytest.skip("this CPU has no native bfloat16")
+    env = DualArmCableEnv("original")
+    start = start_trial(env, 1)
+    target = make_target(CABLES["original"], 0).positions
+    config = TrialConfig(method="mpc+ol", time_limit=0.2, tolerance=1e-4, precision="bf16-checked")
+    result = run_trial(env, load_model(model_path), target, config, start=start)
+    assert result.steps == 4 and result.failure == "timeout" and np.isfinite(result.errors).all()
+    with pytest.raises(ConfigError, match="precision must be one of"):
+        TrialConfig(precision="bf16-exact")
+
+
 def test_methods_parse_and_print_as_in_the_paper() -> None:
     for name in METHODS:
         method = Method.parse(name)

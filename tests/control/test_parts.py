@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -15,6 +17,7 @@ from dloshape.control import (
     resample_nodes,
 )
 from dloshape.control.cost import mpc_cost, shape_rmse
+from dloshape.control.mpc import ExactCheck
 from dloshape.control.online import OnlineConfig
 from dloshape.control.stability import spectral_radius
 from dloshape.models import ModelSpec, build_model
@@ -61,6 +64,44 @@ def test_de_warm_start_and_determinism() -> None:
                                    np.random.default_rng(5)) for _ in range(2)]
     a, b = runs
     assert np.array_equal(a.x, b.x)
+
+
+def _wavy(x: np.ndarray) -> np.ndarray:
+    return np.sin(3 * x).sum(1) + 0.5 * (x ** 2).sum(1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_de_with_an_exact_check_takes_the_exact_objectives_path(seed: int) -> None:
+    # An approximation off by up to `bound` (deterministic, like rounding) decides some comparisons
+    # otherwise; with the exact check, the run is the exact objective's, step for step.
+    bound = 0.02
+    cfg = DEConfig(population=16, generations=15)
+    lo, hi = -2 * np.ones(3), 2 * np.ones(3)
+    exact_calls: list[int] = []
+
+    def approx(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return _wavy(x) + bound * np.sin(1e4 * x[:, 0]), np.full(len(x), bound)
+
+    def exact(x: np.ndarray) -> np.ndarray:
+        exact_calls.append(len(x))
+        return _wavy(x)
+
+    reference = differential_evolution(_wavy, lo, hi, cfg, np.random.default_rng(seed))
+    checked = differential_evolution(approx, lo, hi, cfg, np.random.default_rng(seed), exact=exact)
+    plain = differential_evolution(lambda x: approx(x)[0], lo, hi, cfg, np.random.default_rng(seed))
+    np.testing.assert_array_equal(checked.x, reference.x)
+    assert checked.cost == reference.cost
+    assert checked.exact_evaluations == sum(exact_calls) and 0 < len(exact_calls) <= cfg.generations + 1
+    assert checked.exact_evaluations < checked.evaluations / 2  # only the close calls
+    # Without the check the same seed goes elsewhere (or the test's approximation is too kind).
+    assert not np.array_equal(plain.x, reference.x)
+
+
+def test_de_with_an_exact_check_needs_costs_and_bounds() -> None:
+    cfg = DEConfig(population=4, generations=1)
+    with pytest.raises(ConfigError, match=r"\(costs, error bounds\)"):
+        differential_evolution(lambda x: (x ** 2).sum(1), -np.ones(2), np.ones(2), cfg, np.random.default_rng(0),
+                               exact=lambda x: (x ** 2).sum(1))
 
 
 def _straight(n: int) -> np.ndarray:
@@ -190,3 +231,44 @@ def test_spectral_radius_matches_finite_differences() -> None:
         jac[:, i] = (model(st, torch.tensor(u).expand(1, 2, 12))[0].detach().numpy().ravel() - base) / eps
     expected = np.abs(np.linalg.eigvals(jac)).max()
     assert spectral_radius(model, x, u[None])[0] == pytest.approx(expected, rel=2e-2)
+
+
+@pytest.mark.parametrize("stretched", [False, True])
+def test_an_mpc_with_an_exact_check_decides_as_the_exact_model(stretched: bool) -> None:
+    # A model whose predictions are off by at most c per coordinate (deterministic, as rounding
+    # is): over a horizon of one step, its cost is off by at most c sqrt(3) and its span by twice that.
+    model = _small_model()
+    c = 2e-3
+
+    def exact(states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return model(states, commands)
+
+    def approx(states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        out = exact(states, commands)
+        return out + c * torch.sin(1e4 * out)
+
+    rng = np.random.default_rng(0)
+    config = MPCConfig(horizon=1, command_bound=0.5)
+    same = plain_same = 0
+    for k in range(6):
+        states = np.repeat(_straight(6)[None], 2, axis=0) + rng.normal(0, 0.01, (2, 6, 3))
+        target = states[-1] + rng.normal(0, 0.05, (6, 3))
+        # stretched: d_L at the cable's present span, so the penalty splits the population
+        span = float(np.linalg.norm(states[-1, 0] - states[-1, -1]))
+        threshold = span if stretched else 10.0
+        check = ExactCheck(exact, cost_error=c * np.sqrt(3), span_error=2 * c * np.sqrt(3) / threshold)
+        past = rng.normal(0, 0.1, (1, 12))
+        decided = [MPC(p, 2, target, threshold, dataclasses.replace(config, seed=k), check=ch).step(states, past)
+                   for p, ch in ((exact, None), (approx, check), (approx, None))]
+        same += np.array_equal(decided[0], decided[1])
+        plain_same += np.array_equal(decided[0], decided[2])
+    assert same == 6
+    assert plain_same < 6  # without the check the approximation decides otherwise somewhere
+
+
+def test_an_exact_checks_bounds_are_finite_and_not_negative() -> None:
+    with pytest.raises(ConfigError, match="error bounds"):
+        ExactCheck(_LinearCell(), cost_error=-1.0)
+    with pytest.raises(ConfigError, match="error bounds"):
+        ExactCheck(_LinearCell(), span_error=float("nan"))

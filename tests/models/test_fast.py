@@ -220,6 +220,7 @@ def test_precision_picks_amx_then_onednn_then_refuses(monkeypatch: pytest.Monkey
         chosen = fast.make_fast(model, precision="bf16")
         assert isinstance(chosen, FastTimeSeries) and chosen.precision == "bf16"
         assert fast.make_fast(model, precision="auto").precision == "bf16"
+        assert fast.make_fast(model, precision="bf16-checked").precision == "bf16"  # the MPC adds the fp32 check
     monkeypatch.setattr(native, "amx_available", lambda: False)  # a CPU with AVX512-BF16 but no AMX
     if bf16_supported():
         assert fast.bf16_kernel() == "onednn"
@@ -238,7 +239,7 @@ def test_precision_picks_amx_then_onednn_then_refuses(monkeypatch: pytest.Monkey
 def test_bf16_keeps_the_mpcs_decisions(tiny_data) -> None:  # type: ignore[no-untyped-def]
     # Issue 13: for the same seed and states, bf16's command must cost (evaluated in fp32) within 1 %
     # of fp32's. Here 6 windows of a dataset; `dloshape bench mpc` reports the gap on its state too.
-    from dloshape.control.mpc import MPC
+    from dloshape.control.mpc import MPC, ExactCheck
     from dloshape.data.store import load_episodes
     from dloshape.models import load_model
     from dloshape.models.fast import EagerPredictor, bf16_supported, make_fast
@@ -256,12 +257,14 @@ def test_bf16_keeps_the_mpcs_decisions(tiny_data) -> None:  # type: ignore[no-un
         t = 5 + 3 * k
         states, past = e["positions"][t - m + 1:t + 1], e["commands"][t - m + 1:t]
         chosen = [MPC(make_fast(model, precision=p), m, target, 0.47).step(states, past) for p in ("fp32", "bf16")]
+        check = ExactCheck(make_fast(model, precision="fp32"))  # bf16-checked
+        chosen.append(MPC(make_fast(model, precision="bf16"), m, target, 0.47, check=check).step(states, past))
         scorer = MPC(EagerPredictor(model), m, target, 0.47)
         s = torch.as_tensor(states, dtype=torch.float32)[None]
         u = torch.as_tensor(past, dtype=torch.float32)[None]
         costs = scorer.evaluate(s, u, np.stack(chosen))
-        gaps.append((costs[1] - costs[0]) / abs(costs[0]))
-    assert max(gaps) < 0.01, gaps
+        gaps.append((costs[1:] - costs[0]) / abs(costs[0]))
+    assert np.max(gaps) < 0.01, gaps
 
 
 @pytest.mark.skipif(not bf16_supported(), reason="no native bfloat16 on this CPU")

@@ -2,6 +2,11 @@
 
 The objective takes the whole population at once, ``(P, dim) -> (P,)``, so a generation is one
 batched model call. Only trial vectors are evaluated; parents keep their known costs.
+
+A fast approximate objective can stand in for an exact one: it returns each cost with a bound on
+its error, and the comparisons the bounds cannot settle go to the exact objective (a few candidates
+at a time). DE's random draws do not depend on the costs, so wherever the bounds hold the run takes
+the exact objective's path and ends on its choice.
 """
 
 from __future__ import annotations
@@ -43,15 +48,24 @@ class DEConfig:
 
 @dataclass
 class DEResult:
+    """The best candidate ``x`` and its ``cost``; ``evaluations`` counts candidates scored (by the
+    exact objective: ``exact_evaluations``, where one was given); ``history`` the best cost per
+    generation."""
+
     x: np.ndarray
     cost: float
     evaluations: int
     history: list[float]
+    exact_evaluations: int = 0
 
 
-def differential_evolution(objective: Callable[[np.ndarray], np.ndarray], lower: np.ndarray, upper: np.ndarray,
+Objective = Callable[[np.ndarray], np.ndarray] | Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.ndarray,
                            config: DEConfig, rng: np.random.Generator,
-                           initial: np.ndarray | None = None) -> DEResult:
+                           initial: np.ndarray | None = None,
+                           exact: Callable[[np.ndarray], np.ndarray] | None = None) -> DEResult:
     """Minimise ``objective`` over the box [lower, upper].
 
     Args:
@@ -61,6 +75,11 @@ def differential_evolution(objective: Callable[[np.ndarray], np.ndarray], lower:
         rng: Random generator (the only source of randomness).
         initial: Optional (K, dim) candidates placed in the first population (warm start); the
             rest is drawn uniformly in the box.
+        exact: Optional: the exact objective, of which ``objective`` is then an approximation
+            returning ``(costs, bounds)``, each cost within its bound of the exact one. A trial and
+            its parent closer than their bounds summed are both scored by ``exact`` before they are
+            compared, and at the end so are the candidates that may be the best, where there are
+            several.
     """
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     dim, p = lower.shape[0], config.population
@@ -68,7 +87,36 @@ def differential_evolution(objective: Callable[[np.ndarray], np.ndarray], lower:
     if initial is not None:
         init = np.clip(np.atleast_2d(initial), lower, upper)[:p]
         pop[: len(init)] = init
-    cost = np.asarray(objective(pop), dtype=float)
+    settled = 0
+
+    def score(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Costs of ``x`` and their error bounds (zero for an exact objective)."""
+        if exact is None:
+            return np.asarray(objective(x), dtype=float), np.zeros(len(x))
+        scored = objective(x)
+        if not isinstance(scored, tuple) or len(scored) != 2:
+            raise ConfigError("with an exact objective, the objective must return (costs, error bounds)")
+        costs, bounds = (np.broadcast_to(np.asarray(a, dtype=float), (len(x),)).copy() for a in scored)
+        return costs, bounds
+
+    def settle(*groups: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """For each group ``(x, costs, bounds, which)``, score the candidates ``x[which]`` not yet
+        exact with ``exact`` (one call for all groups; costs and bounds in place)."""
+        nonlocal settled
+        picks = [which & (bounds > 0) for _, _, bounds, which in groups]
+        n = sum(int(pick.sum()) for pick in picks)
+        if exact is None or n == 0:
+            return
+        chosen = np.concatenate([x[pick] for (x, *_), pick in zip(groups, picks, strict=True)])
+        exact_costs = np.asarray(exact(chosen), dtype=float)
+        start = 0
+        for (_, costs, bounds, _), pick in zip(groups, picks, strict=True):
+            k = int(pick.sum())
+            costs[pick], bounds[pick] = exact_costs[start:start + k], 0.0
+            start += k
+        settled += n
+
+    cost, bound = score(pop)
     evaluations = p
     history = [float(cost.min())]
     idx = np.arange(p)
@@ -81,10 +129,16 @@ def differential_evolution(objective: Callable[[np.ndarray], np.ndarray], lower:
         cross = rng.random((p, dim)) < config.crossover
         cross[idx, rng.integers(0, dim, p)] = True  # at least one gene from the mutant
         trial = np.where(cross, mutant, pop)
-        trial_cost = np.asarray(objective(trial), dtype=float)
+        trial_cost, trial_bound = score(trial)
         evaluations += p
+        if exact is not None:
+            unsure = np.abs(trial_cost - cost) <= trial_bound + bound
+            settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
         better = trial_cost <= cost
-        pop[better], cost[better] = trial[better], trial_cost[better]
+        pop[better], cost[better], bound[better] = trial[better], trial_cost[better], trial_bound[better]
         history.append(float(cost.min()))
+    contenders = cost - bound <= np.min(cost + bound)  # those that may be the best
+    if contenders.sum() > 1:
+        settle((pop, cost, bound, contenders))
     best = int(np.argmin(cost))
-    return DEResult(pop[best].copy(), float(cost[best]), evaluations, history)
+    return DEResult(pop[best].copy(), float(cost[best]), evaluations, history, settled)

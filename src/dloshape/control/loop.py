@@ -15,13 +15,13 @@ from typing import Any
 import numpy as np
 
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
-from dloshape.control.mpc import MPC, MPCConfig
+from dloshape.control.mpc import MPC, ExactCheck, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
 from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, OracleConfig
 from dloshape.core import N_JOINTS, Cell, Observation
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
-from dloshape.models.fast import PRECISIONS, EagerPredictor, make_fast
+from dloshape.models.fast import PRECISIONS, EagerPredictor, make_fast, resolve_precision
 from dloshape.runtime import check_device, torch_threads
 
 __all__ = ["METHODS", "Method", "TrialConfig", "TrialResult", "run_trial"]
@@ -80,8 +80,10 @@ class TrialConfig:
         fast_threads: Threads of the model's fast path (1, or 2 where a core is free: not in
             parallel trials).
         precision: The model's arithmetic in the MPC: ``fp32`` (exact), ``bf16`` (bfloat16 GEMMs on
-            AMX or AVX512-BF16, float32 accumulation and residual) or ``auto`` (the default: bf16
-            where the native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
+            AMX or AVX512-BF16, float32 accumulation and residual), ``bf16-checked`` (bf16, and the
+            MPC settles in fp32 the comparisons bf16's error could decide otherwise:
+            :class:`~dloshape.control.mpc.ExactCheck`) or ``auto`` (the default: bf16 where the
+            native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
             model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
             run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).
@@ -106,7 +108,7 @@ class TrialConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
         check_device(self.device)  # a device this machine lacks is refused before any trial starts
-        if self.device != "cpu" and self.precision == "bf16":
+        if self.device != "cpu" and self.precision in ("bf16", "bf16-checked"):
             raise ConfigError(f"precision {self.precision} is the CPU's bfloat16 path; on {self.device} use fp32")
         if self.precision not in PRECISIONS:
             raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
@@ -215,8 +217,12 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     states = [to_model(state_of(seen[0]))] * m
     commands = [np.zeros(N_JOINTS)] * (m - 1)
     device = check_device(config.device)
+    check = exact = None
     if device.type == "cpu":
         predictor = make_fast(model, threads=config.fast_threads, precision=config.precision)
+        if resolve_precision(model, config.precision) == "bf16-checked":
+            exact = make_fast(model, threads=config.fast_threads, precision="fp32")
+            check = ExactCheck(exact)
     else:  # a copy: the caller's model stays where it is (online learning then adapts the copy)
         import copy
 
@@ -228,7 +234,8 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
         n = env.cable.n_nodes
         span = env.cable.length * (n - 1) / n
-        mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * span, config.mpc, to_cost, device=device)
+        mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * span, config.mpc, to_cost, device=device,
+                  check=check)
     elif method.controller == "jacobian":
         jacobian = JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]), config.jacobian, device=device)
     else:
@@ -279,6 +286,8 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                 if learner is not None:
                     learner.update(np.stack(states[window]), np.stack(commands[window]), states[newest])
                     predictor.refresh(head_only=True)  # a compiled path keeps its own copy of the head
+                    if exact is not None:
+                        exact.refresh(head_only=True)
                 if jacobian is not None:
                     jacobian.learn(states[newest - 1][..., :3], commands[newest - 1], states[newest][..., :3])
             errors.append(_error(obs.positions, target))

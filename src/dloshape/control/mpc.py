@@ -5,6 +5,10 @@ never imports a model class. At control step t, with the measured X_{t-M+1..t} a
 U_{t-M+1..t-1}, a candidate U_t..U_{t+H-1} is scored by rolling the model out H steps
 (predictions fed back) and summing RMSE(X_d, X_hat_{t+i}) plus the stretch penalty. A whole DE
 generation is one batched rollout of the population.
+
+With an :class:`ExactCheck`, the population is scored by a fast approximate model (bfloat16) and
+the comparisons its error could decide otherwise are scored again by the exact model (fp32): DE
+then takes the exact model's path wherever the stated error bounds hold.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
 from dloshape.models.base import rollout
 
-__all__ = ["MAX_HORIZON", "MPC", "MPCConfig", "Predictor", "rollout"]
+__all__ = ["MAX_HORIZON", "MPC", "ExactCheck", "MPCConfig", "Predictor", "rollout"]
 
 MAX_HORIZON = 100  # predicted steps; 20 times the paper's H = 5 (each step of the horizon is one more rollout)
 
@@ -65,6 +69,33 @@ class MPCConfig:
             raise ConfigError("stretch_penalty must be >= 0 and stretch_ratio in (0, 1]")
 
 
+@dataclass(frozen=True)
+class ExactCheck:
+    """The exact model behind an approximate predictor, and the approximation's error bounds.
+
+    Attributes:
+        predict: The exact (fp32) predictor of the same model.
+        cost_error: Bound on the approximate cost's error, in the cost's units (metres of RMSE
+            summed over the horizon).
+        span_error: Bound on the predicted span's error, as a fraction of d_L: a candidate whose
+            span is this close to d_L may have the stretch penalty wrong, and is bounded by it.
+
+    The defaults are the bfloat16 kernel's, for the bundled model, measured with ``dloshape bench
+    decisions`` on states of another dataset than its check (``docs/control.md``, "MPC speed"): a
+    comparison of two candidates' costs was off by 3.8e-4 or less in 90 % of cases, so 2e-4 each;
+    spans were off by 6e-4 of d_L at most, so 2e-3.
+    """
+
+    predict: Predictor
+    cost_error: float = 2e-4
+    span_error: float = 2e-3
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.cost_error < np.inf and 0 <= self.span_error < np.inf):
+            raise ConfigError(f"error bounds must be finite and >= 0, got cost_error {self.cost_error} and "
+                              f"span_error {self.span_error}")
+
+
 class MPC:
     """DE-based MPC for one target shape.
 
@@ -79,11 +110,15 @@ class MPC:
         device: Where the rollouts run (``cpu``, ``cuda``, ``cuda:N``); the predictor's model must
             be there too. Costs come back to the CPU for the optimiser.
         dtype: The float type of the states, commands and costs handed to the predictor.
+        check: Where ``predict`` approximates an exact model: that model and the error bounds, so
+            that comparisons within the bounds are settled exactly (``last_exact_evaluations``
+            counts the candidates scored again in the last step).
     """
 
     def __init__(self, predict: Predictor, history: int, target: np.ndarray, stretch_threshold: float,
                  config: MPCConfig | None = None, to_cost_nodes: np.ndarray | None = None,
-                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
+                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32,
+                 check: ExactCheck | None = None):
         from dloshape.runtime import check_device
 
         self.predict = predict
@@ -101,6 +136,8 @@ class MPC:
         self.stretch_threshold = stretch_threshold
         self.to_cost = (None if to_cost_nodes is None
                         else torch.as_tensor(to_cost_nodes, dtype=dtype, device=self.device))
+        self.check = check
+        self.last_exact_evaluations = 0
         self.rng = np.random.default_rng(self.config.seed)
         self._previous: np.ndarray | None = None
         self.last_solve_ms = 0.0
@@ -124,15 +161,34 @@ class MPC:
             seq = np.repeat(seq, self.config.horizon, axis=1)
         return torch.as_tensor(seq, dtype=self.dtype, device=self.device)
 
-    def evaluate(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray) -> np.ndarray:
-        """Costs (P,) of candidate decision vectors ``(P, dim)``."""
+    def evaluate(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray,
+                 predict: Predictor | None = None) -> np.ndarray:
+        """Costs (P,) of candidate decision vectors ``(P, dim)`` (by ``predict``, default the MPC's)."""
+        return self._cost(self._predict(predict or self.predict, states, past_commands, candidates))
+
+    def _predict(self, predict: Predictor, states: torch.Tensor, past_commands: torch.Tensor,
+                 candidates: np.ndarray) -> torch.Tensor:
+        """The candidates' predicted trajectories (P, H, N_model, D)."""
         p = candidates.shape[0]
-        h = self.config.horizon
         seq = self._sequences(candidates)  # (P, H, A)
         cmds = torch.cat([past_commands.expand(p, -1, -1), seq], dim=1)  # (P, M - 1 + H, A)
         with torch.no_grad():
-            preds = rollout(self.predict, states.expand(p, -1, -1, -1), cmds, h)
-            return self._cost(preds)
+            return rollout(predict, states.expand(p, -1, -1, -1), cmds, self.config.horizon)
+
+    def _bounded(self, check: ExactCheck, states: torch.Tensor, past_commands: torch.Tensor,
+                 candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Approximate costs (P,) and bounds on their errors: ``check.cost_error``, plus the stretch
+        penalty where a predicted span is within ``check.span_error`` of d_L."""
+        preds = self._predict(self.predict, states, past_commands, candidates)
+        span = self._span(preds)
+        near = ((span - self.stretch_threshold).abs() <= check.span_error * self.stretch_threshold).any(-1)
+        return self._cost(preds), check.cost_error + self.config.stretch_penalty * near.cpu().numpy()
+
+    def _span(self, preds: torch.Tensor) -> torch.Tensor:
+        """||x_1 - x_n|| (P, H) of predicted trajectories, in the cost's node count."""
+        if self.to_cost is not None:
+            preds = torch.einsum("cn,phnd->phcd", self.to_cost, preds[..., :3])
+        return (preds[..., 0, :3] - preds[..., -1, :3]).norm(dim=-1)
 
     def _cost(self, preds: torch.Tensor) -> np.ndarray:
         """Costs (P,) of predicted trajectories (P, H, N_model, D)."""
@@ -168,8 +224,14 @@ class MPC:
         else:
             initial = np.zeros((1, self.dim))
         start = time.perf_counter()
-        result = differential_evolution(lambda x: self.evaluate(s, u, x), lower, upper, self.config.de, self.rng,
-                                        initial)
+        check = self.check
+        if check is None:
+            result = differential_evolution(lambda x: self.evaluate(s, u, x), lower, upper, self.config.de, self.rng,
+                                            initial)
+        else:
+            result = differential_evolution(lambda x: self._bounded(check, s, u, x), lower, upper, self.config.de,
+                                            self.rng, initial, exact=lambda x: self.evaluate(s, u, x, check.predict))
+        self.last_exact_evaluations = result.exact_evaluations
         self.last_solve_ms = 1000 * (time.perf_counter() - start)
         self.last_cost = result.cost
         self._previous = result.x

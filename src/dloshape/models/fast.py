@@ -29,7 +29,7 @@ from dloshape.models.timeseries import TimeSeriesBiLSTM
 __all__ = ["PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor", "bf16_kernel",
            "bf16_supported", "default_threads", "fast_available", "make_fast", "resolve_precision"]
 
-PRECISIONS = ("fp32", "bf16", "auto")
+PRECISIONS = ("fp32", "bf16", "bf16-checked", "auto")
 
 try:  # Numba is a dependency, but the package keeps working (eager) without it.
     import numba
@@ -463,9 +463,10 @@ def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -
     the model's own forward pass (:class:`EagerPredictor`). ``threads=2`` asks for the two-core
     native kernel and falls back to one thread where it cannot run. ``precision``: ``fp32`` (exact,
     the default), ``bf16`` (the native kernel on AMX tiles where the CPU has AMX, else
-    :class:`BF16Predictor` on oneDNN; refused where the CPU has no native bfloat16) or ``auto``
-    (:func:`resolve_precision`: bf16 on AMX, else fp32)."""
-    if resolve_precision(model, precision) == "bf16":
+    :class:`BF16Predictor` on oneDNN; refused where the CPU has no native bfloat16), ``bf16-checked``
+    (the same predictor: the MPC's :class:`~dloshape.control.mpc.ExactCheck` adds the fp32 one) or
+    ``auto`` (:func:`resolve_precision`: bf16 on AMX, else fp32)."""
+    if resolve_precision(model, precision) in ("bf16", "bf16-checked"):
         if bf16_kernel() == "amx" and isinstance(model, TimeSeriesBiLSTM):
             return FastTimeSeries(model, threads=2 if threads >= 2 else 1, precision="bf16")
         return BF16Predictor(model)
