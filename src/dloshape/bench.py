@@ -184,7 +184,10 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     - ``mpc_step_ms_{1,2}thread_shared_prefix`` and ``..._unshared``: the default precision on one
       thread (a campaign's worker) and on the default's threads, with the shared-history saving on
       and off (``FastTimeSeries.share_prefix``: the candidates' common history computed once, or
-      for each of them); ``shared_prefix_saving_{1,2}thread`` the share of a step it saves.
+      for each of them); ``shared_prefix_saving_{1,2}thread`` the share of a step it saves;
+    - ``mpc_step_ms_bf16_checked``: where the default is bf16, ``precision bf16-checked`` (the same
+      rollouts, DE's close comparisons settled by the fp32 path: fp32's decisions);
+      ``exact_evaluations_per_step_bf16_checked`` the candidates it scored again per step.
 
     ``speedup`` (and ``speedup_fp32``) is against ``batched_eager_ms``; ``max_command_diff`` compares
     the fp32 fast path's and the baselines' commands (the same decisions), ``bf16_cost_gap`` the
@@ -200,7 +203,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     import torch
 
     from dloshape.control.loop import TrialConfig
-    from dloshape.control.mpc import MPC, MPCConfig, rollout
+    from dloshape.control.mpc import MPC, ExactCheck, MPCConfig, rollout
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
@@ -245,6 +248,8 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
 
     precision = TrialConfig().precision
     default = make_fast(model, threads=fast_threads, precision=precision)
+    kernel = bf16_kernel() if resolve_precision(model, precision) == "bf16" else "none"
+
     fast = make_fast(model, threads=fast_threads, precision="fp32")
     eager = EagerPredictor(model)
     # The fast kernel's two threads take both cores; torch's own (idle-spinning) pool would contend.
@@ -265,6 +270,10 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                 predictor.share_prefix = share
                 makers[f"{threads}thread{'' if share else '_unshared'}"] = (
                     lambda p=predictor: MPC(p, m, target, threshold, config), 1, 2)
+    checked = kernel != "none"
+    if checked:  # bf16-checked: the default's bf16 rollouts, close comparisons settled by the fp32 path
+        makers["checked"] = (lambda: MPC(default, m, target, threshold, config, check=ExactCheck(fast)),
+                             makers["default"][1], 2)
     if bf16_supported() and not isinstance(default, BF16Predictor):
         makers["onednn"] = (lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads, 2)
     controllers = {}
@@ -280,6 +289,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     # do not. The first step of a block is not timed (caches, thread pools waking up).
     ms: dict[str, list[float]] = {name: [] for name in controllers}
     commands: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
+    exact: list[int] = []  # candidates bf16-checked scored again, per timed step
     for _ in range(steps):
         for name, controller in controllers.items():
             block = 1 if name == "per_candidate" else 4
@@ -288,11 +298,12 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                     commands[name].append(controller.step(states, past))
                     if k > 0 or block == 1:
                         ms[name].append(controller.last_solve_ms)
+                        if name == "checked":
+                            exact.append(controller.last_exact_evaluations)
     med = {name: float(np.median(v)) for name, v in ms.items()}
     # the same decisions: every controller's k-th step (the per-candidate one has fewer)
     diff = max(float(np.abs(a - b).max()) for other in ("batched", "per_candidate")
                for a, b in zip(commands["fp32"], commands[other], strict=False))
-    kernel = bf16_kernel() if resolve_precision(model, precision) == "bf16" else "none"
     result: dict[str, Any] = {
         "mpc_step_ms": med["default"], "precision": "fp32" if kernel == "none" else f"bf16 ({kernel})",
         "mpc_step_ms_fp32": med["fp32"], "batched_eager_ms": med["batched"], "per_candidate_ms": med["per_candidate"],
@@ -301,6 +312,11 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "bf16_cost_gap": _cost_gap(controllers["batched"], states, past, commands["fp32"][0], commands["default"][0]),
         "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
         "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
+    if checked:
+        result.update(mpc_step_ms_bf16_checked=med["checked"], speedup_bf16_checked=med["batched"] / med["checked"],
+                      exact_evaluations_per_step_bf16_checked=float(np.mean(exact)),
+                      bf16_checked_cost_gap=_cost_gap(controllers["batched"], states, past, commands["fp32"][0],
+                                                      commands["checked"][0]))
     if "onednn" in med:
         result["mpc_step_ms_bf16_onednn"] = med["onednn"]
     for threads in (1, 2):
@@ -320,11 +336,16 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
     seeds ``seed``); each state is a window of the model's history in one episode, its target the
     settled-or-not shape 2 s later in the same episode. For each state, a fresh MPC with the same
     seed solves once with the fp32 model and once with the bfloat16 path (``precision bf16``: the AMX
-    kernel where the CPU has AMX, :class:`BF16Predictor` otherwise; ``bf16_kernel``); both chosen decision
-    vectors are then scored by the fp32 model. Reports the relative gap of bf16's cost over fp32's
-    (median, 95th percentile, max, min, share within 1 %) beside the same gap for fp32 with another
-    seed (the yardstick: how far DE's own randomness moves the choice), and how often bf16's and
-    fp32's first commands agree.
+    kernel where the CPU has AMX, :class:`BF16Predictor` otherwise; ``bf16_kernel``), and once with
+    ``bf16-checked`` (the same, DE's close comparisons settled in fp32: :class:`~dloshape.control.mpc.ExactCheck`);
+    the chosen decision vectors are then scored by the fp32 model. Reports the relative gap of each
+    one's cost over fp32's (median, 95th percentile, max, min, share within 1 %) beside the same gap
+    for fp32 with another seed (the yardstick: how far DE's own randomness moves the choice), how
+    often the first commands agree, and the candidates ``bf16-checked`` scored again per step.
+
+    ``comparison_error_bf16`` calibrates :class:`~dloshape.control.mpc.ExactCheck`'s bound on
+    states of another dataset (``seed + 1``): over fp32 runs of DE, how far bf16 puts the difference
+    of every compared pair (trial, parent) from fp32's, in the cost's units (metres).
     """
     _at_least("states", states, 1)
     _at_least("episodes", episodes, 1)
@@ -333,6 +354,7 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
 
 
 def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed: int) -> dict[str, Any]:
+    from dloshape.control.mpc import ExactCheck
     from dloshape.core import N_JOINTS
     from dloshape.errors import ConfigError
     from dloshape.models import load_model
@@ -346,13 +368,25 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
     eager = EagerPredictor(model)
     reference = decisions(model, eager, states)
     reseeded = decisions(model, eager, states, seed_offset=100_000)
-    bf16 = decisions(model, make_fast(model, threads=1, precision="bf16"), states)
+    bf16_predictor, fp32_predictor = make_fast(model, threads=1, precision="bf16"), make_fast(model, threads=1)
+    bf16 = decisions(model, bf16_predictor, states)
+    checked = decisions(model, bf16_predictor, states, check=ExactCheck(fp32_predictor))
     # The yardstick: fp32 with another seed, i.e. how much DE's own randomness moves the choice.
-    g, r = decision_gaps(reference, bf16), decision_gaps(reference, reseeded)
-    same_first = float(np.mean([np.allclose(a[:N_JOINTS], b[:N_JOINTS])
-                                for a, b in zip(reference["decisions"], bf16["decisions"], strict=True)]))
+    g, r, c = (decision_gaps(reference, other) for other in (bf16, reseeded, checked))
+
+    def same_first(other: dict[str, np.ndarray]) -> float:
+        return float(np.mean([np.allclose(a[:N_JOINTS], b[:N_JOINTS])
+                              for a, b in zip(reference["decisions"], other["decisions"], strict=True)]))
+
+    calibration = decision_states(model, max(n_states // 2, 1), episodes, seed + 1)
+    errors = comparison_errors(model, bf16_predictor, fp32_predictor, calibration)
+    quantiles = {f"p{q}": float(np.percentile(errors, q)) for q in (50, 90, 99)}
     return {"states": len(states), "episodes": episodes, "seed": seed, "cost_gap_bf16": gap_summary(g),
-            "cost_gap_fp32_other_seed": gap_summary(r), "share_same_first_command": same_first,
+            "cost_gap_fp32_other_seed": gap_summary(r), "share_same_first_command": same_first(bf16),
+            "cost_gap_bf16_checked": gap_summary(c), "share_same_first_command_bf16_checked": same_first(checked),
+            "exact_evaluations_per_step_bf16_checked": float(np.mean(checked["exact_evaluations"])),
+            "comparison_error_bf16": {**quantiles, "max": float(errors.max()), "comparisons": int(errors.size),
+                                      "states": len(calibration), "seed": seed + 1},
             "bf16_kernel": bf16_kernel(),
             "checkpoint": str(checkpoint or "bundled")}
 
@@ -387,9 +421,10 @@ def decision_states(model: Any, n_states: int = 200, episodes: int = 10,
 
 
 def decisions(model: Any, predictor: Any, states: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-              seed_offset: int = 0) -> dict[str, np.ndarray]:
-    """For each state, a fresh default MPC (DE seed: the state's index + ``seed_offset``) solves once
-    with ``predictor``; returns its decision vectors and their costs scored by ``model`` in fp32."""
+              seed_offset: int = 0, check: Any = None) -> dict[str, np.ndarray]:
+    """For each state, a fresh default MPC (DE seed: the state's index + ``seed_offset``; ``check``
+    its :class:`~dloshape.control.mpc.ExactCheck`) solves once with ``predictor``; returns its
+    decision vectors, their costs scored by ``model`` in fp32 and the candidates scored again."""
     import torch
 
     from dloshape.control.mpc import MPC, MPCConfig
@@ -400,16 +435,55 @@ def decisions(model: Any, predictor: Any, states: list[tuple[np.ndarray, np.ndar
     cable = CABLES["original"]
     threshold = MPCConfig().stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
     scorer = EagerPredictor(model)
-    chosen, costs = [], []
+    chosen, costs, exact = [], [], []
     for k, (x, past, target) in enumerate(states):
-        mpc = MPC(predictor, m, target, threshold, MPCConfig(seed=k + seed_offset))
+        mpc = MPC(predictor, m, target, threshold, MPCConfig(seed=k + seed_offset), check=check)
         mpc.step(x, past)
+        exact.append(mpc.last_exact_evaluations)
         judge = MPC(scorer, m, target, threshold, MPCConfig(seed=k + seed_offset))
         s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
         pc = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
         chosen.append(mpc.last_decision)
         costs.append(float(judge.evaluate(s, pc, mpc.last_decision[None])[0]))
-    return {"decisions": np.stack(chosen), "costs": np.asarray(costs)}
+    return {"decisions": np.stack(chosen), "costs": np.asarray(costs), "exact_evaluations": np.asarray(exact)}
+
+
+def comparison_errors(model: Any, approx: Any, exact: Any,
+                      states: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """For each state, DE solves the default MPC's first step with ``exact``; every pair it compares
+    (a trial and its parent) is scored by ``approx`` too. Returns |approx's cost difference - exact's|
+    of every comparison (metres): what :class:`~dloshape.control.mpc.ExactCheck`'s bounds must cover."""
+    import torch
+
+    from dloshape.control.differential_evolution import differential_evolution
+    from dloshape.control.mpc import MPC, MPCConfig
+    from dloshape.sim import CABLES
+
+    m = model.spec.history
+    cable = CABLES["original"]
+    config = MPCConfig()
+    threshold = config.stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
+    errors: list[np.ndarray] = []
+    for k, (x, past, target) in enumerate(states):
+        mpc = MPC(exact, m, target, threshold, config)
+        s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
+        u = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
+        parents: list[np.ndarray] = []  # the population's exact and approximate costs
+
+        def probe(candidates: np.ndarray, mpc: MPC = mpc, s: torch.Tensor = s, u: torch.Tensor = u,
+                  parents: list[np.ndarray] = parents) -> np.ndarray:
+            costs, approximate = mpc.evaluate(s, u, candidates), mpc.evaluate(s, u, candidates, approx)
+            if parents:  # a generation's trials, each compared with its parent
+                errors.append(np.abs((approximate - parents[1]) - (costs - parents[0])))
+                better = costs <= parents[0]  # DE's rule
+                parents[0][better], parents[1][better] = costs[better], approximate[better]
+            else:
+                parents += [costs.copy(), approximate.copy()]
+            return costs
+
+        bound = np.full(mpc.dim, config.command_bound)
+        differential_evolution(probe, -bound, bound, config.de, np.random.default_rng(k), np.zeros((1, mpc.dim)))
+    return np.concatenate(errors)
 
 
 def decision_gaps(reference: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> np.ndarray:

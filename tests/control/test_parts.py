@@ -16,7 +16,7 @@ from dloshape.control import (
     interpolation_matrix,
     resample_nodes,
 )
-from dloshape.control.cost import mpc_cost, shape_rmse
+from dloshape.control.cost import end_span, mpc_cost, shape_rmse
 from dloshape.control.mpc import ExactCheck
 from dloshape.control.online import OnlineConfig
 from dloshape.control.stability import spectral_radius
@@ -36,6 +36,12 @@ def test_stretch_penalty_is_added_once() -> None:
     cost = mpc_cost(preds, target, stretch_threshold=0.9, stretch_penalty=10.0)
     assert float(cost[0]) == 0.0
     assert float(cost[1]) == pytest.approx(3 * np.sqrt(0.5) + 10.0)
+
+
+def test_end_span_is_the_distance_between_the_end_nodes() -> None:
+    pos = torch.zeros(2, 4, 3)
+    pos[1, -1] = torch.tensor([3.0, 4.0, 0.0])
+    assert end_span(pos).tolist() == [0.0, 5.0]
 
 
 def test_de_finds_the_minimum_inside_the_box() -> None:

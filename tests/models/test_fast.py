@@ -273,11 +273,15 @@ def test_the_decision_benchmark_scores_both_choices_with_the_fp32_model() -> Non
 
     result = bench_decisions(states=4, episodes=2)
     assert result["states"] == 4
-    for gap in (result["cost_gap_bf16"], result["cost_gap_fp32_other_seed"]):
+    for gap in (result["cost_gap_bf16"], result["cost_gap_fp32_other_seed"], result["cost_gap_bf16_checked"]):
         assert gap["min"] <= gap["median"] <= gap["p95"] <= gap["max"] and 0.0 <= gap["share_within_1pct"] <= 1.0
         # Scored by fp32 against fp32's own choice: better or worse, but not absurdly so on the bundled model.
         assert abs(gap["median"]) < 0.5
     assert 0.0 <= result["share_same_first_command"] <= 1.0
+    assert result["exact_evaluations_per_step_bf16_checked"] >= 0
+    calibration = result["comparison_error_bf16"]
+    assert 0 < calibration["p50"] <= calibration["p90"] <= calibration["p99"] <= calibration["max"] < 0.05
+    assert calibration["states"] == 2 and calibration["comparisons"] == 2 * 32 * 10  # P 32, G 10
 
 
 def test_decisions_of_the_same_predictor_and_seed_are_the_same() -> None:

@@ -1,22 +1,31 @@
 """The MPC cost of Eq. (6)-(7): summed shape RMSE over the horizon plus the stretch penalty.
 
 Glossary: P population, H horizon, N nodes, D state size (the first 3 entries are positions).
+Each function is a handful of whole-tensor operations: the MPC scores a population with it once per
+DE generation, where each operation's fixed cost (microseconds) counts.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-__all__ = ["mpc_cost", "shape_rmse"]
+__all__ = ["end_span", "mpc_cost", "shape_rmse"]
 
 
 def shape_rmse(positions: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """sqrt(mean over nodes of ||p_i - t_i||^2): ``positions (..., N, >=3)``, ``target (N, 3)`` -> ``(...)``."""
-    return (positions[..., :3] - target).pow(2).sum(-1).mean(-1).sqrt()
+    return torch.linalg.vector_norm(positions[..., :3] - target, dim=(-2, -1)) / math.sqrt(target.shape[-2])
+
+
+def end_span(positions: torch.Tensor) -> torch.Tensor:
+    """||x_1 - x_n||, the distance between the end nodes: ``positions (..., N, >=3)`` -> ``(...)``."""
+    return torch.linalg.vector_norm(positions[..., 0, :3] - positions[..., -1, :3], dim=-1)
 
 
 def mpc_cost(predictions: torch.Tensor, target: torch.Tensor, stretch_threshold: float,
-             stretch_penalty: float) -> torch.Tensor:
+             stretch_penalty: float, span: torch.Tensor | None = None) -> torch.Tensor:
     """Eq. (6)-(7) for a population of predicted trajectories.
 
     Args:
@@ -24,11 +33,13 @@ def mpc_cost(predictions: torch.Tensor, target: torch.Tensor, stretch_threshold:
         target: (N, 3) desired node positions X_d.
         stretch_threshold: d_L, metres: c_dist applies when ||x_1 - x_n|| >= d_L.
         stretch_penalty: lambda, added once when any predicted step reaches d_L.
+        span: ``end_span(predictions)`` (P, H), where the caller has it already.
 
     Returns:
         (P,) costs.
     """
     tracking = shape_rmse(predictions, target).sum(-1)  # (P,)
-    span = (predictions[..., 0, :3] - predictions[..., -1, :3]).norm(dim=-1)  # (P, H)
+    if span is None:
+        span = end_span(predictions)
     stretched = (span >= stretch_threshold).any(-1)
     return tracking + stretch_penalty * stretched.to(tracking.dtype)

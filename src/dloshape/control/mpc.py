@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from dloshape.control.cost import mpc_cost
+from dloshape.control.cost import end_span, mpc_cost
 from dloshape.control.differential_evolution import DEConfig, differential_evolution
 from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
@@ -179,23 +179,21 @@ class MPC:
                  candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Approximate costs (P,) and bounds on their errors: ``check.cost_error``, plus the stretch
         penalty where a predicted span is within ``check.span_error`` of d_L."""
-        preds = self._predict(self.predict, states, past_commands, candidates)
-        span = self._span(preds)
+        cost, span = self._cost_and_span(self._predict(self.predict, states, past_commands, candidates))
         near = ((span - self.stretch_threshold).abs() <= check.span_error * self.stretch_threshold).any(-1)
-        return self._cost(preds), check.cost_error + self.config.stretch_penalty * near.cpu().numpy()
-
-    def _span(self, preds: torch.Tensor) -> torch.Tensor:
-        """||x_1 - x_n|| (P, H) of predicted trajectories, in the cost's node count."""
-        if self.to_cost is not None:
-            preds = torch.einsum("cn,phnd->phcd", self.to_cost, preds[..., :3])
-        return (preds[..., 0, :3] - preds[..., -1, :3]).norm(dim=-1)
+        return cost, check.cost_error + self.config.stretch_penalty * near.cpu().numpy()
 
     def _cost(self, preds: torch.Tensor) -> np.ndarray:
         """Costs (P,) of predicted trajectories (P, H, N_model, D)."""
+        return self._cost_and_span(preds)[0]
+
+    def _cost_and_span(self, preds: torch.Tensor) -> tuple[np.ndarray, torch.Tensor]:
+        """Costs (P,) of predicted trajectories (P, H, N_model, D), and their end spans (P, H)."""
         if self.to_cost is not None:
             preds = torch.einsum("cn,phnd->phcd", self.to_cost, preds[..., :3])
-        cost = mpc_cost(preds, self.target, self.stretch_threshold, self.config.stretch_penalty)
-        return cost.detach().cpu().numpy().astype(float)
+        span = end_span(preds)
+        cost = mpc_cost(preds, self.target, self.stretch_threshold, self.config.stretch_penalty, span)
+        return cost.detach().cpu().numpy().astype(float), span
 
     def step(self, states: np.ndarray, past_commands: np.ndarray) -> np.ndarray:
         """The command U_t (12,) to apply now.
