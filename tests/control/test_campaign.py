@@ -341,6 +341,9 @@ def test_precision_and_horizon_are_part_of_a_trials_key_only_when_not_the_defaul
         dataclasses.replace(TABLE3_PRESETS["peer"], rows=TABLE3_PRESETS["peer"].rows[:1])
     assert TABLE3_PRESETS["quick-bf16"].precision == "bf16"
     assert dataclasses.replace(TABLE3_PRESETS["quick-bf16"], precision="fp32") == TABLE3_PRESETS["quick"]
+    checked = TABLE3_PRESETS["quick-bf16-checked"]
+    assert dataclasses.replace(checked, precision="fp32") == TABLE3_PRESETS["quick"]
+    assert dataclasses.replace(bf16, precision="bf16-checked").key("sha") != bf16.key("sha")
 
 
 def test_the_table_says_what_the_oracles_score_means() -> None:

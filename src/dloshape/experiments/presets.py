@@ -216,6 +216,8 @@ TABLE3_PRESETS = {
     "quick": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0),
     # The same trials with the MPC's model in bfloat16 (issue 13: the same success with either path).
     "quick-bf16": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0, precision="bf16"),
+    "quick-bf16-checked": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0,
+                                       precision="bf16-checked"),
     # The paper's procedure: 10 targets "randomly selected from the training dataset" (settled frames
     # of held-out episodes, with their joints) x 3 trials from the nominal home configuration,
     # T = 70 s, e = 4 cm.
