@@ -118,10 +118,12 @@ VARIANTS = {
     "two bfloat16 terms everywhere (bf16x2)": config("x2"),
 }
 KERNEL = "the AMX bf16 kernel (as run)"
+CHECKED = "the AMX bf16 kernel, bf16-checked (close comparisons settled in fp32)"
 
 
 def main() -> None:
     from dloshape.bench import decision_gaps, decision_states, decisions
+    from dloshape.control.mpc import ExactCheck
     from dloshape.jobs import Journal
     from dloshape.models import load_model
     from dloshape.models.fast import EagerPredictor, make_fast, resolve_precision
@@ -142,7 +144,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     journal = Journal(out / "results.jsonl")
     done = {(r["variant"], r["offset"]): r for r in journal.load().values()}
-    names = list(VARIANTS) + ([KERNEL] if resolve_precision(model, "auto") == "bf16" else [])
+    names = list(VARIANTS) + ([KERNEL, CHECKED] if resolve_precision(model, "auto") == "bf16" else [])
     with torch_threads(1):
         states = decision_states(model, args.states)
         x, u = torch.randn(4, 5, 24, 3) * 0.1 + model.state_mean, torch.randn(4, 5, 12)
@@ -157,9 +159,10 @@ def main() -> None:
                     continue
                 if reference is None:
                     reference = decisions(model, EagerPredictor(model), states, seed_offset=offset)
-                predictor = (make_fast(model, threads=1, precision="bf16") if name == KERNEL
+                predictor = (make_fast(model, threads=1, precision="bf16") if name in (KERNEL, CHECKED)
                              else RoundingPredictor(model, VARIANTS[name]))
-                gaps = decision_gaps(reference, decisions(model, predictor, states, seed_offset=offset))
+                check = ExactCheck(make_fast(model, threads=1)) if name == CHECKED else None
+                gaps = decision_gaps(reference, decisions(model, predictor, states, seed_offset=offset, check=check))
                 record = {"key": f"{name}|{offset}", "variant": name, "offset": offset, "states": len(gaps),
                           "within_1pct": int(np.sum(gaps <= 0.01)), "p95": float(np.percentile(gaps, 95)),
                           "max": float(gaps.max())}
@@ -170,7 +173,8 @@ def main() -> None:
     lines = ["# Which roundings move the MPC's decisions", "",
              "`bench decisions`' 200 states, the MPC solved with the model's arithmetic emulated "
              "(`scripts/bf16_sensitivity.py`: operands rounded as each row says, fp32 accumulation) "
-             "and with the AMX kernel itself, each choice scored by the fp32 model against fp32's "
+             "and with the AMX kernel itself (also as `precision bf16-checked` runs it), each choice "
+             "scored by the fp32 model against fp32's "
              "choice with the same DE seed. Per seed offset: states within 1 % (of 200), the 95th "
              "percentile and the largest gap.", "",
              f"| operands | {head} |", "|---|" + "---|" * len(args.offsets)]
