@@ -186,7 +186,8 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
       and off (``FastTimeSeries.share_prefix``: the candidates' common history computed once, or
       for each of them); ``shared_prefix_saving_{1,2}thread`` the share of a step it saves;
     - ``mpc_step_ms_bf16_checked``: where the default is bf16, ``precision bf16-checked`` (the same
-      rollouts, DE's close comparisons settled by the fp32 path: fp32's decisions);
+      rollouts, DE's close comparisons settled by the fp32 path: fp32's decisions where bf16's
+      error stays within its bound);
       ``exact_evaluations_per_step_bf16_checked`` the candidates it scored again per step.
 
     ``speedup`` (and ``speedup_fp32``) is against ``batched_eager_ms``; ``max_command_diff`` compares
@@ -343,9 +344,11 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
     for fp32 with another seed (the yardstick: how far DE's own randomness moves the choice), how
     often the first commands agree, and the candidates ``bf16-checked`` scored again per step.
 
-    ``comparison_error_bf16`` calibrates :class:`~dloshape.control.mpc.ExactCheck`'s bound on
-    states of another dataset (``seed + 1``): over fp32 runs of DE, how far bf16 puts the difference
-    of every compared pair (trial, parent) from fp32's, in the cost's units (metres).
+    ``cost_error_bf16``, ``comparison_error_bf16`` and ``span_error_bf16`` calibrate
+    :class:`~dloshape.control.mpc.ExactCheck`'s bounds on states of another dataset (``seed + 1``):
+    over fp32 runs of DE, how far bf16 puts each candidate's cost, the difference of every compared
+    pair (trial, parent) and each candidate's predicted spans from fp32's (metres, and fractions of
+    d_L; :func:`approximation_errors`).
     """
     _at_least("states", states, 1)
     _at_least("episodes", episodes, 1)
@@ -379,14 +382,20 @@ def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed:
                               for a, b in zip(reference["decisions"], other["decisions"], strict=True)]))
 
     calibration = decision_states(model, max(n_states // 2, 1), episodes, seed + 1)
-    errors = comparison_errors(model, bf16_predictor, fp32_predictor, calibration)
-    quantiles = {f"p{q}": float(np.percentile(errors, q)) for q in (50, 90, 99)}
+    single, pairs, spans = approximation_errors(model, bf16_predictor, fp32_predictor, calibration)
+
+    def quantiles(x: np.ndarray) -> dict[str, float]:
+        return {**{f"p{q}": float(np.percentile(x, q)) for q in (50, 90, 99)}, "max": float(x.max())}
+
     return {"states": len(states), "episodes": episodes, "seed": seed, "cost_gap_bf16": gap_summary(g),
             "cost_gap_fp32_other_seed": gap_summary(r), "share_same_first_command": same_first(bf16),
             "cost_gap_bf16_checked": gap_summary(c), "share_same_first_command_bf16_checked": same_first(checked),
             "exact_evaluations_per_step_bf16_checked": float(np.mean(checked["exact_evaluations"])),
-            "comparison_error_bf16": {**quantiles, "max": float(errors.max()), "comparisons": int(errors.size),
+            "cost_error_bf16": {**quantiles(single), "candidates": int(single.size), "states": len(calibration),
+                                "seed": seed + 1},
+            "comparison_error_bf16": {**quantiles(pairs), "comparisons": int(pairs.size),
                                       "states": len(calibration), "seed": seed + 1},
+            "span_error_bf16": {**quantiles(spans), "candidates": int(spans.size), "unit": "d_L"},
             "bf16_kernel": bf16_kernel(),
             "checkpoint": str(checkpoint or "bundled")}
 
@@ -448,11 +457,15 @@ def decisions(model: Any, predictor: Any, states: list[tuple[np.ndarray, np.ndar
     return {"decisions": np.stack(chosen), "costs": np.asarray(costs), "exact_evaluations": np.asarray(exact)}
 
 
-def comparison_errors(model: Any, approx: Any, exact: Any,
-                      states: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
-    """For each state, DE solves the default MPC's first step with ``exact``; every pair it compares
-    (a trial and its parent) is scored by ``approx`` too. Returns |approx's cost difference - exact's|
-    of every comparison (metres): what :class:`~dloshape.control.mpc.ExactCheck`'s bounds must cover."""
+def approximation_errors(model: Any, approx: Any, exact: Any,
+                         states: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each state, DE solves the default MPC's first step with ``exact``; every candidate it
+    scores is scored by ``approx`` too. Returns, in metres, |approx's cost - exact's| of every
+    candidate and |approx's cost difference - exact's| of every pair DE compares (a trial and its
+    parent): what :class:`~dloshape.control.mpc.ExactCheck`'s ``cost_error`` must cover against an
+    exact cost and, summed for the two, against another approximate one; and, as a fraction of d_L,
+    each candidate's largest error of a predicted end-to-end span (what ``span_error`` must cover)."""
     import torch
 
     from dloshape.control.differential_evolution import differential_evolution
@@ -464,15 +477,22 @@ def comparison_errors(model: Any, approx: Any, exact: Any,
     config = MPCConfig()
     threshold = config.stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
     errors: list[np.ndarray] = []
+    candidates: list[np.ndarray] = []
+    span_errors: list[np.ndarray] = []
     for k, (x, past, target) in enumerate(states):
         mpc = MPC(exact, m, target, threshold, config)
         s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
         u = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
         parents: list[np.ndarray] = []  # the population's exact and approximate costs
+        single, spans = candidates, span_errors
 
         def probe(candidates: np.ndarray, mpc: MPC = mpc, s: torch.Tensor = s, u: torch.Tensor = u,
-                  parents: list[np.ndarray] = parents) -> np.ndarray:
-            costs, approximate = mpc.evaluate(s, u, candidates), mpc.evaluate(s, u, candidates, approx)
+                  parents: list[np.ndarray] = parents, single: list[np.ndarray] = single,
+                  spans: list[np.ndarray] = spans) -> np.ndarray:
+            (costs, span), (approximate, approximate_span) = (
+                mpc._cost_and_span(mpc._predict(predictor, s, u, candidates)) for predictor in (exact, approx))
+            single.append(np.abs(approximate - costs))
+            spans.append(np.abs((approximate_span - span).cpu().numpy()).max(-1) / threshold)
             if parents:  # a generation's trials, each compared with its parent
                 errors.append(np.abs((approximate - parents[1]) - (costs - parents[0])))
                 better = costs <= parents[0]  # DE's rule
@@ -483,7 +503,7 @@ def comparison_errors(model: Any, approx: Any, exact: Any,
 
         bound = np.full(mpc.dim, config.command_bound)
         differential_evolution(probe, -bound, bound, config.de, np.random.default_rng(k), np.zeros((1, mpc.dim)))
-    return np.concatenate(errors)
+    return np.concatenate(candidates), np.concatenate(errors), np.concatenate(span_errors)
 
 
 def decision_gaps(reference: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> np.ndarray:

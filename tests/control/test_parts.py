@@ -96,18 +96,57 @@ def test_de_with_an_exact_check_takes_the_exact_objectives_path(seed: int) -> No
     checked = differential_evolution(approx, lo, hi, cfg, np.random.default_rng(seed), exact=exact)
     plain = differential_evolution(lambda x: approx(x)[0], lo, hi, cfg, np.random.default_rng(seed))
     np.testing.assert_array_equal(checked.x, reference.x)
-    assert checked.cost == reference.cost
+    assert abs(checked.cost - reference.cost) <= checked.cost_bound  # the best is scored again only if it has rivals
     assert checked.exact_evaluations == sum(exact_calls) and 0 < len(exact_calls) <= cfg.generations + 1
     assert checked.exact_evaluations < checked.evaluations / 2  # only the close calls
     # Without the check the same seed goes elsewhere (or the test's approximation is too kind).
     assert not np.array_equal(plain.x, reference.x)
 
 
-def test_de_with_an_exact_check_needs_costs_and_bounds() -> None:
+def test_de_with_an_exact_check_settles_ties_at_the_bound_and_nan() -> None:
+    # Costs on a grid of 1/8 and errors of exactly +-1/16 (all exact in binary): two tied candidates
+    # can look 1/8 apart, their bounds' sum, and must still be settled; a NaN approximation is unsure.
+    cfg = DEConfig(population=12, generations=20)
+    lo, hi = -2 * np.ones(2), 2 * np.ones(2)
+
+    def grid(x: np.ndarray) -> np.ndarray:
+        return np.floor(8 * _wavy(x)) / 8
+
+    def approx(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cost = grid(x) + np.where(np.sin(1e4 * x[:, 1]) > 0, 1, -1) / 16
+        cost[x[:, 0] > 1.5] = np.nan
+        return cost, np.full(len(x), 1 / 16)
+
+    for seed in range(6):
+        reference = differential_evolution(grid, lo, hi, cfg, np.random.default_rng(seed))
+        checked = differential_evolution(approx, lo, hi, cfg, np.random.default_rng(seed), exact=grid)
+        np.testing.assert_array_equal(checked.x, reference.x)
+        assert not np.isnan(checked.cost)
+
+
+def test_de_refuses_malformed_costs_and_bounds() -> None:
     cfg = DEConfig(population=4, generations=1)
+    lo, hi = -np.ones(2), np.ones(2)
+
+    def run(objective, exact=None):  # type: ignore[no-untyped-def]
+        return differential_evolution(objective, lo, hi, cfg, np.random.default_rng(0), exact=exact)
+
+    def square(x: np.ndarray) -> np.ndarray:
+        return (x ** 2).sum(1)
+
     with pytest.raises(ConfigError, match=r"\(costs, error bounds\)"):
-        differential_evolution(lambda x: (x ** 2).sum(1), -np.ones(2), np.ones(2), cfg, np.random.default_rng(0),
-                               exact=lambda x: (x ** 2).sum(1))
+        run(square, exact=square)
+    with pytest.raises(ConfigError, match="pass the exact objective"):
+        run(lambda x: (square(x), 0.1))
+    with pytest.raises(ConfigError, match="one cost per candidate"):
+        run(lambda x: 1.0)
+    for bad in (np.nan, -0.1):
+        with pytest.raises(ConfigError, match="error bounds must be >= 0"):
+            run(lambda x, b=bad: (square(x), b), exact=square)
+    with pytest.raises(ConfigError, match="the exact objective must return one cost per candidate"):
+        run(lambda x: (square(x), 10.0), exact=lambda x: np.zeros(len(x) + 1))
+    with pytest.raises(ConfigError, match="NaN for every candidate"):
+        run(lambda x: np.full(len(x), np.nan))
 
 
 def _straight(n: int) -> np.ndarray:

@@ -279,9 +279,11 @@ def test_the_decision_benchmark_scores_both_choices_with_the_fp32_model() -> Non
         assert abs(gap["median"]) < 0.5
     assert 0.0 <= result["share_same_first_command"] <= 1.0
     assert result["exact_evaluations_per_step_bf16_checked"] >= 0
-    calibration = result["comparison_error_bf16"]
-    assert 0 < calibration["p50"] <= calibration["p90"] <= calibration["p99"] <= calibration["max"] < 0.05
-    assert calibration["states"] == 2 and calibration["comparisons"] == 2 * 32 * 10  # P 32, G 10
+    for key, count in (("cost_error_bf16", 2 * 32 * 11), ("comparison_error_bf16", 2 * 32 * 10)):  # P 32, G 10
+        calibration = result[key]
+        assert 0 < calibration["p50"] <= calibration["p90"] <= calibration["p99"] <= calibration["max"] < 0.05
+        assert calibration["states"] == 2 and calibration.get("candidates", calibration.get("comparisons")) == count
+    assert 0 < result["span_error_bf16"]["max"] < 0.01  # of d_L
 
 
 def test_decisions_of_the_same_predictor_and_seed_are_the_same() -> None:

@@ -50,13 +50,16 @@ class DEConfig:
 class DEResult:
     """The best candidate ``x`` and its ``cost``; ``evaluations`` counts candidates scored (by the
     exact objective: ``exact_evaluations``, where one was given); ``history`` the best cost per
-    generation."""
+    generation. With an exact objective, ``cost`` may be the approximate one: where no other
+    candidate could be the best, the best is not scored again, and ``cost_bound`` is its error bound
+    (0 where it is exact)."""
 
     x: np.ndarray
     cost: float
     evaluations: int
     history: list[float]
     exact_evaluations: int = 0
+    cost_bound: float = 0.0
 
 
 Objective = Callable[[np.ndarray], np.ndarray] | Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -89,15 +92,25 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         pop[: len(init)] = init
     settled = 0
 
+    def costs_of(values: object, n: int, what: str) -> np.ndarray:
+        costs = np.asarray(values, dtype=float)
+        if costs.shape != (n,):
+            raise ConfigError(f"{what} must return one cost per candidate, shape ({n},), got {costs.shape}")
+        return costs
+
     def score(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Costs of ``x`` and their error bounds (zero for an exact objective)."""
-        if exact is None:
-            return np.asarray(objective(x), dtype=float), np.zeros(len(x))
         scored = objective(x)
+        if exact is None:
+            if isinstance(scored, tuple):
+                raise ConfigError("the objective returns (costs, error bounds): pass the exact objective too")
+            return costs_of(scored, len(x), "the objective"), np.zeros(len(x))
         if not isinstance(scored, tuple) or len(scored) != 2:
             raise ConfigError("with an exact objective, the objective must return (costs, error bounds)")
-        costs, bounds = (np.broadcast_to(np.asarray(a, dtype=float), (len(x),)).copy() for a in scored)
-        return costs, bounds
+        bounds = np.broadcast_to(np.asarray(scored[1], dtype=float), (len(x),)).copy()
+        if not (bounds >= 0).all():  # NaN fails too
+            raise ConfigError("error bounds must be >= 0 (and not NaN)")
+        return costs_of(scored[0], len(x), "the objective"), bounds
 
     def settle(*groups: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> None:
         """For each group ``(x, costs, bounds, which)``, score the candidates ``x[which]`` not yet
@@ -108,7 +121,7 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         if exact is None or n == 0:
             return
         chosen = np.concatenate([x[pick] for (x, *_), pick in zip(groups, picks, strict=True)])
-        exact_costs = np.asarray(exact(chosen), dtype=float)
+        exact_costs = costs_of(exact(chosen), n, "the exact objective")
         start = 0
         for (_, costs, bounds, _), pick in zip(groups, picks, strict=True):
             k = int(pick.sum())
@@ -132,13 +145,17 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         trial_cost, trial_bound = score(trial)
         evaluations += p
         if exact is not None:
-            unsure = np.abs(trial_cost - cost) <= trial_bound + bound
+            unsure = ~(np.abs(trial_cost - cost) > trial_bound + bound)  # NaN: unsure
             settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
         better = trial_cost <= cost
         pop[better], cost[better], bound[better] = trial[better], trial_cost[better], trial_bound[better]
         history.append(float(cost.min()))
-    contenders = cost - bound <= np.min(cost + bound)  # those that may be the best
-    if contenders.sum() > 1:
+    top = cost + bound
+    # those that may be the best (and approximate costs that came out NaN)
+    contenders = np.isnan(cost) | (cost - bound <= (np.nanmin(top) if not np.isnan(top).all() else np.inf))
+    if contenders.sum() > 1 or np.isnan(cost[contenders]).any():
         settle((pop, cost, bound, contenders))
-    best = int(np.argmin(cost))
-    return DEResult(pop[best].copy(), float(cost[best]), evaluations, history, settled)
+    if np.isnan(cost).all():
+        raise ConfigError("the objective's cost is NaN for every candidate (a model that diverged?)")
+    best = int(np.nanargmin(cost))
+    return DEResult(pop[best].copy(), float(cost[best]), evaluations, history, settled, float(bound[best]))

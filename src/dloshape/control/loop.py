@@ -81,7 +81,8 @@ class TrialConfig:
             parallel trials).
         precision: The model's arithmetic in the MPC: ``fp32`` (exact), ``bf16`` (bfloat16 GEMMs on
             AMX or AVX512-BF16, float32 accumulation and residual), ``bf16-checked`` (bf16, and the
-            MPC settles in fp32 the comparisons bf16's error could decide otherwise:
+            MPC settles in fp32 the comparisons bf16's error could decide otherwise; other
+            controllers take plain bf16:
             :class:`~dloshape.control.mpc.ExactCheck`) or ``auto`` (the default: bf16 where the
             native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
@@ -220,8 +221,10 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     check = exact = None
     if device.type == "cpu":
         predictor = make_fast(model, threads=config.fast_threads, precision=config.precision)
-        if resolve_precision(model, config.precision) == "bf16-checked":
-            exact = make_fast(model, threads=config.fast_threads, precision="fp32")
+        if resolve_precision(model, config.precision) == "bf16-checked" and method.controller == "mpc":
+            # the MPC's fp32 referee, on as many threads as the bf16 predictor (the Jacobian servo
+            # has no comparisons to settle: it takes plain bf16)
+            exact = make_fast(model, threads=predictor.threads, precision="fp32")
             check = ExactCheck(exact)
     else:  # a copy: the caller's model stays where it is (online learning then adapts the copy)
         import copy
