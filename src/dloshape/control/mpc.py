@@ -84,7 +84,7 @@ class ExactCheck:
     bench decisions`` on 100 states of another dataset than its check (``cost_error_bf16``,
     ``span_error_bf16``; ``docs/control.md``, "MPC speed"): 90 % of candidates' costs were within
     3.2e-4 of fp32's (against another bf16 cost, two such bounds covered 97 % of the compared
-    differences), and spans within 6e-4 of d_L at worst, bounded here by 2e-3. They are measured,
+    differences), and spans within 7e-4 of d_L at worst, bounded here by 2e-3. They are measured,
     not proved: where a cost is further off, DE may still take another path than fp32's.
     Another model, horizon or cable has other errors (``bench decisions --checkpoint``).
     """
