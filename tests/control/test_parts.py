@@ -215,6 +215,16 @@ def test_mpc_input_errors() -> None:
         mpc.step(np.full((2, 6, 3), np.nan), np.zeros((1, 12)))
     with pytest.raises(ConfigError, match="target"):
         MPC(_LinearCell(), 2, np.zeros((6, 2)), 10.0)
+    # a target of another node count would broadcast against the predictions: refused
+    with pytest.raises(ConfigError, match="must have 6 nodes"):
+        mpc.step(np.zeros((2, 5, 3)), np.zeros((1, 12)))
+    with pytest.raises(ConfigError, match="must have 1 nodes"):
+        MPC(_LinearCell(), 2, np.zeros((1, 3)), 10.0).step(np.zeros((2, 6, 3)), np.zeros((1, 12)))
+    with pytest.raises(ConfigError, match=r"to_cost_nodes must be a \(6, n_model\)"):
+        MPC(_LinearCell(), 2, _straight(6), 10.0, to_cost_nodes=np.eye(5))
+    mapped = MPC(_LinearCell(), 2, _straight(6), 10.0, to_cost_nodes=np.ones((6, 4)) / 4)
+    with pytest.raises(ConfigError, match="must have 4 nodes"):
+        mapped.step(np.zeros((2, 6, 3)), np.zeros((1, 12)))
 
 
 def _small_model() -> torch.nn.Module:

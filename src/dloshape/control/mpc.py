@@ -139,6 +139,9 @@ class MPC:
         self.stretch_threshold = stretch_threshold
         self.to_cost = (None if to_cost_nodes is None
                         else torch.as_tensor(to_cost_nodes, dtype=dtype, device=self.device))
+        if self.to_cost is not None and (self.to_cost.dim() != 2 or self.to_cost.shape[0] != self.target.shape[0]):
+            raise ConfigError(f"to_cost_nodes must be a ({self.target.shape[0]}, n_model) matrix for a target of "
+                              f"{self.target.shape[0]} nodes, got {tuple(self.to_cost.shape)}")
         self.check = check
         self.last_exact_evaluations = 0
         self.rng = np.random.default_rng(self.config.seed)
@@ -211,6 +214,11 @@ class MPC:
                             device=self.device)[None]
         if s.shape[1] != m:
             raise ConfigError(f"MPC needs the last {m} states, got {s.shape[1]}")
+        nodes = self.target.shape[0] if self.to_cost is None else self.to_cost.shape[1]
+        if s.dim() != 4 or s.shape[2] != nodes:
+            raise ConfigError(f"MPC states must have {nodes} nodes (the "
+                              f"{'target' if self.to_cost is None else 'model, as to_cost_nodes maps them'}), "
+                              f"got states of shape {tuple(s.shape[1:])}")
         if not torch.isfinite(s).all():
             raise ConfigError("observation contains NaN or inf")
         bound = self.config.command_bound
