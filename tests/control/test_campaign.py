@@ -315,7 +315,8 @@ def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(set
                             data=data)
 
 
-def test_precision_and_horizon_are_part_of_a_trials_key_only_when_not_the_default() -> None:
+def test_precision_and_horizon_are_part_of_a_trials_key_only_when_not_the_default(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     from dloshape.experiments.campaign import TrialTask
 
     base = TrialTask("original", "mpc", 0, 0, "m.pt", 20.0, 0.04)
@@ -343,7 +344,12 @@ def test_precision_and_horizon_are_part_of_a_trials_key_only_when_not_the_defaul
     assert dataclasses.replace(TABLE3_PRESETS["quick-bf16"], precision="fp32") == TABLE3_PRESETS["quick"]
     checked = TABLE3_PRESETS["quick-bf16-checked"]
     assert dataclasses.replace(checked, precision="fp32") == TABLE3_PRESETS["quick"]
-    assert dataclasses.replace(bf16, precision="bf16-checked").key("sha") != bf16.key("sha")
+    checked_key = dataclasses.replace(bf16, precision="bf16-checked").key("sha")
+    assert checked_key != bf16.key("sha")
+    from dloshape.control import mpc
+
+    monkeypatch.setattr(mpc.ExactCheck, "cost_error", 1e-3)  # another default bound: other trials
+    assert dataclasses.replace(bf16, precision="bf16-checked").key("sha") != checked_key
 
 
 def test_the_table_says_what_the_oracles_score_means() -> None:

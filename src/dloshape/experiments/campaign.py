@@ -91,6 +91,10 @@ class TrialTask:
             from dloshape.models.fast import bf16_kernel
 
             settings["bf16_kernel"] = bf16_kernel()
+            if settings["precision"] == "bf16-checked":  # and the bounds that send comparisons to fp32
+                from dloshape.control.mpc import ExactCheck
+
+                settings["exact_check"] = [ExactCheck.cost_error, ExactCheck.span_error]
         if settings["horizon"] == 5:  # likewise the default horizon (MPCConfig's, the paper's H)
             del settings["horizon"]
         settings.update(model_sha256=model_sha256, cable_spec=cable_named(self.cable).to_dict(),
