@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.core import end_node_span
 from dloshape.errors import ConfigError
 from dloshape.runtime import one_core, torch_threads
 
@@ -228,7 +229,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     states = np.repeat(obs.positions[None], m, axis=0)
     past = np.zeros((m - 1, N_COMMANDS))
     config = MPCConfig()
-    threshold = config.stretch_ratio * env.cable.length * (env.n_nodes - 1) / env.n_nodes
+    threshold = config.stretch_ratio * end_node_span(env.cable)
     default_threads = torch.get_num_threads()
     fast_threads = 2 if default_threads >= 2 else 1
 
@@ -442,7 +443,7 @@ def decisions(model: Any, predictor: Any, states: list[tuple[np.ndarray, np.ndar
 
     m = model.spec.history
     cable = CABLES["original"]
-    threshold = MPCConfig().stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
+    threshold = MPCConfig().stretch_ratio * end_node_span(cable)
     scorer = EagerPredictor(model)
     chosen, costs, exact = [], [], []
     for k, (x, past, target) in enumerate(states):
@@ -475,26 +476,24 @@ def approximation_errors(model: Any, approx: Any, exact: Any,
     m = model.spec.history
     cable = CABLES["original"]
     config = MPCConfig()
-    threshold = config.stretch_ratio * cable.length * (cable.n_nodes - 1) / cable.n_nodes
-    errors: list[np.ndarray] = []
-    candidates: list[np.ndarray] = []
+    threshold = config.stretch_ratio * end_node_span(cable)
+    cost_errors: list[np.ndarray] = []
+    pair_errors: list[np.ndarray] = []
     span_errors: list[np.ndarray] = []
     for k, (x, past, target) in enumerate(states):
         mpc = MPC(exact, m, target, threshold, config)
         s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
         u = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
         parents: list[np.ndarray] = []  # the population's exact and approximate costs
-        single, spans = candidates, span_errors
 
         def probe(candidates: np.ndarray, mpc: MPC = mpc, s: torch.Tensor = s, u: torch.Tensor = u,
-                  parents: list[np.ndarray] = parents, single: list[np.ndarray] = single,
-                  spans: list[np.ndarray] = spans) -> np.ndarray:
+                  parents: list[np.ndarray] = parents) -> np.ndarray:
             (costs, span), (approximate, approximate_span) = (
                 mpc._cost_and_span(mpc._predict(predictor, s, u, candidates)) for predictor in (exact, approx))
-            single.append(np.abs(approximate - costs))
-            spans.append(np.abs((approximate_span - span).cpu().numpy()).max(-1) / threshold)
+            cost_errors.append(np.abs(approximate - costs))
+            span_errors.append(np.abs((approximate_span - span).cpu().numpy()).max(-1) / threshold)
             if parents:  # a generation's trials, each compared with its parent
-                errors.append(np.abs((approximate - parents[1]) - (costs - parents[0])))
+                pair_errors.append(np.abs((approximate - parents[1]) - (costs - parents[0])))
                 better = costs <= parents[0]  # DE's rule
                 parents[0][better], parents[1][better] = costs[better], approximate[better]
             else:
@@ -503,7 +502,7 @@ def approximation_errors(model: Any, approx: Any, exact: Any,
 
         bound = np.full(mpc.dim, config.command_bound)
         differential_evolution(probe, -bound, bound, config.de, np.random.default_rng(k), np.zeros((1, mpc.dim)))
-    return np.concatenate(candidates), np.concatenate(errors), np.concatenate(span_errors)
+    return np.concatenate(cost_errors), np.concatenate(pair_errors), np.concatenate(span_errors)
 
 
 def decision_gaps(reference: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> np.ndarray:

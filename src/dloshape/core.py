@@ -20,7 +20,7 @@ if TYPE_CHECKING:  # a type only: the controller, which drives any cell, does no
     from dloshape.sim.cable import CableSpec
 
 __all__ = ["ARM_NAMES", "DEFAULT_COMMAND_BOUND", "D_L_RATIO", "JOINTS_PER_ARM", "N_JOINTS", "Cell", "Observation",
-           "Status", "split_arms"]
+           "Status", "end_node_span", "split_arms"]
 
 D_L_RATIO = 0.97
 """d_L, the distance at which the cable counts as overextended, as a fraction of how far it reaches:
@@ -34,6 +34,13 @@ N_JOINTS = len(ARM_NAMES) * JOINTS_PER_ARM
 # The velocity bound epsilon (rad/s, per joint) that the controller commands within and that the
 # data collector's random motions stay within, so recorded commands cover what MPC will send.
 DEFAULT_COMMAND_BOUND = 0.3
+
+
+def end_node_span(cable: CableSpec) -> float:
+    """How far the cable's end nodes reach apart, L (n - 1) / n (``D_L_RATIO`` times it is the MPC's
+    and the real cell's d_L)."""
+    n = cable.n_nodes
+    return cable.length * (n - 1) / n
 
 
 def split_arms(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -32,7 +32,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from dloshape.core import D_L_RATIO, N_JOINTS, Observation, Status, split_arms
+from dloshape.core import D_L_RATIO, N_JOINTS, Observation, Status, end_node_span, split_arms
 from dloshape.errors import ConfigError, DataError
 from dloshape.perception.camera import StereoRig
 from dloshape.perception.stereo import StereoPerception
@@ -72,8 +72,7 @@ class RealCell:
         self.nodes = nodes
         self.cable = cable
         self._period = control_period
-        n = cable.n_nodes
-        self.d_L = overextension_ratio * cable.length * (n - 1) / n
+        self.d_L = overextension_ratio * end_node_span(cable)
         self._wait = wait
         self._clock = clock
         self._t0 = clock()

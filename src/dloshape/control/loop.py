@@ -18,7 +18,7 @@ from dloshape.control.interpolate import interpolation_matrix, resample_nodes
 from dloshape.control.mpc import MPC, ExactCheck, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
 from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, OracleConfig
-from dloshape.core import N_JOINTS, Cell, Observation
+from dloshape.core import N_JOINTS, Cell, Observation, end_node_span
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.models.base import DynamicsModel
 from dloshape.models.fast import PRECISIONS, EagerPredictor, make_fast, resolve_precision
@@ -235,9 +235,8 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     mpc = jacobian = oracle = None
     if method.controller == "mpc":
         to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
-        n = env.cable.n_nodes
-        span = env.cable.length * (n - 1) / n
-        mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * span, config.mpc, to_cost, device=device,
+        mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * end_node_span(env.cable), config.mpc, to_cost,
+                  device=device,
                   check=check)
     elif method.controller == "jacobian":
         jacobian = JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]), config.jacobian, device=device)
