@@ -72,6 +72,38 @@ def test_de_warm_start_and_determinism() -> None:
     assert np.array_equal(a.x, b.x)
 
 
+def test_de_draws_what_textbook_de_rand_1_bin_draws() -> None:
+    # Every published MPC decision depends on DE's random stream: the run must stay the plain
+    # DE/rand/1/bin below (partners from rng.permutation, then the crossover mask and its forced
+    # gene), trial for trial.
+    cfg, lo, hi = DEConfig(population=9, generations=6), -np.ones(3), np.ones(3)
+    trials: list[np.ndarray] = []
+
+    def objective(x: np.ndarray) -> np.ndarray:
+        trials.append(x.copy())
+        return _wavy(x)
+
+    result = differential_evolution(objective, lo, hi, cfg, np.random.default_rng(3))
+    rng, p = np.random.default_rng(3), cfg.population
+    pop = rng.uniform(lo, hi, size=(p, 3))
+    cost = _wavy(pop)
+    expected = [pop.copy()]
+    for _ in range(cfg.generations):
+        r = np.array([rng.permutation(p - 1)[:3] for _ in range(p)])
+        r = r + (r >= np.arange(p)[:, None])
+        mutant = np.clip(pop[r[:, 0]] + cfg.mutation * (pop[r[:, 1]] - pop[r[:, 2]]), lo, hi)
+        cross = rng.random((p, 3)) < cfg.crossover
+        cross[np.arange(p), rng.integers(0, 3, p)] = True
+        trial = np.where(cross, mutant, pop)
+        expected.append(trial.copy())
+        better = _wavy(trial) <= cost
+        pop[better], cost[better] = trial[better], _wavy(trial)[better]
+    assert len(trials) == len(expected)
+    for got, want in zip(trials, expected, strict=True):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(result.x, pop[np.argmin(cost)])
+
+
 def _wavy(x: np.ndarray) -> np.ndarray:
     return np.sin(3 * x).sum(1) + 0.5 * (x ** 2).sum(1)
 

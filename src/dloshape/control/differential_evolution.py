@@ -132,12 +132,18 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     cost, bound = score(pop)
     evaluations = p
     history = [float(cost.min())]
-    idx = np.arange(p)
+    idx, others = np.arange(p), np.arange(p - 1)
+    r = np.empty((p, 3), dtype=idx.dtype)
     for _ in range(config.generations):
-        # Three distinct partners per member, none equal to the member itself.
-        r = np.stack([rng.permutation(p - 1)[:3] for _ in range(p)])
-        r = r + (r >= idx[:, None])
-        mutant = pop[r[:, 0]] + config.mutation * (pop[r[:, 1]] - pop[r[:, 2]])
+        # Three distinct partners per member, none equal to the member itself: the first three of a
+        # permutation of the others (shuffling a copy of arange draws what rng.permutation(p - 1)
+        # draws, without its dispatch).
+        for i in range(p):
+            order = others.copy()
+            rng.shuffle(order)
+            r[i] = order[:3]
+        partner = r + (r >= idx[:, None])
+        mutant = pop[partner[:, 0]] + config.mutation * (pop[partner[:, 1]] - pop[partner[:, 2]])
         mutant = np.clip(mutant, lower, upper)
         cross = rng.random((p, dim)) < config.crossover
         cross[idx, rng.integers(0, dim, p)] = True  # at least one gene from the mutant

@@ -186,8 +186,9 @@ class MPC:
         """Approximate costs (P,) and bounds on their errors: ``check.cost_error``, plus the stretch
         penalty where a predicted span is within ``check.span_error`` of d_L."""
         cost, span = self._cost_and_span(self._predict(self.predict, states, past_commands, candidates))
-        near = ((span - self.stretch_threshold).abs() <= check.span_error * self.stretch_threshold).any(-1)
-        return cost, check.cost_error + self.config.stretch_penalty * near.cpu().numpy()
+        gap = np.abs(span.detach().cpu().numpy() - self.stretch_threshold)
+        near = (gap <= check.span_error * self.stretch_threshold).any(-1)
+        return cost, check.cost_error + self.config.stretch_penalty * near.astype(float)
 
     def _cost(self, preds: torch.Tensor) -> np.ndarray:
         """Costs (P,) of predicted trajectories (P, H, N_model, D)."""

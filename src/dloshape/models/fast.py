@@ -418,17 +418,17 @@ class FastTimeSeries:
         if commands.shape[1] < m - 1 + horizon:
             raise ConfigError(f"a rollout of {horizon} steps needs {m - 1 + horizon} commands, got {commands.shape[1]}")
         size = self._size
-        traj = torch.empty(b, m + horizon, size)
-        traj[:, :m] = states.detach().cpu().float().reshape(b, m, size)
-        u = commands[:, :m - 1 + horizon].detach().cpu().float().contiguous()
-        x = traj[:, :m]
+        # NumPy buffers: at an MPC population's size each torch operation here costs microseconds
+        traj = np.empty((b, m + horizon, size), np.float32)
+        traj[:, :m] = _plain(states).numpy().reshape(b, m, size)
+        u = np.ascontiguousarray(_plain(commands[:, :m - 1 + horizon]).numpy())
         shared = (self.share_prefix and b > 1
-                  and (states.stride(0) == 0 or torch.equal(x, x[:1].expand_as(x)))  # stride 0: expanded
-                  and torch.equal(u[:, :m - 1], u[:1, :m - 1].expand(b, -1, -1)))
-        self._lib.dlo_rollout(b, m, horizon, size, u.shape[-1], self._hidden, self._num_layers, traj.data_ptr(),
-                              u.data_ptr(), self._packed_ptr, self._scratch_ptr, self.threads, self._bf16_ptr,
+                  and (states.stride(0) == 0 or bool((traj[:, :m] == traj[:1, :m]).all()))  # stride 0: expanded
+                  and bool((u[:, :m - 1] == u[:1, :m - 1]).all()))
+        self._lib.dlo_rollout(b, m, horizon, size, u.shape[-1], self._hidden, self._num_layers, traj.ctypes.data,
+                              u.ctypes.data, self._packed_ptr, self._scratch_ptr, self.threads, self._bf16_ptr,
                               int(shared))
-        return traj[:, m:].reshape(b, horizon, *self._out_shape)
+        return torch.from_numpy(traj[:, m:].reshape(b, horizon, *self._out_shape))
 
     def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
         """X_k (B, N, D) from ``states (B, M, N, D)`` and ``commands (B, >=M, A)``, like the model."""
