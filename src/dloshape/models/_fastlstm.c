@@ -14,8 +14,10 @@
  * and dlo_amx_init has asked Linux for the tile state): every matrix product of the forward pass
  * (input projections, recurrences, head) runs as TDPBF16PS on 16x16 float32 tiles, bfloat16 inputs
  * and weights, float32 accumulation; gates, cell state, biases and the residual stay float32. The
- * weights then also come packed for the tiles (dlo_amx_pack, in the same order as above), and
- * dlo_forward takes that buffer; with a null buffer it runs the float32 path. The bfloat16 path does
+ * weights then also come packed for the tiles (dlo_amx_pack): per layer and direction, forward
+ * first, [W_ih; W_hh] as one matrix (each part's rows padded to 32), then the head; dlo_forward
+ * takes that buffer, and with a null buffer it runs the float32 path. On a population (more than
+ * DP_ROWS samples) each step's input projection is fused into the recurrence (recurrence_fused). The bfloat16 path does
  * not fold the normalisation into the first layer: raw node positions rounded to bfloat16 would lose
  * millimetres, so the inputs are normalised in float32 first; the float32 buffer then ends with
  * input mean (K_0) | 1 / input std (K_0) | the first layer's unfolded bias (8H), and the first
@@ -241,11 +243,12 @@ static void amx_configure(void) {
     _tile_loadconfig(&cfg);
 }
 
-/* a (MP, pad32(K)) bfloat16 = x (M, K; row stride ldx), rounded to nearest even, zero padded. */
-static void to_bf16_rows(int M, int MP, int K, const float *restrict x, long ldx, uint16_t *restrict a) {
+/* a (MP, pad32(K); row stride lda halves) bfloat16 = x (M, K; row stride ldx), rounded to nearest
+ * even, zero padded. */
+static void to_bf16_rows(int M, int MP, int K, const float *restrict x, long ldx, uint16_t *restrict a, long lda) {
     const int KP = pad_to(K, 32);
     for (int r = 0; r < MP; r++) {
-        uint16_t *row = a + (long)r * KP;
+        uint16_t *row = a + (long)r * lda;
         if (r >= M) {
             memset(row, 0, sizeof(uint16_t) * KP);
             continue;
@@ -266,10 +269,10 @@ static void to_bf16_rows(int M, int MP, int K, const float *restrict x, long ldx
  * one pair of k per instruction; a tile row of the packing is exactly one such vector).
  * cout = cin + x @ w (a null cin: zero), only the N real columns written. */
 #define DP_ROWS 4
-static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
+static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w, int KTW,
                          const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
-    const int KP = pad_to(K, 32), KT = KP / 32, NT = (N + 15) / 16;
-    to_bf16_rows(M, M, K, x, ldx, a);
+    const int KP = pad_to(K, 32), NT = (N + 15) / 16;
+    to_bf16_rows(M, M, K, x, ldx, a, KP);
     for (int n0 = 0; n0 < NT; n0 += 4) {  /* four column tiles at a time: four independent chains */
         const int nb = NT - n0 < 4 ? NT - n0 : 4;
         __mmask16 mask[4];
@@ -277,8 +280,8 @@ static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const ui
             const int cols = i < nb ? (N - 16 * (n0 + i) < 16 ? N - 16 * (n0 + i) : 16) : 0;
             mask[i] = (__mmask16)((1u << cols) - 1u);
         }
-        const uint16_t *w0 = w + (long)n0 * KT * 512;
-        const long step = (long)KT * 512;  /* one column tile to the next */
+        const uint16_t *w0 = w + (long)n0 * KTW * 512;
+        const long step = (long)KTW * 512;  /* one column tile to the next */
         for (int r = 0; r < M; r++) {
             const uint32_t *xr = (const uint32_t *)(a + (long)r * KP);
             __m512 acc[4];
@@ -310,25 +313,21 @@ static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const ui
     }
 }
 
-/* cout = cin + x (M, K; row stride ldx) @ w (K, N; packed by dlo_amx_pack; N may be the first
- * columns of a wider matrix whose packing had KT k-tiles), for buffers padded to 32 rows and 32
- * columns. The accumulator tiles start from cin (row stride ldcin floats; 0 repeats one row, a
- * bias; a null cin starts them at zero) and are stored to cout (ldcout), so no pass over the result
- * follows. Works on 32 x 32 blocks: four accumulator tiles, two A and two B tiles. */
-static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w,
-                          const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
-    if (M <= DP_ROWS) {
-        bf16_dp_into(M, K, N, x, ldx, w, cin, ldcin, cout, ldcout, a);
-        return;
-    }
-    const int MP = pad_to(M, 16), KP = pad_to(K, 32), NP = pad_to(N, 32), KT = KP / 32;
-    to_bf16_rows(M, MP, K, x, ldx, a);
-    const long sa = (long)KP * 2, si = ldcin * 4, so = ldcout * 4;
+/* cout = cin + a (M rows of KT k-tiles; row stride lda halves) @ w (packed by dlo_amx_pack, KTW
+ * k-tiles per column tile: w may be the first k-tiles and columns of a larger packed matrix), for
+ * buffers padded to 16 rows and 32 columns. The accumulator tiles start from cin (row stride ldcin
+ * floats; 0 repeats one row, a bias; a null cin starts them at zero) and are stored to cout
+ * (ldcout), so no pass over the result follows. Works on 32 x 32 blocks: four accumulator tiles,
+ * two A and two B tiles. */
+static void amx_tiles(int M, int KT, int KTW, int N, const uint16_t *restrict a, long lda, const uint16_t *restrict w,
+                      const float *cin, long ldcin, float *cout, long ldcout) {
+    const int MP = pad_to(M, 16), NP = pad_to(N, 32);
+    const long sa = lda * 2, si = ldcin * 4, so = ldcout * 4;
     for (int m0 = 0; m0 < MP; m0 += 32) {
         const int two = MP - m0 >= 32;  /* a 32-row block, or the last 16 rows (M % 32 <= 16) */
         for (int n0 = 0; n0 < NP; n0 += 32) {
-            const uint16_t *w0 = w + (long)(n0 / 16) * KT * 512, *w1 = w0 + (long)KT * 512;
-            const uint16_t *a0 = a + (long)m0 * KP, *a1 = a0 + 16L * KP;
+            const uint16_t *w0 = w + (long)(n0 / 16) * KTW * 512, *w1 = w0 + (long)KTW * 512;
+            const uint16_t *a0 = a + (long)m0 * lda, *a1 = a0 + 16L * lda;
             if (cin) {
                 const float *i0 = cin + m0 * ldcin + n0, *i1 = i0 + 16 * ldcin;
                 _tile_loadd(0, i0, si);
@@ -366,16 +365,30 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
     }
 }
 
+/* cout = cin + x (M, K; row stride ldx) @ w (K, N; packed, KTW k-tiles per column tile), as
+ * amx_tiles; few rows go to bf16_dp_into. a: scratch for the bfloat16 rows. */
+static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w, int KTW,
+                          const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
+    if (M <= DP_ROWS) {
+        bf16_dp_into(M, K, N, x, ldx, w, KTW, cin, ldcin, cout, ldcout, a);
+        return;
+    }
+    const int KP = pad_to(K, 32);
+    to_bf16_rows(M, pad_to(M, 16), K, x, ldx, a, KP);
+    amx_tiles(M, KP / 32, KTW, N, a, KP, w, cin, ldcin, cout, ldcout);
+}
+
 /* out (M, N; row stride ldo) += x @ w into an unpadded output (the head writes the caller's tensor):
  * the product goes to the padded scratch c first, then is added. a, c: scratch. */
 static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
                      float *restrict out, long ldo, uint16_t *restrict a, float *restrict c) {
+    const int KTW = pad_to(K, 32) / 32;
     if (M <= DP_ROWS) {
-        bf16_dp_into(M, K, N, x, ldx, w, out, ldo, out, ldo, a);
+        bf16_dp_into(M, K, N, x, ldx, w, KTW, out, ldo, out, ldo, a);
         return;
     }
     const int NP = pad_to(N, 32);
-    amx_gemm_into(M, K, N, x, ldx, w, 0, 0, c, NP, a);
+    amx_gemm_into(M, K, N, x, ldx, w, KTW, 0, 0, c, NP, a);
     for (int r = 0; r < M; r++) {
         float *restrict o = out + (long)r * ldo;
         const float *restrict cr = c + (long)r * NP;
@@ -433,9 +446,11 @@ int dlo_amx_init(void) { return 0; }
 
 /* Halves of bfloat16 scratch (A operand) and floats (C blocks) one lane needs for B samples. */
 static inline long amx_a_scratch(int B, int M, int H, int K0) {
-    const long proj = (long)pad_to(B * M, 32) * pad_to(K0 > 2 * H ? K0 : 2 * H, 32);
+    const int KX = pad_to(K0 > 2 * H ? K0 : 2 * H, 32);
+    const long proj = (long)pad_to(B * M, 32) * KX, fused = (long)pad_to(B, 32) * (KX + pad_to(H, 32));
     const long head = (long)pad_to(B, 32) * pad_to(M * 2 * H, 32);
-    return proj > head ? proj : head;
+    const long most = proj > fused ? proj : fused;
+    return most > head ? most : head;
 }
 static inline long amx_c_scratch(int B, int M, int H, int K0) {
     return (long)pad_to(B * M, 32) * pad_to(4 * H > K0 ? 4 * H : K0, 32);
@@ -477,7 +492,7 @@ static inline long panelled(int K, int N) { return (long)panels(N) * K * PW; }
  * runs those steps for sample 0 alone and hands its h, c and outputs to the others; the backward
  * direction reads sample 0's rows there. */
 static void recurrence(int B, int M, int H, int dir, int P, const float *restrict pre, long ld,
-                       const float *restrict whh, const uint16_t *whq, const bf16_t *q, float *restrict y,
+                       const float *restrict whh, const uint16_t *whq, int ktw, const bf16_t *q, float *restrict y,
                        float *restrict z, float *restrict h, float *restrict c) {
     const int col = H * dir;
     for (int s = 0; s < M; s++) {
@@ -494,7 +509,7 @@ static void recurrence(int B, int M, int H, int dir, int P, const float *restric
         const long ldp = own ? (long)M * ld : 0;
 #if DLO_AMX
         if (q->w && s > 0) {  /* z = pre[:, t] + h @ W_hh on the tiles, straight from pre's rows */
-            amx_gemm_into(BS, H, 4 * H, h, H, whq, pre + (long)t * ld, ldp, z, ld, q->a);
+            amx_gemm_into(BS, H, 4 * H, h, H, whq, ktw, pre + (long)t * ld, ldp, z, ld, q->a);
         } else
 #endif
         {
@@ -528,6 +543,44 @@ static void recurrence(int B, int M, int H, int dir, int P, const float *restric
         }
     }
 }
+
+#if DLO_AMX
+/* One direction of one layer for B > DP_ROWS samples on the tiles, the input projection fused into
+ * the recurrence: at each step z = bias + [x_t, h] @ [W_ih; W_hh] in one pass over the
+ * accumulators (w: the direction's packed [W_ih; W_hh], pad32(K) rows of W_ih, then W_hh), so the
+ * projections of every step are never stored and read back. x (B, M, K; row stride ldx per step).
+ * P > 0 (a shared prefix, as in recurrence): pre0 (M rows, ld) holds sample 0's projections; the
+ * forward direction runs the first P steps for sample 0 alone, the backward one starts those steps
+ * from sample 0's projection. The same float32 accumulations, in the same order, as the projection
+ * followed by recurrence (the caller takes this path only where both use the tiles). */
+static void recurrence_fused(int B, int M, int H, int K, int dir, int P, const float *restrict x, long ldx,
+                             const uint16_t *w, const float *bias, const float *pre0, long ld, float *restrict y,
+                             float *restrict z, float *restrict h, float *restrict c, uint16_t *restrict a) {
+    const int KX = pad_to(K, 32), lda = KX + pad_to(H, 32), MP = pad_to(B, 16), col = H * dir;
+    const uint16_t *whh = w + (long)(KX / 32) * 512;  /* the W_hh part of every column tile */
+    for (int s = 0; s < M; s++) {
+        const int t = dir ? M - 1 - s : s;
+        if (dir == 0 && P > 0 && s == P)  /* the prefix is done: every sample starts from sample 0's state */
+            for (int b = 1; b < B; b++) {
+                memcpy(h + (long)b * H, h, sizeof(float) * H);
+                memcpy(c + (long)b * H, c, sizeof(float) * H);
+                for (int u = 0; u < P; u++)
+                    memcpy(y + ((long)b * M + u) * 2 * H + col, y + (long)u * 2 * H + col, sizeof(float) * H);
+            }
+        const int BS = dir == 0 && s < P ? 1 : B;
+        if (t < P) {  /* a shared step: z = sample 0's projection (every row) + h @ W_hh */
+            if (s > 0) amx_gemm_into(BS, H, 4 * H, h, H, whh, lda / 32, pre0 + (long)t * ld, 0, z, ld, a);
+            else memcpy(z, pre0 + (long)t * ld, sizeof(float) * 4 * H);
+        } else {
+            to_bf16_rows(B, MP, K, x + (long)t * ldx, (long)M * ldx, a, lda);
+            if (s > 0) to_bf16_rows(B, MP, H, h, H, a + KX, lda);
+            amx_tiles(B, (s > 0 ? lda : KX) / 32, lda / 32, 4 * H, a, lda, w, bias, 0, z, ld);
+        }
+        for (int b = 0; b < BS; b++)
+            gates_v(H, s == 0, z + (long)b * ld, c + (long)b * H, h + (long)b * H, y + ((long)b * M + t) * 2 * H + col);
+    }
+}
+#endif
 
 /* One lane's scratch: the gate pre-activations of every step (pre) and of the current one (z),
  * rows padded to 32 samples and 32 columns for the tiles (ld floats per row), h, c, the gathered
@@ -651,11 +704,25 @@ static void run_lane(const job_t *j, int lane) {
         const float *w_ih = p, *bias = l == 0 && bias0 ? bias0 : p + 2 * panelled(K, 4 * H);
         const float *w_hh = p + 2 * panelled(K, 4 * H) + 8 * H;
         p = w_hh + 2 * panelled(H, 4 * H);
-        const uint16_t *q_ih = pq, *q_hh = pq ? pq + 2 * dlo_amx_size(K, 4 * H) : 0;
-        if (pq) pq = q_hh + 2 * dlo_amx_size(H, 4 * H);
+        /* the bfloat16 weights: per direction [W_ih; W_hh] packed as one matrix (fast._stacked) */
+        const int KX = pad_to(K, 32), ktw = (KX + pad_to(H, 32)) / 32;
+        const long cat = dlo_amx_size(KX + pad_to(H, 32), 4 * H);
+        const uint16_t *q_cat = pq;
+        if (pq) pq += 2 * cat;
         const int P = l == 0 && B > 1 ? j->P : 0;  /* only the first layer's inputs are shared */
         for (int dir = 0; dir < 2; dir++) {
             if (j->lanes == 2 && dir != lane) continue;
+            const uint16_t *q_ih = q_cat ? q_cat + dir * cat : 0, *q_hh = q_cat ? q_ih + (KX / 32) * 512 : 0;
+#if DLO_AMX
+            /* the tiles, with the projections fused into the recurrence, wherever the unfused path
+             * below would put every product on the tiles too (so the two agree bit for bit) */
+            if (q_cat && B > DP_ROWS && (P == 0 || (B - 1 > DP_ROWS && M > DP_ROWS))) {
+                const float *bk = bias + dir * 4 * H;
+                if (P > 0) amx_gemm_into(M, K, 4 * H, x, ldx, q_ih, ktw, bk, 0, pre, ld, q.a);  /* sample 0's steps */
+                recurrence_fused(B, M, H, K, dir, P, x, ldx, q_ih, bk, pre, ld, y, z, h, c, q.a);
+                continue;
+            }
+#endif
             /* pre = bias + x @ W_ih: every row, or with a shared prefix sample 0's M rows and the
              * others' rows from step P on, one time step (B - 1 rows, stride M) at a time */
             const int calls = P > 0 ? 1 + M - P : 1;
@@ -666,8 +733,7 @@ static void run_lane(const job_t *j, int lane) {
                 float *pk = pre + first * ld;
 #if DLO_AMX
                 if (pq) {
-                    amx_gemm_into(rows, K, 4 * H, xk, step * ldx, q_ih + dir * dlo_amx_size(K, 4 * H), bk, 0,
-                                  pk, step * ld, q.a);
+                    amx_gemm_into(rows, K, 4 * H, xk, step * ldx, q_ih, ktw, bk, 0, pk, step * ld, q.a);
                     continue;
                 }
 #endif
@@ -675,7 +741,7 @@ static void run_lane(const job_t *j, int lane) {
                 matmul_acc(rows, K, 4 * H, xk, step * ldx, w_ih + dir * panelled(K, 4 * H), 0, &q, pk, step * ld);
             }
             recurrence(B, M, H, dir, P, pre, ld, w_hh + dir * panelled(H, 4 * H),
-                       pq ? q_hh + dir * dlo_amx_size(H, 4 * H) : 0, &q, y, z, h, c);
+                       q_hh, ktw, &q, y, z, h, c);
         }
         if (j->lanes == 2) barrier(lane);
         x = y;

@@ -148,6 +148,17 @@ def _panelled(w: np.ndarray, width: int = PANEL) -> np.ndarray:
     return np.ascontiguousarray(padded.reshape(k, -1, width).transpose(1, 0, 2)).ravel()
 
 
+def _stacked(w_ih: np.ndarray, w_hh: np.ndarray, tile: int = 32) -> np.ndarray:
+    """[W_ih; W_hh] as one (K, 4H) matrix for the AMX path, each part's rows padded with zeros to a
+    multiple of ``tile``: the kernel multiplies [x_t, h] by it in one pass (``recurrence_fused``), or
+    x_t and h by its parts."""
+    kx, kh = -(-w_ih.shape[0] // tile) * tile, -(-w_hh.shape[0] // tile) * tile
+    out = np.zeros((kx + kh, w_ih.shape[1]), np.float32)
+    out[:w_ih.shape[0]] = w_ih
+    out[kx:kx + w_hh.shape[0]] = w_hh
+    return out
+
+
 @runtime_checkable
 class Predictor(Protocol):
     """What the MPC calls: the one-step prediction of a model, maybe compiled.
@@ -341,13 +352,14 @@ class FastTimeSeries:
             if self.precision == "bf16":
                 unfolded = [(w * in_std[:, None].float() if i == 0 else w, wf, wb)
                             for i, (w, _, wf, wb) in enumerate(layers)]
-                self._pack_bf16([m for w, wf, wb in unfolded
-                                 for m in (w.numpy()[:, :four_h], w.numpy()[:, four_h:], wf, wb)])
+                self._pack_bf16([_stacked(ih, hh) for w, wf, wb in unfolded
+                                 for ih, hh in ((w.numpy()[:, :four_h], wf), (w.numpy()[:, four_h:], wb))])
         self.refresh_head()
 
     def _pack_bf16(self, matrices: list[np.ndarray]) -> None:
-        """The AMX path's copy of the weights: every matrix of the body (in the kernel's order) and
-        room for the head, in bfloat16 tiles (``dlo_amx_pack``); the head is packed by refresh_head."""
+        """The AMX path's copy of the weights: every matrix of the body (per layer and direction
+        ``_stacked(W_ih, W_hh)``, forward first) and room for the head, in bfloat16 tiles
+        (``dlo_amx_pack``); the head is packed by refresh_head."""
         assert self._lib is not None
         lib = self._lib
         sizes = [lib.dlo_amx_size(*w.shape) for w in matrices]
