@@ -27,6 +27,27 @@ def _model(state: str, history: int, nodes: int = 24, **kw) -> torch.nn.Module: 
     return model
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(native.load() is None, reason="no C compiler")
+def test_the_second_thread_takes_a_job_posted_before_it_runs() -> None:
+    # In a fresh process the first two-thread call can post its job before the second thread has
+    # run at all; a thread that then looked up the job count itself took that job for an old one,
+    # and its caller waited forever (6 of 10 fresh processes hung with this small model).
+    import subprocess
+    import sys
+
+    script = ("import torch\n"
+              "from dloshape.models import ModelSpec, build_model\n"
+              "from dloshape.models.fast import FastTimeSeries\n"
+              "model = build_model(ModelSpec('timeseries', 'pos', 5, 24, 64, 1)).eval()\n"
+              "FastTimeSeries(model, threads=1)\n"
+              "fast = FastTimeSeries(model, threads=2)\n"
+              "print(tuple(fast(torch.zeros(3, 5, 24, 3), torch.zeros(3, 5, 12)).shape))\n")
+    for _ in range(5):
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and done.stdout.strip() == "(3, 24, 3)", done.stderr[-800:]
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize(("state", "history", "batch"), [("pos", 5, 1), ("pos", 1, 2), ("pos-vel", 3, 4),
                                                          ("pos", 5, 3), ("pos", 10, 1)])

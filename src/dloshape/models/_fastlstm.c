@@ -786,9 +786,10 @@ static double now_s(void) {
                             * Python between two rollouts of an MPC step (~0.7 ms), whose wake-ups
                             * otherwise cost about 1 ms each */
 
+/* arg: pool_gen when the thread was created. Were it read here, a job posted between the creation
+ * and the thread's first instruction would count as seen, and its caller would wait forever. */
 static void *worker_main(void *arg) {
-    (void)arg;
-    int seen = atomic_load(&pool_gen);
+    int seen = (int)(intptr_t)arg;
     for (;;) {
         const double until = now_s() + SPIN_SECONDS;
         for (int spins = 1; atomic_load_explicit(&pool_gen, memory_order_acquire) == seen; spins++) {
@@ -824,7 +825,9 @@ int dlo_start_worker(void) {
         pthread_attr_t attr;
         pthread_attr_init(&attr);
         pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
-        pool_started = pthread_create(&t, &attr, worker_main, 0) == 0;
+        /* (under call_mu, which every job holds while it posts: no job can come between) */
+        void *start_gen = (void *)(intptr_t)atomic_load(&pool_gen);
+        pool_started = pthread_create(&t, &attr, worker_main, start_gen) == 0;
         pthread_attr_destroy(&attr);
     }
     const int started = pool_started;
