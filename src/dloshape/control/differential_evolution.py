@@ -132,16 +132,12 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     cost, bound = score(pop)
     evaluations = p
     history = [float(cost.min())]
-    idx, others = np.arange(p), np.arange(p - 1)
-    r = np.empty((p, 3), dtype=idx.dtype)
+    idx, others = np.arange(p), np.tile(np.arange(p - 1), (p, 1))
     for _ in range(config.generations):
         # Three distinct partners per member, none equal to the member itself: the first three of a
-        # permutation of the others (shuffling a copy of arange draws what rng.permutation(p - 1)
-        # draws, without its dispatch).
-        for i in range(p):
-            order = others.copy()
-            rng.shuffle(order)
-            r[i] = order[:3]
+        # permutation of the others. Shuffling the rows of one array draws, row after row, what p
+        # calls of rng.permutation(p - 1) draw, in one call.
+        r = rng.permuted(others, axis=1)[:, :3]
         partner = r + (r >= idx[:, None])
         mutant = pop[partner[:, 0]] + config.mutation * (pop[partner[:, 1]] - pop[partner[:, 2]])
         mutant = np.clip(mutant, lower, upper)
