@@ -17,7 +17,8 @@
  * weights then also come packed for the tiles (dlo_amx_pack): per layer and direction, forward
  * first, [W_ih; W_hh] as one matrix (each part's rows padded to 32), then the head; dlo_forward
  * takes that buffer, and with a null buffer it runs the float32 path. On a population (more than
- * DP_ROWS samples) each step's input projection is fused into the recurrence (recurrence_fused).
+ * DP_ROWS samples; with a shared history, more than DP_ROWS besides the first and more than
+ * DP_ROWS frames) each step's input projection is fused into the recurrence (recurrence_fused).
  * The bfloat16 path does not fold the normalisation into the first layer: raw node positions rounded
  * to bfloat16 would lose millimetres, so the inputs are normalised in float32 first; the float32
  * buffer then ends with
