@@ -485,6 +485,19 @@ static void matmul_acc(int M, int K, int N, const float *restrict x, long ldx, c
 /* Floats one panelled (K, N) matrix takes. */
 static inline long panelled(int K, int N) { return (long)panels(N) * K * PW; }
 
+/* The forward direction's shared prefix is done (P steps run for sample 0 alone): every other
+ * sample starts from sample 0's h and c, and gets its outputs of those steps (y: (B, M, 2H), this
+ * direction's H columns from col). */
+static void hand_over_prefix(int B, int M, int H, int P, int col, float *restrict y, float *restrict h,
+                             float *restrict c) {
+    for (int b = 1; b < B; b++) {
+        memcpy(h + (long)b * H, h, sizeof(float) * H);
+        memcpy(c + (long)b * H, c, sizeof(float) * H);
+        for (int u = 0; u < P; u++)
+            memcpy(y + ((long)b * M + u) * 2 * H + col, y + (long)u * 2 * H + col, sizeof(float) * H);
+    }
+}
+
 /* One direction of one layer for B samples. pre (B, M, 4H): that direction's input projections
  * plus biases; writes y[b, t, col .. col + H) (y is (B, M, 2H)). z: B x 4H, h and c: B x H scratch.
  * With one sample the h @ W_hh product is a matrix-vector product (eight FMA chains over two
@@ -499,13 +512,7 @@ static void recurrence(int B, int M, int H, int dir, int P, const float *restric
     const int col = H * dir;
     for (int s = 0; s < M; s++) {
         const int t = dir ? M - 1 - s : s;
-        if (dir == 0 && P > 0 && s == P)  /* the prefix is done: every sample starts from sample 0's state */
-            for (int b = 1; b < B; b++) {
-                memcpy(h + (long)b * H, h, sizeof(float) * H);
-                memcpy(c + (long)b * H, c, sizeof(float) * H);
-                for (int u = 0; u < P; u++)
-                    memcpy(y + ((long)b * M + u) * 2 * H + col, y + (long)u * 2 * H + col, sizeof(float) * H);
-            }
+        if (dir == 0 && P > 0 && s == P) hand_over_prefix(B, M, H, P, col, y, h, c);
         const int BS = dir == 0 && s < P ? 1 : B;  /* samples this step runs */
         const int own = t >= P;                    /* pre has this step's rows for every sample */
         const long ldp = own ? (long)M * ld : 0;
@@ -562,13 +569,7 @@ static void recurrence_fused(int B, int M, int H, int K, int dir, int P, const f
     const uint16_t *whh = w + (long)(KX / 32) * 512;  /* the W_hh part of every column tile */
     for (int s = 0; s < M; s++) {
         const int t = dir ? M - 1 - s : s;
-        if (dir == 0 && P > 0 && s == P)  /* the prefix is done: every sample starts from sample 0's state */
-            for (int b = 1; b < B; b++) {
-                memcpy(h + (long)b * H, h, sizeof(float) * H);
-                memcpy(c + (long)b * H, c, sizeof(float) * H);
-                for (int u = 0; u < P; u++)
-                    memcpy(y + ((long)b * M + u) * 2 * H + col, y + (long)u * 2 * H + col, sizeof(float) * H);
-            }
+        if (dir == 0 && P > 0 && s == P) hand_over_prefix(B, M, H, P, col, y, h, c);
         const int BS = dir == 0 && s < P ? 1 : B;
         if (t < P) {  /* a shared step: z = sample 0's projection (every row) + h @ W_hh */
             if (s > 0) amx_gemm_into(BS, H, 4 * H, h, H, whh, lda / 32, pre0 + (long)t * ld, 0, z, ld, a);
