@@ -450,11 +450,10 @@ def decisions(model: Any, predictor: Any, states: list[tuple[np.ndarray, np.ndar
         mpc = MPC(predictor, m, target, threshold, MPCConfig(seed=k + seed_offset), check=check)
         mpc.step(x, past)
         exact.append(mpc.last_exact_evaluations)
-        judge = MPC(scorer, m, target, threshold, MPCConfig(seed=k + seed_offset))
         s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
         pc = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
         chosen.append(mpc.last_decision)
-        costs.append(float(judge.evaluate(s, pc, mpc.last_decision[None])[0]))
+        costs.append(float(mpc.evaluate(s, pc, mpc.last_decision[None], scorer)[0]))
     return {"decisions": np.stack(chosen), "costs": np.asarray(costs), "exact_evaluations": np.asarray(exact)}
 
 

@@ -236,8 +236,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     if method.controller == "mpc":
         to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
         mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * end_node_span(env.cable), config.mpc, to_cost,
-                  device=device,
-                  check=check)
+                  device=device, check=check)
     elif method.controller == "jacobian":
         jacobian = JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]), config.jacobian, device=device)
     else:
