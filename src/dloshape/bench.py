@@ -490,7 +490,7 @@ def approximation_errors(model: Any, approx: Any, exact: Any,
             (costs, span), (approximate, approximate_span) = (
                 mpc._cost_and_span(mpc._predict(predictor, s, u, candidates)) for predictor in (exact, approx))
             cost_errors.append(np.abs(approximate - costs))
-            span_errors.append(np.abs((approximate_span - span).cpu().numpy()).max(-1) / threshold)
+            span_errors.append(np.abs(approximate_span - span).max(-1) / threshold)
             if parents:  # a generation's trials, each compared with its parent
                 pair_errors.append(np.abs((approximate - parents[1]) - (costs - parents[0])))
                 better = costs <= parents[0]  # DE's rule

@@ -44,6 +44,20 @@ def test_end_span_is_the_distance_between_the_end_nodes() -> None:
     assert end_span(pos).tolist() == [0.0, 5.0]
 
 
+def test_the_costs_take_numpy_arrays_as_they_take_tensors() -> None:
+    g = torch.Generator().manual_seed(0)
+    preds, target = torch.randn(7, 3, 5, 6, generator=g), torch.randn(5, 3, generator=g)
+    span = end_span(preds)
+    expected = mpc_cost(preds, target, 3.0, 1.0, span)
+    assert 0 < int((span >= 3.0).any(-1).sum()) < 7  # some candidates pay the penalty, some do not
+    got = mpc_cost(preds.numpy(), target.numpy(), 3.0, 1.0, end_span(preds.numpy()))
+    assert isinstance(got, np.ndarray)
+    np.testing.assert_allclose(got, expected.numpy(), rtol=1e-6)
+    np.testing.assert_allclose(end_span(preds.numpy()), span.numpy(), rtol=1e-6)
+    np.testing.assert_allclose(shape_rmse(preds.numpy(), target.numpy()), shape_rmse(preds, target).numpy(),
+                               rtol=1e-6)
+
+
 def test_de_finds_the_minimum_inside_the_box() -> None:
     opt = np.array([0.2, -0.1, 0.05])
     calls = []
@@ -352,6 +366,42 @@ def test_an_mpc_with_an_exact_check_decides_as_the_exact_model(stretched: bool) 
         plain_same += np.array_equal(decided[0], decided[2])
     assert same == 6
     assert plain_same < 6  # without the check the approximation decides otherwise somewhere
+
+
+@pytest.mark.parametrize("mapped", [False, True])
+def test_the_mpc_scores_a_population_alike_from_numpy_and_from_tensors(mapped: bool) -> None:
+    # The fast path rolls a population out from NumPy (rollout_population) and the MPC scores it
+    # in NumPy; a predictor without that entry takes the tensor path, here through the same kernel.
+    from dloshape.models.fast import FastTimeSeries
+
+    model = build_model(ModelSpec("timeseries", "pos", 3, 6, hidden=16)).eval()
+    fast = FastTimeSeries(model)
+    if fast.backend != "native":
+        pytest.skip("no C compiler: no population rollouts")
+
+    class TensorsOnly:
+        def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+            return fast(states, commands)
+
+        def rollout(self, states: torch.Tensor, commands: torch.Tensor, horizon: int) -> torch.Tensor | None:
+            return fast.rollout(states, commands, horizon)
+
+    rng = np.random.default_rng(0)
+    states = np.repeat(_straight(6)[None], 3, axis=0) + rng.normal(0, 0.01, (3, 6, 3))
+    to_cost = interpolation_matrix(6, 4) if mapped else None
+    target = (resample_nodes(states[-1], 4) if mapped else states[-1]) + rng.normal(0, 0.05, (4 if mapped else 6, 3))
+    s = torch.as_tensor(states, dtype=torch.float32)[None]
+    past = torch.as_tensor(rng.normal(0, 0.1, (1, 2, 12)), dtype=torch.float32)
+    candidates = rng.uniform(-0.3, 0.3, (32, 12))
+    mpc = MPC(fast, 3, target, 1.0, to_cost_nodes=to_cost)
+    # d_L at the median candidate's largest predicted span, so the stretch penalty splits the population
+    threshold = float(np.median(mpc._cost_and_span(mpc._predict(fast, s, past, candidates))[1].max(-1)))
+    costs = [MPC(p, 3, target, threshold, to_cost_nodes=to_cost).evaluate(s, past, candidates)
+             for p in (fast, TensorsOnly())]
+    assert costs[0].dtype == costs[1].dtype == np.float64
+    np.testing.assert_allclose(costs[0], costs[1], rtol=1e-6)
+    tracking = MPC(fast, 3, target, np.inf, to_cost_nodes=to_cost).evaluate(s, past, candidates)
+    assert 0 < int((costs[0] - tracking > 0.5).sum()) < 32
 
 
 def test_an_exact_checks_bounds_are_finite_and_not_negative() -> None:

@@ -365,9 +365,15 @@ def test_a_population_sharing_its_history_computes_the_shared_steps_once(precisi
     assert fast.share_prefix  # the default
     shared = fast.rollout(states, commands, 6)
     assert torch.equal(shared, fast.rollout(states.contiguous(), commands, 6))  # found by value, not by stride
+    # the MPC's NumPy entry: the same call, the history given once
+    population = fast.rollout_population(states[0].numpy(), past[0].numpy(), commands[:, 4:].numpy(), 6)
+    assert population is not None and population.dtype == np.float32
+    assert torch.equal(torch.from_numpy(population), shared)
     fast.share_prefix = False
     separate = fast.rollout(states, commands, 6)
     assert shared is not None and separate is not None
+    assert np.array_equal(fast.rollout_population(states[0].numpy(), past[0].numpy(), commands[:, 4:].numpy(), 6),
+                          separate.numpy())
     with torch.no_grad():
         exact = model.rollout(states, commands, 6)
     scale = float(exact.abs().max())
@@ -386,6 +392,20 @@ def test_a_population_sharing_its_history_computes_the_shared_steps_once(precisi
     assert float((got[-1] - last).abs().max()) < (1e-5 if precision == "fp32" else 0.05 * scale)
     if precision == "fp32":  # (bf16's rounding is as large as what the oldest frame changes here)
         assert float((got[-1] - shared[-1]).abs().max()) > 10 * tol
+
+
+def test_a_population_rollout_checks_its_shapes_and_leaves_what_it_cannot_take() -> None:
+    if native.load() is None:
+        pytest.skip("no C compiler")
+    model = _model("pos", 5)
+    fast = FastTimeSeries(model)
+    history, past = np.zeros((5, 24, 3), np.float32), np.zeros((4, 12), np.float32)
+    with pytest.raises(ConfigError, match=r"history \(5, 24, 3\).*got \(5, 23, 3\)"):
+        fast.rollout_population(history[:, :23], past, np.zeros((8, 6, 12), np.float32), 6)
+    with pytest.raises(ConfigError, match="population rollout needs"):
+        fast.rollout_population(history, past, np.zeros((8, 5, 12), np.float32), 6)  # 5 commands for 6 steps
+    assert fast.rollout_population(history, past, np.zeros((65, 6, 12), np.float32), 6) is None  # beyond the kernel
+    assert FastTimeSeries(model, backend="numba").rollout_population(history, past, np.zeros((8, 6, 12)), 6) is None
 
 
 @pytest.mark.parametrize("batch", [18, 32, 64])

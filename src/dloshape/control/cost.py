@@ -1,32 +1,40 @@
 """The MPC cost of Eq. (6)-(7): summed shape RMSE over the horizon plus the stretch penalty.
 
 Glossary: P population, H horizon, N nodes, D state size (the first 3 entries are positions).
-Each function is a handful of whole-tensor operations: the MPC scores a population with it once per
-DE generation, where each operation's fixed cost (microseconds) counts.
+Each function is a handful of whole-array operations that take torch tensors and NumPy arrays
+alike (the same operations in both): the MPC scores a population with them once per DE generation,
+where each operation's fixed cost counts (a few microseconds in torch, about one in NumPy, which
+the CPU fast path uses).
 """
 
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
+import numpy as np
 import torch
 
 __all__ = ["end_span", "mpc_cost", "shape_rmse"]
 
+Array = TypeVar("Array", torch.Tensor, np.ndarray)
 
-def shape_rmse(positions: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+
+def shape_rmse(positions: Array, target: Array) -> Array:
     """sqrt(mean over nodes of ||p_i - t_i||^2): ``positions (..., N, >=3)``, ``target (N, 3)`` -> ``(...)``."""
-    return torch.linalg.vector_norm(positions[..., :3] - target, dim=(-2, -1)) / math.sqrt(target.shape[-2])
+    d = positions[..., :3] - target
+    return (d * d).sum((-2, -1)) ** 0.5 / math.sqrt(target.shape[-2])
 
 
-def end_span(positions: torch.Tensor) -> torch.Tensor:
+def end_span(positions: Array) -> Array:
     """||x_1 - x_n||, the distance between the end nodes: ``positions (..., N, >=3)`` -> ``(...)``."""
-    return torch.linalg.vector_norm(positions[..., 0, :3] - positions[..., -1, :3], dim=-1)
+    d = positions[..., 0, :3] - positions[..., -1, :3]
+    return (d * d).sum(-1) ** 0.5
 
 
-def mpc_cost(predictions: torch.Tensor, target: torch.Tensor, stretch_threshold: float,
-             stretch_penalty: float, span: torch.Tensor | None = None) -> torch.Tensor:
-    """Eq. (6)-(7) for a population of predicted trajectories.
+def mpc_cost(predictions: Array, target: Array, stretch_threshold: float,
+             stretch_penalty: float, span: Array | None = None) -> Array:
+    """Eq. (6)-(7) for a population of predicted trajectories (tensors or arrays, not mixed).
 
     Args:
         predictions: (P, H, N, D) predicted states X_hat_{k+1..k+H}.
@@ -42,4 +50,4 @@ def mpc_cost(predictions: torch.Tensor, target: torch.Tensor, stretch_threshold:
     if span is None:
         span = end_span(predictions)
     stretched = (span >= stretch_threshold).any(-1)
-    return tracking + stretch_penalty * stretched.to(tracking.dtype)
+    return tracking + stretch_penalty * stretched

@@ -142,6 +142,9 @@ class MPC:
         if self.to_cost is not None and (self.to_cost.dim() != 2 or self.to_cost.shape[0] != self.target.shape[0]):
             raise ConfigError(f"to_cost_nodes must be a ({self.target.shape[0]}, n_model) matrix for a target of "
                               f"{self.target.shape[0]} nodes, got {tuple(self.to_cost.shape)}")
+        # the same in NumPy, for predictions that come as arrays (see _predict)
+        self._target_np = self.target.detach().cpu().float().numpy()
+        self._to_cost_np = None if self.to_cost is None else self.to_cost.detach().cpu().float().numpy()
         self.check = check
         self.last_exact_evaluations = 0
         self.rng = np.random.default_rng(self.config.seed)
@@ -173,34 +176,46 @@ class MPC:
         return self._cost(self._predict(predict or self.predict, states, past_commands, candidates))
 
     def _predict(self, predict: Predictor, states: torch.Tensor, past_commands: torch.Tensor,
-                 candidates: np.ndarray) -> torch.Tensor:
-        """The candidates' predicted trajectories (P, H, N_model, D)."""
-        p = candidates.shape[0]
-        seq = self._sequences(candidates)  # (P, H, A)
-        cmds = torch.cat([past_commands.expand(p, -1, -1), seq], dim=1)  # (P, M - 1 + H, A)
+                 candidates: np.ndarray) -> torch.Tensor | np.ndarray:
+        """The candidates' predicted trajectories (P, H, N_model, D): a NumPy array where ``predict``
+        rolls a population out from NumPy (``rollout_population``, the native fast path), else a
+        tensor on the MPC's device."""
+        h, p = self.config.horizon, candidates.shape[0]
+        population = getattr(predict, "rollout_population", None)
+        if population is not None and states.device.type == "cpu" and states.dtype == torch.float32:
+            seq = candidates.reshape(p, 1 if self.config.hold else h, N_JOINTS)
+            preds = population(states[0].numpy(), past_commands[0].numpy(), np.broadcast_to(seq, (p, h, N_JOINTS)), h)
+            if preds is not None:
+                return preds
+        cmds = torch.cat([past_commands.expand(p, -1, -1), self._sequences(candidates)], dim=1)  # (P, M - 1 + H, A)
         with torch.no_grad():
-            return rollout(predict, states.expand(p, -1, -1, -1), cmds, self.config.horizon)
+            return rollout(predict, states.expand(p, -1, -1, -1), cmds, h)
 
     def _bounded(self, check: ExactCheck, states: torch.Tensor, past_commands: torch.Tensor,
                  candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Approximate costs (P,) and bounds on their errors: ``check.cost_error``, plus the stretch
         penalty where a predicted span is within ``check.span_error`` of d_L."""
         cost, span = self._cost_and_span(self._predict(self.predict, states, past_commands, candidates))
-        gap = np.abs(span.detach().cpu().numpy() - self.stretch_threshold)
-        near = (gap <= check.span_error * self.stretch_threshold).any(-1)
-        return cost, check.cost_error + self.config.stretch_penalty * near.astype(float)
+        near = (np.abs(span - self.stretch_threshold) <= check.span_error * self.stretch_threshold).any(-1)
+        return cost, np.where(near, check.cost_error + self.config.stretch_penalty, check.cost_error)
 
-    def _cost(self, preds: torch.Tensor) -> np.ndarray:
+    def _cost(self, preds: torch.Tensor | np.ndarray) -> np.ndarray:
         """Costs (P,) of predicted trajectories (P, H, N_model, D)."""
         return self._cost_and_span(preds)[0]
 
-    def _cost_and_span(self, preds: torch.Tensor) -> tuple[np.ndarray, torch.Tensor]:
-        """Costs (P,) of predicted trajectories (P, H, N_model, D), and their end spans (P, H)."""
+    def _cost_and_span(self, preds: torch.Tensor | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Costs (P,) of predicted trajectories (P, H, N_model, D), and their end spans (P, H)
+        (float64 and float32 NumPy arrays; the cost is computed in the predictions' library)."""
+        if isinstance(preds, np.ndarray):
+            nodes = preds if self._to_cost_np is None else np.einsum("cn,phnd->phcd", self._to_cost_np, preds[..., :3])
+            span = end_span(nodes)
+            cost = mpc_cost(nodes, self._target_np, self.stretch_threshold, self.config.stretch_penalty, span)
+            return cost.astype(float), span
         if self.to_cost is not None:
             preds = torch.einsum("cn,phnd->phcd", self.to_cost, preds[..., :3])
-        span = end_span(preds)
-        cost = mpc_cost(preds, self.target, self.stretch_threshold, self.config.stretch_penalty, span)
-        return cost.detach().cpu().numpy().astype(float), span
+        span_t = end_span(preds)
+        cost_t = mpc_cost(preds, self.target, self.stretch_threshold, self.config.stretch_penalty, span_t)
+        return cost_t.detach().cpu().numpy().astype(float), span_t.detach().cpu().numpy()
 
     def step(self, states: np.ndarray, past_commands: np.ndarray) -> np.ndarray:
         """The command U_t (12,) to apply now.

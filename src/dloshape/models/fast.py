@@ -422,25 +422,54 @@ class FastTimeSeries:
         Where every sample has the same measured states and past commands (an MPC population, whose
         candidates differ only in the commands they try), the first layer's forward direction runs
         the shared time steps once and the input projections skip their copies (``share_prefix``,
-        on by default; the same arithmetic, so the result differs only by float rounding)."""
+        on by default; the same arithmetic, so the result differs only by float rounding).
+        :meth:`rollout_population` takes such a population without the tensors or the test."""
         b, m = states.shape[:2]
         if self._lib is None or b > self.max_batch or states.requires_grad or commands.requires_grad:
             return None
         self.model.check_inputs(states, commands[:, :m])
         if commands.shape[1] < m - 1 + horizon:
             raise ConfigError(f"a rollout of {horizon} steps needs {m - 1 + horizon} commands, got {commands.shape[1]}")
-        size = self._size
-        # NumPy buffers: at an MPC population's size each torch operation here costs microseconds
-        traj = np.empty((b, m + horizon, size), np.float32)
-        traj[:, :m] = _plain(states).numpy().reshape(b, m, size)
+        traj = np.empty((b, m + horizon, self._size), np.float32)
+        traj[:, :m] = _plain(states).numpy().reshape(b, m, self._size)
         u = np.ascontiguousarray(_plain(commands[:, :m - 1 + horizon]).numpy())
-        shared = (self.share_prefix and b > 1
-                  and (states.stride(0) == 0 or bool((traj[:, :m] == traj[:1, :m]).all()))  # stride 0: expanded
+        shared = (b > 1 and (states.stride(0) == 0 or bool((traj[:, :m] == traj[:1, :m]).all()))  # stride 0: expanded
                   and bool((u[:, :m - 1] == u[:1, :m - 1]).all()))
-        self._lib.dlo_rollout(b, m, horizon, size, u.shape[-1], self._hidden, self._num_layers, traj.ctypes.data,
-                              u.ctypes.data, self._packed_ptr, self._scratch_ptr, self.threads, self._bf16_ptr,
-                              int(shared))
-        return torch.from_numpy(traj[:, m:].reshape(b, horizon, *self._out_shape))
+        return torch.from_numpy(self._rollout_native(traj, u, horizon, shared))
+
+    def rollout_population(self, history: np.ndarray, past_commands: np.ndarray, commands: np.ndarray,
+                           horizon: int) -> np.ndarray | None:
+        """An MPC population's rollout in one native call, NumPy in and out (at a population's size
+        each torch operation costs microseconds): every sample starts from the measured states
+        ``history (M, N, D)`` and the commands applied between them ``past_commands (M - 1, A)``,
+        and tries its own ``commands (B, H, A)``. Returns float32 ``(B, H, N, D)``, what
+        :meth:`rollout` gives for the same inputs, or None where the native kernel does not take
+        the batch."""
+        m, b = self.spec.history, commands.shape[0]
+        if self._lib is None or b > self.max_batch:
+            return None
+        if history.shape != (m, *self._out_shape) or past_commands.shape != (m - 1, N_COMMANDS) \
+                or commands.shape[1:] != (horizon, N_COMMANDS):
+            raise ConfigError(f"a population rollout needs history ({m}, {', '.join(map(str, self._out_shape))}), "
+                              f"past commands ({m - 1}, {N_COMMANDS}) and commands (B, {horizon}, {N_COMMANDS}); "
+                              f"got {history.shape}, {past_commands.shape} and {commands.shape}")
+        traj = np.empty((b, m + horizon, self._size), np.float32)
+        traj[:, :m] = history.reshape(m, self._size)
+        u = np.empty((b, m - 1 + horizon, N_COMMANDS), np.float32)
+        u[:, :m - 1] = past_commands
+        u[:, m - 1:] = commands
+        return self._rollout_native(traj, u, horizon, b > 1)
+
+    def _rollout_native(self, traj: np.ndarray, u: np.ndarray, horizon: int, shared: bool) -> np.ndarray:
+        """The kernel's rollout: ``traj (B, M + H, S)`` holds the measured states in its first M
+        frames and gets the predictions; ``u (B, M - 1 + H, A)``; both contiguous float32.
+        ``shared``: every sample has the same history (used where ``share_prefix`` is on)."""
+        assert self._lib is not None
+        b, m = traj.shape[0], traj.shape[1] - horizon
+        self._lib.dlo_rollout(b, m, horizon, self._size, u.shape[-1], self._hidden, self._num_layers,
+                              traj.ctypes.data, u.ctypes.data, self._packed_ptr, self._scratch_ptr, self.threads,
+                              self._bf16_ptr, int(shared and self.share_prefix))
+        return traj[:, m:].reshape(b, horizon, *self._out_shape)
 
     def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
         """X_k (B, N, D) from ``states (B, M, N, D)`` and ``commands (B, >=M, A)``, like the model."""
