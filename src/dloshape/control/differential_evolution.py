@@ -138,9 +138,8 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         # permutation of the others. Shuffling the rows of one array draws, row after row, what p
         # calls of rng.permutation(p - 1) draw, in one call.
         r = rng.permuted(others, axis=1)[:, :3]
-        partner = r + (r >= idx[:, None])
-        mutant = pop[partner[:, 0]] + config.mutation * (pop[partner[:, 1]] - pop[partner[:, 2]])
-        mutant = np.clip(mutant, lower, upper)
+        base, plus, minus = pop[(r + (r >= idx[:, None])).T]  # (3, p, dim): the partners of every member
+        mutant = np.minimum(np.maximum(base + config.mutation * (plus - minus), lower), upper)
         cross = rng.random((p, dim)) < config.crossover
         cross[idx, rng.integers(0, dim, p)] = True  # at least one gene from the mutant
         trial = np.where(cross, mutant, pop)
@@ -148,9 +147,12 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         evaluations += p
         if exact is not None:
             unsure = ~(np.abs(trial_cost - cost) > trial_bound + bound)  # NaN: unsure
-            settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
+            if unsure.any():
+                settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
         better = trial_cost <= cost
-        pop[better], cost[better], bound[better] = trial[better], trial_cost[better], trial_bound[better]
+        np.copyto(pop, trial, where=better[:, None])
+        np.copyto(cost, trial_cost, where=better)
+        np.copyto(bound, trial_bound, where=better)
         history.append(float(cost.min()))
     top = cost + bound
     # those that may be the best (and approximate costs that came out NaN)

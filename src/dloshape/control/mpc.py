@@ -184,7 +184,7 @@ class MPC:
         population = getattr(predict, "rollout_population", None)
         if population is not None and states.device.type == "cpu" and states.dtype == torch.float32:
             seq = candidates.reshape(p, 1 if self.config.hold else h, N_JOINTS)
-            preds = population(states[0].numpy(), past_commands[0].numpy(), np.broadcast_to(seq, (p, h, N_JOINTS)), h)
+            preds = population(states.numpy()[0], past_commands.numpy()[0], np.broadcast_to(seq, (p, h, N_JOINTS)), h)
             if preds is not None:
                 return preds
         cmds = torch.cat([past_commands.expand(p, -1, -1), self._sequences(candidates)], dim=1)  # (P, M - 1 + H, A)
