@@ -174,27 +174,28 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     controller runs a block of steps back to back (medians over all rounds):
 
     - ``mpc_step_ms``: the package's MPC as ``dloshape control`` runs it by default (``precision auto``:
-      the AMX bfloat16 kernel where the CPU has AMX, else the fp32 fast path; two threads where
-      there are two cores); ``precision`` says which;
+      where the CPU has AMX, ``bf16-checked``: the AMX bfloat16 kernel, DE's close comparisons
+      settled by the fp32 kernel; else the fp32 fast path; two threads where there are two cores);
+      ``precision`` says which, ``exact_evaluations_per_step`` counts the candidates it scored again
+      in fp32 per step;
+    - ``mpc_step_ms_bf16``: where the default is bf16-checked, the same without the check
+      (``precision bf16``);
     - ``mpc_step_ms_fp32``: the same forced to fp32 (the exact fast path);
     - ``mpc_step_ms_bf16_onednn``: the same on PyTorch's oneDNN bfloat16 kernels (where the CPU has them);
     - ``batched_eager_ms``: a plain eager-PyTorch DE-MPC, the whole population rolled out as one
       batch, PyTorch's default threads: what a user would write first;
     - ``per_candidate_ms``: the textbook objective, each candidate rolled out alone at batch 1 (as
       ``scipy.optimize.differential_evolution`` does with a non-vectorised objective);
-    - ``mpc_step_ms_{1,2}thread_shared_prefix`` and ``..._unshared``: the default precision on one
-      thread (a campaign's worker) and on the default's threads, with the shared-history saving on
-      and off (``FastTimeSeries.share_prefix``: the candidates' common history computed once, or
-      for each of them); ``shared_prefix_saving_{1,2}thread`` the share of a step it saves;
-    - ``mpc_step_ms_bf16_checked``: where the default is bf16, ``precision bf16-checked`` (the same
-      rollouts, DE's close comparisons settled by the fp32 path: fp32's decisions where bf16's
-      error stays within its bound);
-      ``exact_evaluations_per_step_bf16_checked`` the candidates it scored again per step.
+    - ``mpc_step_ms_{1,2}thread_shared_prefix`` and ``..._unshared``: the default on one thread (a
+      campaign's worker) and on the default's threads, with the shared-history saving on and off
+      (``FastTimeSeries.share_prefix``: the candidates' common history computed once, or for each
+      of them); ``shared_prefix_saving_{1,2}thread`` the share of a step it saves.
 
-    ``speedup`` (and ``speedup_fp32``) is against ``batched_eager_ms``; ``max_command_diff`` compares
-    the fp32 fast path's and the baselines' commands (the same decisions), ``bf16_cost_gap`` the
-    fp32-evaluated cost of the default path's command against fp32's (relative; 0 where the default is
-    fp32). PyTorch's thread count is restored after.
+    ``speedup`` (and ``speedup_bf16``, ``speedup_fp32``) is against ``batched_eager_ms``;
+    ``max_command_diff`` compares the fp32 fast path's and the baselines' commands (the same
+    decisions); ``cost_gap`` (and ``cost_gap_bf16``) the fp32-evaluated cost of the path's first
+    command against fp32's (relative; 0 where the default is fp32). PyTorch's thread count is
+    restored after.
     """
     _at_least("steps", steps, 1)
     with torch_threads(threads):
@@ -248,34 +249,40 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                     costs.append(super()._cost(pred))
             return np.concatenate(costs)
 
-    precision = TrialConfig().precision
-    default = make_fast(model, threads=fast_threads, precision=precision)
-    kernel = bf16_kernel() if resolve_precision(model, precision) == "bf16" else "none"
+    precision = resolve_precision(model, TrialConfig().precision)  # what `dloshape control` runs
+    checked = precision == "bf16-checked"
+    kernel = bf16_kernel() if precision != "fp32" else "none"
 
+    def predictor_and_check(threads: int, share: bool = True) -> tuple[Any, ExactCheck | None]:
+        """The default's predictor on ``threads``, and its fp32 referee where it is checked."""
+        predictor = make_fast(model, threads=threads, precision=precision)
+        referee = make_fast(model, threads=threads, precision="fp32") if checked else None
+        for p in (predictor, referee):
+            if isinstance(p, FastTimeSeries):
+                p.share_prefix = share
+        return predictor, None if referee is None else ExactCheck(referee)
+
+    default, default_check = predictor_and_check(fast_threads)
     fast = make_fast(model, threads=fast_threads, precision="fp32")
     eager = EagerPredictor(model)
     # The fast kernel's two threads take both cores; torch's own (idle-spinning) pool would contend.
     quiet_torch = 1 if fast_threads == 2 else None
+    default_pool = default_threads if isinstance(default, BF16Predictor) else quiet_torch
     # name -> (a fresh controller, torch's threads while it runs, warm-up steps)
     makers: dict[str, tuple[Any, int | None, int]] = {
-        "default": (lambda: MPC(default, m, target, threshold, config),
-                    default_threads if isinstance(default, BF16Predictor) else quiet_torch, 2),
+        "default": (lambda: MPC(default, m, target, threshold, config, check=default_check), default_pool, 2),
         "fp32": (lambda: MPC(fast, m, target, threshold, config), quiet_torch, 2),
         "batched": (lambda: MPC(eager, m, target, threshold, config), default_threads, 2),
         "per_candidate": (lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads, 1)}
+    if checked:  # plain bf16: the default's rollouts without the fp32 check
+        makers["bf16"] = (lambda: MPC(default, m, target, threshold, config), default_pool, 2)
     if isinstance(default, FastTimeSeries) and default.backend == "native":
         # the shared-history saving, on (the default) and off, on one thread and on the default's threads
         for threads in sorted({1, fast_threads}):
             for share in (True, False):
-                predictor = make_fast(model, threads=threads, precision=precision)
-                assert isinstance(predictor, FastTimeSeries)
-                predictor.share_prefix = share
+                predictor, check = predictor_and_check(threads, share)
                 makers[f"{threads}thread{'' if share else '_unshared'}"] = (
-                    lambda p=predictor: MPC(p, m, target, threshold, config), 1, 2)
-    checked = kernel != "none"
-    if checked:  # bf16-checked: the default's bf16 rollouts, close comparisons settled by the fp32 path
-        makers["checked"] = (lambda: MPC(default, m, target, threshold, config, check=ExactCheck(fast)),
-                             makers["default"][1], 2)
+                    lambda p=predictor, c=check: MPC(p, m, target, threshold, config, check=c), 1, 2)
     if bf16_supported() and not isinstance(default, BF16Predictor):
         makers["onednn"] = (lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads, 2)
     controllers = {}
@@ -291,7 +298,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     # do not. The first step of a block is not timed (caches, thread pools waking up).
     ms: dict[str, list[float]] = {name: [] for name in controllers}
     commands: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
-    exact: list[int] = []  # candidates bf16-checked scored again, per timed step
+    exact: list[int] = []  # candidates the default scored again in fp32, per timed step
     for _ in range(steps):
         for name, controller in controllers.items():
             block = 1 if name == "per_candidate" else 4
@@ -300,25 +307,26 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                     commands[name].append(controller.step(states, past))
                     if k > 0 or block == 1:
                         ms[name].append(controller.last_solve_ms)
-                        if name == "checked":
+                        if name == "default":
                             exact.append(controller.last_exact_evaluations)
     med = {name: float(np.median(v)) for name, v in ms.items()}
     # the same decisions: every controller's k-th step (the per-candidate one has fewer)
     diff = max(float(np.abs(a - b).max()) for other in ("batched", "per_candidate")
                for a, b in zip(commands["fp32"], commands[other], strict=False))
+    def gap(name: str) -> float:
+        return _cost_gap(controllers["batched"], states, past, commands["fp32"][0], commands[name][0])
+
     result: dict[str, Any] = {
-        "mpc_step_ms": med["default"], "precision": "fp32" if kernel == "none" else f"bf16 ({kernel})",
+        "mpc_step_ms": med["default"], "precision": "fp32" if kernel == "none" else f"{precision} ({kernel})",
         "mpc_step_ms_fp32": med["fp32"], "batched_eager_ms": med["batched"], "per_candidate_ms": med["per_candidate"],
         "speedup": med["batched"] / med["default"], "speedup_fp32": med["batched"] / med["fp32"],
         "speedup_vs_per_candidate": med["per_candidate"] / med["default"], "max_command_diff": diff,
-        "bf16_cost_gap": _cost_gap(controllers["batched"], states, past, commands["fp32"][0], commands["default"][0]),
+        "cost_gap": gap("default"), "exact_evaluations_per_step": float(np.mean(exact)),
         "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
         "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
     if checked:
-        result.update(mpc_step_ms_bf16_checked=med["checked"], speedup_bf16_checked=med["batched"] / med["checked"],
-                      exact_evaluations_per_step_bf16_checked=float(np.mean(exact)),
-                      bf16_checked_cost_gap=_cost_gap(controllers["batched"], states, past, commands["fp32"][0],
-                                                      commands["checked"][0]))
+        result.update(mpc_step_ms_bf16=med["bf16"], speedup_bf16=med["batched"] / med["bf16"],
+                      cost_gap_bf16=gap("bf16"))
     if "onednn" in med:
         result["mpc_step_ms_bf16_onednn"] = med["onednn"]
     for threads in (1, 2):

@@ -668,8 +668,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the model's arithmetic in the MPC: fp32 (exact), bf16 (AMX / AVX512-BF16 GEMMs, fp32 "
                    "accumulation), bf16-checked (bf16, with DE's comparisons that bf16's error could decide "
                    "otherwise settled in fp32: fp32's decisions wherever bf16's error stays within its measured "
-                   "bound; slower) or auto (bf16 on AMX tiles where the CPU has them, else fp32; default: "
-                   "%(default)s)")
+                   "bound; a little slower than bf16) or auto (bf16-checked on AMX tiles where the CPU has them, "
+                   "else fp32; default: %(default)s)")
     p.add_argument("--threads", type=int, choices=[1, 2], help="threads of the model's fast path (default: 2 "
                    "where the machine has two cores; use 1 when running trials in parallel)")
     p.add_argument("--device", default=trial.device, help="where the model runs: cpu (the fast paths), cuda or "

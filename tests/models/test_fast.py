@@ -240,13 +240,16 @@ def test_precision_picks_amx_then_onednn_then_refuses(monkeypatch: pytest.Monkey
     if _amx():
         chosen = fast.make_fast(model, precision="bf16")
         assert isinstance(chosen, FastTimeSeries) and chosen.precision == "bf16"
+        # auto is bf16-checked: the bf16 predictor, and the MPC adds the fp32 check
+        assert fast.resolve_precision(model, "auto") == "bf16-checked"
         assert fast.make_fast(model, precision="auto").precision == "bf16"
-        assert fast.make_fast(model, precision="bf16-checked").precision == "bf16"  # the MPC adds the fp32 check
+        assert fast.make_fast(model, precision="bf16-checked").precision == "bf16"
     monkeypatch.setattr(native, "amx_available", lambda: False)  # a CPU with AVX512-BF16 but no AMX
     if bf16_supported():
         assert fast.bf16_kernel() == "onednn"
         assert isinstance(fast.make_fast(model, precision="bf16"), fast.BF16Predictor)
         # auto does not take oneDNN's bf16: it measured slower than the fp32 kernel
+        assert fast.resolve_precision(model, "auto") == "fp32"
         assert fast.make_fast(model, precision="auto").precision == "fp32"
     with pytest.raises(ConfigError, match="needs AMX-BF16"):
         FastTimeSeries(model, precision="bf16")

@@ -83,8 +83,8 @@ class TrialConfig:
             AMX or AVX512-BF16, float32 accumulation and residual), ``bf16-checked`` (bf16, and the
             MPC settles in fp32 the comparisons bf16's error could decide otherwise; other
             controllers take plain bf16:
-            :class:`~dloshape.control.mpc.ExactCheck`) or ``auto`` (the default: bf16 where the
-            native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
+            :class:`~dloshape.control.mpc.ExactCheck`) or ``auto`` (the default: bf16-checked
+            where the native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
             model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
             run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).

@@ -489,14 +489,16 @@ def _plain(t: torch.Tensor) -> torch.Tensor:
 
 
 def resolve_precision(model: DynamicsModel, precision: str) -> str:
-    """What ``precision`` means for ``model`` here: ``auto`` is ``bf16`` where the native kernel runs
-    the model on AMX tiles, else ``fp32`` (oneDNN's bfloat16, the other bf16 path, measured slower
-    than the fp32 kernel on the MPC's batches: ``dloshape bench mpc``)."""
+    """What ``precision`` means for ``model`` here: ``auto`` is ``bf16-checked`` where the native
+    kernel runs the model on AMX tiles (bf16's speed, and an MPC that settles in fp32 the
+    comparisons bf16's error could decide otherwise: ``dloshape bench mpc`` and ``bench
+    decisions``), else ``fp32`` (oneDNN's bfloat16, the other bf16 path, measured slower than the
+    fp32 kernel on the MPC's batches)."""
     if precision not in PRECISIONS:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision != "auto":
         return precision
-    return "bf16" if isinstance(model, TimeSeriesBiLSTM) and bf16_kernel() == "amx" else "fp32"
+    return "bf16-checked" if isinstance(model, TimeSeriesBiLSTM) and bf16_kernel() == "amx" else "fp32"
 
 
 def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -> Predictor:
@@ -506,7 +508,7 @@ def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -
     the default), ``bf16`` (the native kernel on AMX tiles where the CPU has AMX, else
     :class:`BF16Predictor` on oneDNN; refused where the CPU has no native bfloat16), ``bf16-checked``
     (the same predictor: the MPC's :class:`~dloshape.control.mpc.ExactCheck` adds the fp32 one) or
-    ``auto`` (:func:`resolve_precision`: bf16 on AMX, else fp32)."""
+    ``auto`` (:func:`resolve_precision`: bf16-checked on AMX, else fp32)."""
     if resolve_precision(model, precision) in ("bf16", "bf16-checked"):
         if bf16_kernel() == "amx" and isinstance(model, TimeSeriesBiLSTM):
             return FastTimeSeries(model, threads=2 if threads >= 2 else 1, precision="bf16")
