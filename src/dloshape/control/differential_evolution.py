@@ -81,8 +81,9 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         exact: Optional: the exact objective, of which ``objective`` is then an approximation
             returning ``(costs, bounds)``, each cost within its bound of the exact one. A trial and
             its parent closer than their bounds summed are both scored by ``exact`` before they are
-            compared, and at the end so are the candidates that may be the best, where there are
-            several.
+            compared (in the last generation, only where one of the two may be the best: which
+            one survives matters nowhere else), and at the end so are the candidates that may be
+            the best, where there are several.
     """
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     dim, p = lower.shape[0], config.population
@@ -133,7 +134,7 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     evaluations = p
     history = [float(cost.min())]
     idx, others = np.arange(p), np.tile(np.arange(p - 1), (p, 1))
-    for _ in range(config.generations):
+    for generation in range(config.generations):
         # Three distinct partners per member, none equal to the member itself: the first three of a
         # permutation of the others. Shuffling the rows of one array draws, row after row, what p
         # calls of rng.permutation(p - 1) draw, in one call.
@@ -145,14 +146,25 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         trial = np.where(cross, mutant, pop)
         trial_cost, trial_bound = score(trial)
         evaluations += p
+        beside = None
         if exact is not None:
             unsure = ~(np.abs(trial_cost - cost) > trial_bound + bound)  # NaN: unsure
-            if unsure.any():
+            if unsure.any() and generation + 1 < config.generations:
                 settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
+            elif unsure.any():
+                # The last generation: which of a pair survives matters only where one of the two
+                # may be the best. The trial takes the member's place, the parent stands beside
+                # the population (after it: a tie goes to the trial, as DE's rule has it), and the
+                # final settle below scores the two only where one may be the best.
+                beside = pop[unsure], cost[unsure], bound[unsure]
         better = trial_cost <= cost
+        if beside is not None:
+            better |= unsure
         np.copyto(pop, trial, where=better[:, None])
         np.copyto(cost, trial_cost, where=better)
         np.copyto(bound, trial_bound, where=better)
+        if beside is not None:
+            pop, cost, bound = (np.concatenate([a, b]) for a, b in zip((pop, cost, bound), beside, strict=True))
         history.append(float(cost.min()))
     top = cost + bound
     # those that may be the best (and approximate costs that came out NaN)
