@@ -126,7 +126,7 @@ def main() -> None:
     from dloshape.control.mpc import ExactCheck
     from dloshape.jobs import Journal
     from dloshape.models import load_model
-    from dloshape.models.fast import EagerPredictor, make_fast, resolve_precision
+    from dloshape.models.fast import EagerPredictor, bf16_kernel, make_fast
     from dloshape.pretrained import default_checkpoint
     from dloshape.results import publish
     from dloshape.runtime import torch_threads
@@ -144,7 +144,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     journal = Journal(out / "results.jsonl")
     done = {(r["variant"], r["offset"]): r for r in journal.load().values()}
-    names = list(VARIANTS) + ([KERNEL, CHECKED] if resolve_precision(model, "auto") == "bf16" else [])
+    names = list(VARIANTS) + ([KERNEL, CHECKED] if bf16_kernel() == "amx" else [])
     with torch_threads(1):
         states = decision_states(model, args.states)
         x, u = torch.randn(4, 5, 24, 3) * 0.1 + model.state_mean, torch.randn(4, 5, 12)
