@@ -179,6 +179,36 @@ def test_de_scores_the_last_generations_close_calls_only_where_one_may_be_the_be
     assert not np.isin(np.concatenate([trials[hopeless, 0], initial[hopeless, 0]]), scored_x).any()
 
 
+@pytest.mark.parametrize("case", ["nan", "plateau"])
+def test_de_keeps_des_rule_for_the_last_generations_pairs(case: str) -> None:
+    # Pairs of the last generation are settled late; the survivor must still be DE's: a parent whose
+    # exact cost is NaN is never replaced, and equal costs go to the first member, as in a population.
+    def exact(x: np.ndarray) -> np.ndarray:
+        if case == "nan":
+            return np.where(x[:, 0] > 0, np.nan, 1 + x[:, 0])
+        return np.floor(4 * x[:, 0])
+
+    def approx(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return exact(x), np.full(len(x), 0.1 if case == "nan" else 0.5)  # the bounds hold
+
+    cfg = DEConfig(population=4, generations=1)
+    compared = 0
+    for seed in range(40):
+        args = (-np.ones(1), np.ones(1), cfg)
+        try:
+            reference = differential_evolution(exact, *args, np.random.default_rng(seed))
+        except ConfigError:  # every candidate NaN: the checked run must refuse too
+            with pytest.raises(ConfigError, match="NaN for every candidate"):
+                differential_evolution(approx, *args, np.random.default_rng(seed), exact=exact)
+            continue
+        checked = differential_evolution(approx, *args, np.random.default_rng(seed), exact=exact)
+        np.testing.assert_array_equal(checked.x, reference.x, err_msg=f"seed {seed}")
+        assert checked.cost == reference.cost
+        np.testing.assert_array_equal(checked.history[-1], reference.history[-1])  # (NaN where both are)
+        compared += 1
+    assert compared >= 20
+
+
 def test_de_with_an_exact_check_settles_ties_at_the_bound_and_nan() -> None:
     # Costs on a grid of 1/8 and errors of exactly +-1/16 (all exact in binary): two tied candidates
     # can look 1/8 apart, their bounds' sum, and must still be settled; a NaN approximation is unsure.
@@ -432,6 +462,12 @@ def test_the_mpc_scores_a_population_alike_from_numpy_and_from_tensors(mapped: b
     np.testing.assert_allclose(costs[0], costs[1], rtol=1e-6)
     tracking = MPC(fast, 3, target, np.inf, to_cost_nodes=to_cost).evaluate(s, past, candidates)
     assert 0 < int((costs[0] - tracking > 0.5).sum()) < 32
+    # a history per candidate is no population: the tensor path takes it
+    own = s.repeat(4, 1, 1, 1) + torch.linspace(0, 0.05, 4)[:, None, None, None]
+    alike = [MPC(p, 3, target, threshold, to_cost_nodes=to_cost).evaluate(own, past.repeat(4, 1, 1), candidates[:4])
+             for p in (fast, TensorsOnly())]
+    np.testing.assert_allclose(alike[0], alike[1], rtol=1e-6)
+    assert len(set(alike[0].round(6))) == 4
 
 
 def test_an_exact_checks_bounds_are_finite_and_not_negative() -> None:

@@ -154,8 +154,8 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
             elif unsure.any():
                 # The last generation: which of a pair survives matters only where one of the two
                 # may be the best. The trial takes the member's place, the parent stands beside
-                # the population (after it: a tie goes to the trial, as DE's rule has it), and the
-                # final settle below scores the two only where one may be the best.
+                # the population, and the final settle below scores the two only where one may be
+                # the best; DE's rule then picks the survivor of each pair.
                 beside = pop[unsure], cost[unsure], bound[unsure]
         better = trial_cost <= cost
         if beside is not None:
@@ -164,6 +164,7 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         np.copyto(cost, trial_cost, where=better)
         np.copyto(bound, trial_bound, where=better)
         if beside is not None:
+            paired = np.flatnonzero(unsure)  # the members whose parents stand beside, in that order
             pop, cost, bound = (np.concatenate([a, b]) for a, b in zip((pop, cost, bound), beside, strict=True))
         history.append(float(cost.min()))
     top = cost + bound
@@ -171,7 +172,13 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     contenders = np.isnan(cost) | (cost - bound <= (np.nanmin(top) if not np.isnan(top).all() else np.inf))
     if contenders.sum() > 1 or np.isnan(cost[contenders]).any():
         settle((pop, cost, bound, contenders))
-    if np.isnan(cost).all():
+    survivors = np.arange(p)  # where each member's survivor is, in the members' order (ties: the first)
+    if len(cost) > p:  # the last generation's close pairs: DE's rule, on costs exact where it matters
+        parents = np.arange(p, len(cost))
+        kept = cost[paired] <= cost[parents]  # the trial's; NaN: the parent stays, as in DE
+        survivors[paired[~kept]] = parents[~kept]
+        history[-1] = float(cost[survivors].min())
+    if np.isnan(cost[survivors]).all():
         raise ConfigError("the objective's cost is NaN for every candidate (a model that diverged?)")
-    best = int(np.nanargmin(cost))
+    best = int(survivors[np.nanargmin(cost[survivors])])
     return DEResult(pop[best].copy(), float(cost[best]), evaluations, history, settled, float(bound[best]))

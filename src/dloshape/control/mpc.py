@@ -182,7 +182,8 @@ class MPC:
         tensor on the MPC's device."""
         h, p = self.config.horizon, candidates.shape[0]
         population = getattr(predict, "rollout_population", None)
-        if population is not None and states.device.type == "cpu" and states.dtype == torch.float32:
+        if (population is not None and states.device.type == "cpu" and states.dtype == torch.float32
+                and states.shape[0] == past_commands.shape[0] == 1):  # one history for the population
             seq = candidates.reshape(p, 1 if self.config.hold else h, N_JOINTS)
             preds = population(states.numpy()[0], past_commands.numpy()[0], np.broadcast_to(seq, (p, h, N_JOINTS)), h)
             if preds is not None:
