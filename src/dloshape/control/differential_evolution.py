@@ -134,6 +134,7 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     evaluations = p
     history = [float(cost.min())]
     idx, others = np.arange(p), np.tile(np.arange(p - 1), (p, 1))
+    paired = None  # the members of the last generation's close pairs, whose parents stand beside
     for generation in range(config.generations):
         # Three distinct partners per member, none equal to the member itself: the first three of a
         # permutation of the others. Shuffling the rows of one array draws, row after row, what p
@@ -146,7 +147,6 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         trial = np.where(cross, mutant, pop)
         trial_cost, trial_bound = score(trial)
         evaluations += p
-        beside = None
         if exact is not None:
             unsure = ~(np.abs(trial_cost - cost) > trial_bound + bound)  # NaN: unsure
             if unsure.any() and generation + 1 < config.generations:
@@ -156,15 +156,15 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
                 # may be the best. The trial takes the member's place, the parent stands beside
                 # the population, and the final settle below scores the two only where one may be
                 # the best; DE's rule then picks the survivor of each pair.
-                beside = pop[unsure], cost[unsure], bound[unsure]
+                paired = np.flatnonzero(unsure)
         better = trial_cost <= cost
-        if beside is not None:
-            better |= unsure
+        if paired is not None:
+            beside = pop[paired], cost[paired], bound[paired]
+            better[paired] = True
         np.copyto(pop, trial, where=better[:, None])
         np.copyto(cost, trial_cost, where=better)
         np.copyto(bound, trial_bound, where=better)
-        if beside is not None:
-            paired = np.flatnonzero(unsure)  # the members whose parents stand beside, in that order
+        if paired is not None:
             pop, cost, bound = (np.concatenate([a, b]) for a, b in zip((pop, cost, bound), beside, strict=True))
         history.append(float(cost.min()))
     top = cost + bound
@@ -173,7 +173,7 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     if contenders.sum() > 1 or np.isnan(cost[contenders]).any():
         settle((pop, cost, bound, contenders))
     survivors = np.arange(p)  # where each member's survivor is, in the members' order (ties: the first)
-    if len(cost) > p:  # the last generation's close pairs: DE's rule, on costs exact where it matters
+    if paired is not None:  # the last generation's close pairs: DE's rule, on costs exact where it matters
         parents = np.arange(p, len(cost))
         kept = cost[paired] <= cost[parents]  # the trial's; NaN: the parent stays, as in DE
         survivors[paired[~kept]] = parents[~kept]

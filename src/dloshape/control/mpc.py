@@ -163,12 +163,15 @@ class MPC:
     def dim(self) -> int:
         return N_JOINTS * (1 if self.config.hold else self.config.horizon)
 
+    def _commands(self, x: np.ndarray) -> np.ndarray:
+        """The command sequences (P, H, A) of decision vectors ``x (P, dim)`` (a view: a held command
+        is repeated by broadcasting)."""
+        p, h = x.shape[0], self.config.horizon
+        return np.broadcast_to(x.reshape(p, 1 if self.config.hold else h, N_JOINTS), (p, h, N_JOINTS))
+
     def _sequences(self, x: np.ndarray) -> torch.Tensor:
-        p = x.shape[0]
-        seq = x.reshape(p, 1 if self.config.hold else self.config.horizon, N_JOINTS)
-        if self.config.hold:
-            seq = np.repeat(seq, self.config.horizon, axis=1)
-        return torch.as_tensor(seq, dtype=self.dtype, device=self.device)
+        """``_commands(x)`` as a tensor on the MPC's device."""
+        return torch.as_tensor(np.array(self._commands(x)), dtype=self.dtype, device=self.device)  # (a writable copy)
 
     def evaluate(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray,
                  predict: Predictor | None = None) -> np.ndarray:
@@ -184,8 +187,7 @@ class MPC:
         population = getattr(predict, "rollout_population", None)
         if (population is not None and states.device.type == "cpu" and states.dtype == torch.float32
                 and states.shape[0] == past_commands.shape[0] == 1):  # one history for the population
-            seq = candidates.reshape(p, 1 if self.config.hold else h, N_JOINTS)
-            preds = population(states.numpy()[0], past_commands.numpy()[0], np.broadcast_to(seq, (p, h, N_JOINTS)), h)
+            preds = population(states.numpy()[0], past_commands.numpy()[0], self._commands(candidates), h)
             if preds is not None:
                 return preds
         cmds = torch.cat([past_commands.expand(p, -1, -1), self._sequences(candidates)], dim=1)  # (P, M - 1 + H, A)
