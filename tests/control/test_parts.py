@@ -209,6 +209,31 @@ def test_de_keeps_des_rule_for_the_last_generations_pairs(case: str) -> None:
     assert compared >= 20
 
 
+def test_de_ends_where_the_exact_run_ends_when_last_generation_parents_are_nan() -> None:
+    # A NaN parent keeps its place (DE's rule), so its trial's upper bound says nothing about the
+    # survivor: it must not decide which candidates may be the best. Errors within the bound
+    # (deterministic, like rounding), NaN where the exact cost is NaN.
+    import zlib
+
+    centre = np.array([0.3, -0.2, 0.1])
+
+    def exact(x: np.ndarray) -> np.ndarray:
+        return np.where(x[:, 0] > 0.5, np.nan, ((x - centre) ** 2).sum(1))
+
+    def approx(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        noise = np.array([zlib.crc32(row.tobytes()) / 2 ** 31 - 1 for row in x])
+        return exact(x) + 0.3 * noise, np.full(len(x), 0.3)
+
+    args = (-np.ones(3), np.ones(3), DEConfig(population=12, generations=1))
+    for seed in range(200):
+        try:
+            reference = differential_evolution(exact, *args, np.random.default_rng(seed))
+        except ConfigError:
+            continue
+        checked = differential_evolution(approx, *args, np.random.default_rng(seed), exact=exact)
+        np.testing.assert_array_equal(checked.x, reference.x, err_msg=f"seed {seed}")
+
+
 def test_de_with_an_exact_check_settles_ties_at_the_bound_and_nan() -> None:
     # Costs on a grid of 1/8 and errors of exactly +-1/16 (all exact in binary): two tied candidates
     # can look 1/8 apart, their bounds' sum, and must still be settled; a NaN approximation is unsure.

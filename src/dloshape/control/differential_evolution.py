@@ -168,6 +168,8 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
             pop, cost, bound = (np.concatenate([a, b]) for a, b in zip((pop, cost, bound), beside, strict=True))
         history.append(float(cost.min()))
     top = cost + bound
+    if paired is not None:  # a pair's trial bounds its survivor only where the parent is not NaN
+        top[paired[np.isnan(cost[p:])]] = np.inf  # (DE keeps a NaN parent, which the min skips)
     # those that may be the best (and approximate costs that came out NaN)
     contenders = np.isnan(cost) | (cost - bound <= (np.nanmin(top) if not np.isnan(top).all() else np.inf))
     if contenders.sum() > 1 or np.isnan(cost[contenders]).any():
