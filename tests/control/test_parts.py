@@ -336,7 +336,7 @@ def test_mpc_moves_towards_the_target_within_the_bound() -> None:
                            torch.tensor(np.stack([np.zeros(12), u])[None], dtype=torch.float32))[0].numpy()
                       - target) ** 2).sum(-1).mean())
     assert after < before
-    seq = MPC(cell, 2, target, 10.0, MPCConfig(hold=False, horizon=3))
+    seq = MPC(cell, 2, target, 10.0, MPCConfig(blocks=3, horizon=3))
     assert seq.dim == 36 and seq.step(states, np.zeros((1, 12))).shape == (12,)
 
 

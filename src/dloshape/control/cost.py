@@ -15,7 +15,7 @@ from typing import TypeVar
 import numpy as np
 import torch
 
-__all__ = ["end_span", "mpc_cost", "shape_rmse"]
+__all__ = ["end_span", "mpc_cost", "settle_cost", "shape_rmse"]
 
 Array = TypeVar("Array", torch.Tensor, np.ndarray)
 
@@ -51,3 +51,16 @@ def mpc_cost(predictions: Array, target: Array, stretch_threshold: float,
         span = end_span(predictions)
     stretched = (span >= stretch_threshold).any(-1)
     return tracking + stretch_penalty * stretched
+
+
+def settle_cost(predictions: Array, target: Array, terminal_weight: float, velocity_weight: float) -> Array:
+    """What a "move, then stop" plan leaves behind at the end of its horizon: ``terminal_weight``
+    times the last predicted shape's RMSE to ``target`` (N, 3), plus ``velocity_weight`` times the
+    RMS node displacement of the last predicted step (metres per control step: the swing the plan
+    leaves in the cable). ``predictions (P, H, N, D)`` with H >= 2 -> ``(P,)``."""
+    last = predictions[:, -1]
+    cost = terminal_weight * shape_rmse(last, target)
+    if velocity_weight:
+        d = last[..., :3] - predictions[:, -2, :, :3]
+        cost = cost + velocity_weight * ((d * d).sum((-2, -1)) / d.shape[-2]) ** 0.5
+    return cost

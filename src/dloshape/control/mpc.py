@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from dloshape.control.cost import end_span, mpc_cost
+from dloshape.control.cost import end_span, mpc_cost, settle_cost
 from dloshape.control.differential_evolution import DEConfig, differential_evolution
 from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
@@ -42,8 +42,15 @@ class MPCConfig:
         command_bound: epsilon, |U| <= epsilon per joint, rad/s.
         stretch_ratio: d_L as a fraction of the largest node span of the cable.
         stretch_penalty: lambda, added to the cost when ||x_1 - x_n|| >= d_L.
-        hold: Optimise one command held over the horizon (12 variables) instead of a sequence of
-            H commands (12 H variables).
+        blocks: Move blocking: the move window is split into this many blocks of (nearly) equal
+            length, each with its own command (12 variables a block): 1 holds one command over the
+            window (the paper's), ``move_steps`` optimises a command per step.
+        move_steps: The steps of the horizon in which the arms move (``None``: all H); over the
+            remaining H - move_steps steps the plan stops the arms (zero commands), so that the cost
+            sees where the cable settles: "move, then stop".
+        terminal_weight: Extra weight on the last predicted shape's RMSE (the shape the plan ends on).
+        velocity_weight: Weight on the RMS node displacement of the last predicted step, metres per
+            step (the swing a plan leaves in the cable).
         warm_start: Seed DE with the previous step's solution.
         de: Differential evolution settings.
         seed: Seed of DE's random generator (>= 0).
@@ -53,7 +60,10 @@ class MPCConfig:
     command_bound: float = DEFAULT_COMMAND_BOUND
     stretch_ratio: float = D_L_RATIO
     stretch_penalty: float = 1.0
-    hold: bool = True
+    blocks: int = 1
+    move_steps: int | None = None
+    terminal_weight: float = 0.0
+    velocity_weight: float = 0.0
     warm_start: bool = True
     de: DEConfig = field(default_factory=DEConfig)
     seed: int = 0
@@ -67,6 +77,24 @@ class MPCConfig:
             raise ConfigError(f"command_bound must be in (0, pi], got {self.command_bound}")
         if self.stretch_penalty < 0 or not 0 < self.stretch_ratio <= 1:
             raise ConfigError("stretch_penalty must be >= 0 and stretch_ratio in (0, 1]")
+        if self.move_steps is not None and not 1 <= self.move_steps <= self.horizon:
+            raise ConfigError(f"move_steps must be in 1..horizon ({self.horizon}), got {self.move_steps}")
+        if not 1 <= self.blocks <= self.moving:
+            raise ConfigError(f"blocks must be in 1..{self.moving} (the steps the arms move), got {self.blocks}")
+        if not (0 <= self.terminal_weight < np.inf and 0 <= self.velocity_weight < np.inf):
+            raise ConfigError("terminal_weight and velocity_weight must be finite and >= 0")
+        if self.velocity_weight and self.horizon < 2:
+            raise ConfigError("velocity_weight needs a horizon of at least 2 steps")
+
+    @property
+    def moving(self) -> int:
+        """The steps of the horizon in which the plan moves the arms."""
+        return self.horizon if self.move_steps is None else self.move_steps
+
+    @property
+    def block_of_step(self) -> np.ndarray:
+        """(moving,) the block whose command each moving step applies."""
+        return np.repeat(np.arange(self.blocks), [len(b) for b in np.array_split(np.arange(self.moving), self.blocks)])
 
 
 @dataclass(frozen=True)
@@ -161,13 +189,19 @@ class MPC:
 
     @property
     def dim(self) -> int:
-        return N_JOINTS * (1 if self.config.hold else self.config.horizon)
+        return N_JOINTS * self.config.blocks
 
     def _commands(self, x: np.ndarray) -> np.ndarray:
-        """The command sequences (P, H, A) of decision vectors ``x (P, dim)`` (a view: a held command
-        is repeated by broadcasting)."""
-        p, h = x.shape[0], self.config.horizon
-        return np.broadcast_to(x.reshape(p, 1 if self.config.hold else h, N_JOINTS), (p, h, N_JOINTS))
+        """The command sequences (P, H, A) of decision vectors ``x (P, dim)`` (a view where one
+        command is held over the whole horizon: repeated by broadcasting)."""
+        c = self.config
+        p, h = x.shape[0], c.horizon
+        blocks = x.reshape(p, c.blocks, N_JOINTS)
+        if c.moving == h and c.blocks in (1, h):
+            return np.broadcast_to(blocks, (p, h, N_JOINTS))
+        out = np.zeros((p, h, N_JOINTS), dtype=x.dtype)
+        out[:, :c.moving] = blocks[:, c.block_of_step]
+        return out
 
     def _sequences(self, x: np.ndarray) -> torch.Tensor:
         """``_commands(x)`` as a tensor on the MPC's device."""
@@ -213,12 +247,21 @@ class MPC:
             nodes = preds if self._to_cost_np is None else np.einsum("cn,phnd->phcd", self._to_cost_np, preds[..., :3])
             span = end_span(nodes)
             cost = mpc_cost(nodes, self._target_np, self.stretch_threshold, self.config.stretch_penalty, span)
+            if self._settles:
+                cost = cost + settle_cost(nodes, self._target_np, self.config.terminal_weight,
+                                          self.config.velocity_weight)
             return cost.astype(float), span
         if self.to_cost is not None:
             preds = torch.einsum("cn,phnd->phcd", self.to_cost, preds[..., :3])
         span_t = end_span(preds)
         cost_t = mpc_cost(preds, self.target, self.stretch_threshold, self.config.stretch_penalty, span_t)
+        if self._settles:
+            cost_t = cost_t + settle_cost(preds, self.target, self.config.terminal_weight, self.config.velocity_weight)
         return cost_t.detach().cpu().numpy().astype(float), span_t.detach().cpu().numpy()
+
+    @property
+    def _settles(self) -> bool:
+        return bool(self.config.terminal_weight or self.config.velocity_weight)
 
     def step(self, states: np.ndarray, past_commands: np.ndarray) -> np.ndarray:
         """The command U_t (12,) to apply now.
@@ -245,8 +288,9 @@ class MPC:
         initial = None
         if self.config.warm_start and self._previous is not None:
             prev = self._previous
-            if not self.config.hold:  # shift the sequence by one step, repeat the last command
-                seq = prev.reshape(self.config.horizon, N_JOINTS)
+            if self.config.blocks > 1 and self.config.blocks == self.config.moving:
+                # a command per step: shift the sequence by one step, repeat the last command
+                seq = prev.reshape(self.config.blocks, N_JOINTS)
                 prev = np.concatenate([seq[1:], seq[-1:]]).ravel()
             initial = np.stack([prev, np.zeros(self.dim)])
         else:

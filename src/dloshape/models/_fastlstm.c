@@ -72,6 +72,8 @@ static inline void add_panel(float *restrict out, int N, int p, v16 s) {
     for (int j = 0; j < cols; j++) out[p * PW + j] += s[j];
 }
 
+#if defined(__AVX512F__) || !(defined(__x86_64__) || defined(__i386__))
+/* AVX-512 (and other targets): 16-float vectors are the CPU's own. */
 /* acc (N) += x (K) @ w (K, N; panelled). Two panels at a time with four partial sums each: eight
  * independent multiply-add chains, enough to hide the FMA latency. */
 static void gemv_acc(int K, int N, const float *restrict x, const float *restrict w, float *restrict acc) {
@@ -178,6 +180,126 @@ static void proj_acc(int M, int K, int N, const float *restrict x, long ldx, con
     }
 }
 
+
+#else
+/* Without AVX-512 (AVX2, 16 ymm registers): the same panels, each read as two 8-float halves.
+ * GCC lowers a 16-float vector on such a CPU through the stack (every accumulation a store and a
+ * reload), so these loops are written in the CPU's own 8-lane vectors instead, with no more
+ * accumulators than fit the registers. */
+typedef float v8 __attribute__((vector_size(8 * sizeof(float))));
+typedef float v8u __attribute__((vector_size(8 * sizeof(float)), aligned(4), may_alias));
+
+static inline v8 load8(const float *p) { return *(const v8u *)p; }
+
+/* Adds a finished half panel (columns 16p + 8 half ..) to an output row, where it has columns. */
+static inline void add_half(float *restrict out, int N, int p, int half, v8 s) {
+    const int c0 = p * PW + half * 8;
+    const int cols = N - c0 < 8 ? N - c0 : 8;
+    for (int j = 0; j < cols; j++) out[c0 + j] += s[j];
+}
+
+/* acc (N) += x (K) @ w (K, N; panelled): two panels at a time, two partial sums per half panel
+ * (eight FMA chains). */
+static void gemv_acc(int K, int N, const float *restrict x, const float *restrict w, float *restrict acc) {
+    const int np = panels(N);
+    int p = 0;
+    for (; p + 2 <= np; p += 2) {
+        const float *restrict wa = w + (long)p * K * PW, *restrict wb = wa + (long)K * PW;
+        v8 a0 = {0}, a1 = {0}, a2 = {0}, a3 = {0}, b0 = {0}, b1 = {0}, b2 = {0}, b3 = {0};
+        int k = 0;
+        for (; k + 2 <= K; k += 2) {
+            const float x0 = x[k], x1 = x[k + 1];
+            const long r0 = (long)k * PW, r1 = r0 + PW;
+            a0 += x0 * load8(wa + r0);
+            a1 += x0 * load8(wa + r0 + 8);
+            b0 += x0 * load8(wb + r0);
+            b1 += x0 * load8(wb + r0 + 8);
+            a2 += x1 * load8(wa + r1);
+            a3 += x1 * load8(wa + r1 + 8);
+            b2 += x1 * load8(wb + r1);
+            b3 += x1 * load8(wb + r1 + 8);
+        }
+        for (; k < K; k++) {
+            const long r0 = (long)k * PW;
+            a0 += x[k] * load8(wa + r0);
+            a1 += x[k] * load8(wa + r0 + 8);
+            b0 += x[k] * load8(wb + r0);
+            b1 += x[k] * load8(wb + r0 + 8);
+        }
+        add_half(acc, N, p, 0, a0 + a2);
+        add_half(acc, N, p, 1, a1 + a3);
+        add_half(acc, N, p + 1, 0, b0 + b2);
+        add_half(acc, N, p + 1, 1, b1 + b3);
+    }
+    if (p < np) {
+        const float *restrict wa = w + (long)p * K * PW;
+        v8 a0 = {0}, a1 = {0}, a2 = {0}, a3 = {0};
+        int k = 0;
+        for (; k + 2 <= K; k += 2) {
+            const long r0 = (long)k * PW, r1 = r0 + PW;
+            a0 += x[k] * load8(wa + r0);
+            a1 += x[k] * load8(wa + r0 + 8);
+            a2 += x[k + 1] * load8(wa + r1);
+            a3 += x[k + 1] * load8(wa + r1 + 8);
+        }
+        for (; k < K; k++) {
+            a0 += x[k] * load8(wa + (long)k * PW);
+            a1 += x[k] * load8(wa + (long)k * PW + 8);
+        }
+        add_half(acc, N, p, 0, a0 + a2);
+        add_half(acc, N, p, 1, a1 + a3);
+    }
+}
+
+/* pre (R, N) += x (R, K) @ w (K, N; panelled) for R <= 6 rows, one panel at a time: 2 R
+ * accumulators and the panel row's two halves stay in the 16 registers. */
+#define PROJ_ROWS(R)                                                                                  \
+    static void proj_rows_##R(int K, int N, const float *restrict x, long ldx, const float *restrict w, \
+                              float *restrict pre, long ldo) {                                        \
+        const int np = panels(N);                                                                     \
+        for (int p = 0; p < np; p++) {                                                                \
+            const float *restrict wa = w + (long)p * K * PW;                                          \
+            v8 lo[R], hi[R];                                                                          \
+            for (int r = 0; r < R; r++) lo[r] = hi[r] = (v8){0};                                      \
+            for (int k = 0; k < K; k++) {                                                             \
+                const v8 vl = load8(wa + (long)k * PW), vh = load8(wa + (long)k * PW + 8);            \
+                for (int r = 0; r < R; r++) {                                                         \
+                    const float xr = x[r * ldx + k];                                                  \
+                    lo[r] += xr * vl;                                                                 \
+                    hi[r] += xr * vh;                                                                 \
+                }                                                                                     \
+            }                                                                                         \
+            for (int r = 0; r < R; r++) {                                                             \
+                add_half(pre + (long)r * ldo, N, p, 0, lo[r]);                                        \
+                add_half(pre + (long)r * ldo, N, p, 1, hi[r]);                                        \
+            }                                                                                         \
+        }                                                                                             \
+    }
+PROJ_ROWS(1)
+PROJ_ROWS(2)
+PROJ_ROWS(3)
+PROJ_ROWS(4)
+PROJ_ROWS(5)
+PROJ_ROWS(6)
+
+/* pre (M, N; row stride ldo) += x (M, K; row stride ldx) @ w (K, N; panelled), six rows at a time. */
+static void proj_acc(int M, int K, int N, const float *restrict x, long ldx, const float *restrict w,
+                     float *restrict pre, long ldo) {
+    for (int t = 0; t < M; t += 6) {
+        const int r = M - t < 6 ? M - t : 6;
+        const float *xt = x + (long)t * ldx;
+        float *pt = pre + (long)t * ldo;
+        switch (r) {
+            case 1: proj_rows_1(K, N, xt, ldx, w, pt, ldo); break;
+            case 2: proj_rows_2(K, N, xt, ldx, w, pt, ldo); break;
+            case 3: proj_rows_3(K, N, xt, ldx, w, pt, ldo); break;
+            case 4: proj_rows_4(K, N, xt, ldx, w, pt, ldo); break;
+            case 5: proj_rows_5(K, N, xt, ldx, w, pt, ldo); break;
+            default: proj_rows_6(K, N, xt, ldx, w, pt, ldo); break;
+        }
+    }
+}
+#endif
 
 /* ---- bfloat16 on AMX tiles ------------------------------------------------------------------ */
 #include <stdint.h>

@@ -1,0 +1,70 @@
+"""The MPC's plan shapes: move blocking, "move, then stop", and the settle cost."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dloshape.control.cost import settle_cost, shape_rmse
+from dloshape.control.mpc import MPC, MPCConfig
+from dloshape.errors import ConfigError
+
+
+def _straight(n: int) -> np.ndarray:
+    return np.stack([np.linspace(0.0, 0.5, n), np.zeros(n), np.full(n, 0.3)], axis=1)
+
+
+def _integrator(states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+    """Every node moves by 0.1 x the first three joints' command: a cell whose shape is the integral
+    of the commands, so that a plan's effect is known exactly."""
+    return states[:, -1] + 0.1 * commands[:, -1, None, :3]
+
+
+def test_move_blocking_lays_out_blocks_then_stops() -> None:
+    config = MPCConfig(horizon=6, move_steps=3, blocks=2)
+    mpc = MPC(_integrator, 1, _straight(4), 10.0, config)
+    x = np.arange(24, dtype=float)[None]  # block 0: 0..11, block 1: 12..23
+    seq = mpc._commands(x)[0]
+    assert seq.shape == (6, 12)
+    # 3 moving steps split as [2, 1]: the first block twice, the second once, then stopped
+    np.testing.assert_array_equal(seq[0], x[0, :12])
+    np.testing.assert_array_equal(seq[1], x[0, :12])
+    np.testing.assert_array_equal(seq[2], x[0, 12:])
+    assert not seq[3:].any()
+    assert mpc.dim == 24
+    held = MPC(_integrator, 1, _straight(4), 10.0, MPCConfig(horizon=4))._commands(x[:, :12])[0]
+    assert (held == x[0, :12]).all()  # the paper's held command, over all of the horizon
+
+
+def test_move_then_stop_plans_to_end_on_the_target() -> None:
+    """With the arms stopped after the first step, the plan that ends on the target moves exactly
+    the remaining distance in that step; a held command over the whole horizon overshoots it."""
+    start = _straight(4)
+    target = start + np.array([0.01, 0.0, 0.0])  # 0.1 x u = 0.01: u = 0.1 on joint 0
+    config = MPCConfig(horizon=5, move_steps=1, terminal_weight=5.0)
+    mpc = MPC(_integrator, 1, target, 10.0, config)
+    u = mpc.step(start[None], np.zeros((0, 12)))
+    assert u[0] == pytest.approx(0.1, abs=0.01)
+    held = MPC(_integrator, 1, target, 10.0, MPCConfig(horizon=5)).step(start[None], np.zeros((0, 12)))
+    assert held[0] < 0.06  # a held command reaches the target mid-horizon and passes it
+
+
+def test_settle_cost_terms() -> None:
+    target = _straight(4)
+    preds = np.stack([target + 0.02, target + 0.01, target + 0.04])[None]  # (1, 3, 4, 3)
+    np.testing.assert_allclose(settle_cost(preds, target, 2.0, 0.0), 2.0 * shape_rmse(preds[:, -1], target))
+    step = np.sqrt(3) * 0.03  # the last step moves every node by 0.03 on each axis
+    np.testing.assert_allclose(settle_cost(preds, target, 0.0, 1.0), [step])
+    torch_cost = settle_cost(torch.tensor(preds), torch.tensor(target), 2.0, 1.0)
+    np.testing.assert_allclose(torch_cost.numpy(), settle_cost(preds, target, 2.0, 1.0))
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"move_steps": 0}, "move_steps"), ({"move_steps": 6}, "move_steps"),
+    ({"blocks": 6}, "blocks"), ({"move_steps": 2, "blocks": 3}, "blocks"),
+    ({"terminal_weight": -1.0}, "terminal_weight"), ({"velocity_weight": float("inf")}, "velocity_weight"),
+])
+def test_plan_settings_are_checked(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        MPCConfig(horizon=5, **kwargs)
