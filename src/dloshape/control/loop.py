@@ -14,6 +14,15 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.control.controllers import (
+    Controller,
+    JacobianController,
+    MPCController,
+    OracleController,
+    SettleConfig,
+    SettleGate,
+    StepInput,
+)
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
 from dloshape.control.mpc import MPC, ExactCheck, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
@@ -85,6 +94,8 @@ class TrialConfig:
             controllers take plain bf16:
             :class:`~dloshape.control.mpc.ExactCheck`) or ``auto`` (the default: bf16-checked
             where the native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
+        settle: The stop-and-settle rule around the controller (:class:`~dloshape.control.controllers.SettleGate`;
+            ``None``: none).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
             model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
             run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).
@@ -105,6 +116,7 @@ class TrialConfig:
     fast_threads: int = 1
     precision: str = "auto"
     device: str = "cpu"
+    settle: SettleConfig | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
@@ -231,17 +243,23 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
 
         model = copy.deepcopy(model).to(device)
         predictor = EagerPredictor(model)
-    learner = OnlineLearner(model, config.online, device=device) if method.online else None
-    mpc = jacobian = oracle = None
+    controller: Controller
+    learner = None
     if method.controller == "mpc":
+        if method.online:
+            learner = OnlineLearner(model, config.online, device=device, predictors=(predictor, exact))
         to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
         mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * end_node_span(env.cable), config.mpc, to_cost,
                   device=device, check=check)
+        controller = MPCController(mpc, learner)
     elif method.controller == "jacobian":
-        jacobian = JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]), config.jacobian, device=device)
+        controller = JacobianController(JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]),
+                                                      config.jacobian, device=device))
     else:
         assert target_joints is not None
-        oracle = JointServo(target_joints, config.oracle)
+        controller = OracleController(JointServo(target_joints, config.oracle))
+    if config.settle is not None:
+        controller = SettleGate(controller, target, config.settle)
     errors = [_error(obs.positions, target)]
     shapes = [obs.positions.copy()]
     solve_ms: list[float] = []
@@ -260,17 +278,9 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         while not success and steps < max_steps:
             t = max(steps - config.latency, 0)  # the newest observation the controller has: K steps old
             ti = t + m - 1
-            if mpc is not None:
-                past = np.stack(commands[ti - m + 1:ti]) if m > 1 else np.zeros((0, N_JOINTS))
-                u = mpc.step(np.stack(states[ti - m + 1:ti + 1]), past)
-                solve_ms.append(mpc.last_solve_ms)
-            elif jacobian is not None:
-                u = jacobian.step(states[ti][..., :3])
-                solve_ms.append(jacobian.last_solve_ms)
-            else:
-                assert oracle is not None
-                u = oracle.step(seen[t].joint_positions)
-                solve_ms.append(oracle.last_solve_ms)
+            past = np.stack(commands[ti - m + 1:ti]) if m > 1 else np.zeros((0, N_JOINTS))
+            u = controller.step(StepInput(np.stack(states[ti - m + 1:ti + 1]), past, seen[t]))
+            solve_ms.append(controller.last_solve_ms)
             commands.append(u)
             try:
                 obs = env.step(u)
@@ -284,13 +294,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             if arrived >= 1:  # learn from it: the window of m states before it, and their commands
                 newest = arrived + m - 1
                 window = slice(newest - m, newest)
-                if learner is not None:
-                    learner.update(np.stack(states[window]), np.stack(commands[window]), states[newest])
-                    predictor.refresh(head_only=True)  # a compiled path keeps its own copy of the head
-                    if exact is not None:
-                        exact.refresh(head_only=True)
-                if jacobian is not None:
-                    jacobian.learn(states[newest - 1][..., :3], commands[newest - 1], states[newest][..., :3])
+                controller.learn(np.stack(states[window]), np.stack(commands[window]), states[newest])
             errors.append(_error(obs.positions, target))
             shapes.append(obs.positions.copy())
             if on_step is not None:

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import copy
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -50,15 +52,18 @@ class UpdateResult:
 
 
 class OnlineLearner:
-    """Adapts ``model.head`` in place; the caller refreshes any fast copy of the weights after ``update``."""
+    """Adapts ``model.head`` in place, and refreshes the fast copies of its weights (``predictors``:
+    anything with ``refresh(head_only=True)``, e.g. the MPC's compiled predictors) after each update."""
 
     def __init__(self, model: DynamicsModel, config: OnlineConfig | None = None,
-                 device: str | torch.device | None = None, dtype: torch.dtype | None = None):
+                 device: str | torch.device | None = None, dtype: torch.dtype | None = None,
+                 predictors: Sequence[Any] = ()):
         """``device``, ``dtype``: where the model is and its float type (default: its parameters'); the
         measurements are moved there. A model elsewhere is refused, not moved behind the caller's back."""
         from dloshape.runtime import check_device
 
         self.model = model
+        self.predictors = tuple(p for p in predictors if hasattr(p, "refresh"))
         self.config = config or OnlineConfig()
         first = next(model.parameters())
         wanted = check_device(device) if device is not None else first.device
@@ -85,7 +90,13 @@ class OnlineLearner:
 
     def update(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> UpdateResult:
         """One step on the residual of X_k predicted from ``states (M, N, D)``, ``commands (M, A)``
-        against the measured ``X_k (N, D)``."""
+        against the measured ``X_k (N, D)``; the predictors then hold the new (or restored) head."""
+        result = self._update(states, commands, measured)
+        for predictor in self.predictors:  # a compiled path keeps its own copy of the head
+            predictor.refresh(head_only=True)
+        return result
+
+    def _update(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> UpdateResult:
         model = self.model
         s, u, y = (torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=self.dtype, device=self.device)[None]
                    for a in (states, commands, measured))

@@ -1,0 +1,57 @@
+"""The controller protocol's wrappers: the stop-and-settle gate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dloshape.control.controllers import SettleConfig, SettleGate, StepInput
+from dloshape.core import N_JOINTS, Observation, Status
+from dloshape.errors import ConfigError
+
+
+class _Constant:
+    def __init__(self) -> None:
+        self.last_solve_ms = 0.0
+        self.steps = 0
+        self.learned = 0
+
+    def step(self, view: StepInput) -> np.ndarray:
+        self.steps += 1
+        return np.full(N_JOINTS, 0.1)
+
+    def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
+        self.learned += 1
+
+
+def _view(offset: float, speed: float) -> StepInput:
+    n = 6
+    positions = np.stack([np.linspace(0, 0.5, n), np.zeros(n), np.full(n, 0.3)], axis=1) + np.array([offset, 0, 0])
+    velocities = np.tile([speed, 0.0, 0.0], (n, 1))
+    z = np.zeros(N_JOINTS)
+    obs = Observation(positions, velocities, z, z, z, 0.0, Status(), 0.0)
+    return StepInput(np.zeros((2, n, 3)), np.zeros((1, N_JOINTS)), obs)
+
+
+@pytest.mark.parametrize(("offset", "speed", "stops"), [
+    (0.005, 0.0, True),    # on target: stop, let it settle
+    (0.02, 0.05, True),    # near and still swinging: wait
+    (0.02, 0.001, False),  # near and settled: move again
+    (0.10, 0.05, False),   # far: move, however fast it swings
+])
+def test_settle_gate(offset: float, speed: float, stops: bool) -> None:
+    inner = _Constant()
+    target = _view(0.0, 0.0).observation.positions
+    gate = SettleGate(inner, target, SettleConfig(on_target=0.01, near=0.03, speed=0.02))
+    u = gate.step(_view(offset, speed))
+    assert (not u.any()) == stops
+    assert inner.steps == (0 if stops else 1) and gate.stopped == int(stops)
+    gate.learn(np.zeros((2, 6, 3)), np.zeros((2, N_JOINTS)), np.zeros((6, 3)))
+    assert inner.learned == 1  # the inner controller hears every step, gated or not
+
+
+def test_settle_config_is_checked() -> None:
+    with pytest.raises(ConfigError, match="settle"):
+        SettleConfig(on_target=0.05, near=0.03)
+    with pytest.raises(ConfigError, match="settle"):
+        SettleConfig(speed=0.0)
