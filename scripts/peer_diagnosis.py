@@ -29,8 +29,7 @@ from dloshape.experiments.presets import Table3Preset
 
 def main() -> None:
     from dloshape.control.differential_evolution import DEConfig
-    from dloshape.control.loop import Method, TrialConfig
-    from dloshape.control.mpc import MPCConfig
+    from dloshape.control.loop import Method
     from dloshape.experiments.harness import run_shape_trial
     from dloshape.experiments.presets import TABLE3_PRESETS, cable_named
     from dloshape.experiments.targets import make_target
@@ -53,13 +52,12 @@ def main() -> None:
     picked = sorted({(r["cable"], r["target"], r["trial"]) for r in rows
                      if r["key"] in current and r["method"] == "mpc" and r["failure"] == "timeout"
                      and r.get("time_to_threshold_s") is not None})[: args.trials]
-    base = TrialConfig(method=Method.parse("mpc"), time_limit=preset.time_limit, tolerance=preset.tolerance,
-                       hold=preset.hold, precision=preset.precision)
+    base = dataclasses.replace(preset.protocol, method=Method.parse("mpc"))
     variants = {
         "as run": base,
-        "DE x4": dataclasses.replace(base, mpc=MPCConfig(de=dataclasses.replace(DEConfig(), population=64,
-                                                                                 generations=20))),
-        "H 10": dataclasses.replace(base, mpc=MPCConfig(horizon=10)),
+        "DE x4": dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, de=DEConfig(population=64,
+                                                                                        generations=20))),
+        "H 10": dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, horizon=10)),
     }
     model = load_model(default_checkpoint())
     out = Path(args.out)

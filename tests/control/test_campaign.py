@@ -5,11 +5,12 @@ from pathlib import Path
 import pytest
 
 from dloshape.experiments.campaign import TrialRecord, table3_markdown, trial_key
-from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset
+from dloshape.experiments.presets import PAPER_TABLE3, TABLE3_PRESETS, Table3Preset, paper_protocol
 
 
 def test_table3_markdown_counts_targets_trials_and_successes() -> None:
-    preset = Table3Preset(rows=(("original", "mpc"), ("shorter", "mpc+ol")), targets=2, trials=2, time_limit=5)
+    preset = Table3Preset(rows=(("original", "mpc"), ("shorter", "mpc+ol")), targets=2, trials=2,
+                          protocol=paper_protocol(5.0))
     def record(target: int, trial: int, success: bool, error: float, time_s: float) -> TrialRecord:
         return TrialRecord(trial_key("original", "mpc", target, trial), "original", "mpc", target, trial, "index",
                            success, None if success else "timeout", error, time_s, round(time_s / 0.05), 1.0)
@@ -27,7 +28,7 @@ def test_presets_cover_every_row_of_table3() -> None:
     # Beyond the paper's rows, only the two baselines on the original cable.
     assert set(TABLE3_PRESETS["paper"].rows) - set(PAPER_TABLE3) == {("original", "jacobian"), ("original", "oracle")}
     realtime = TABLE3_PRESETS["realtime"]
-    assert (realtime.latency, realtime.noise, realtime.targets_from) == (1, 0.003, "dataset")
+    assert (realtime.protocol.latency, realtime.protocol.noise, realtime.targets_from) == (1, 0.003, "dataset")
     assert TABLE3_PRESETS["paper"].targets == 10 and TABLE3_PRESETS["paper"].trials == 3
     assert trial_key("original", "mpc", 1, 2) == "original|mpc|t1|s2"
 
@@ -38,7 +39,8 @@ def test_table3_and_interpolation_campaigns_end_to_end(tmp_path, monkeypatch) ->
     from dloshape.experiments import campaign
     from dloshape.pretrained import default_checkpoint
 
-    tiny = Table3Preset(rows=(("original", "mpc"), ("less_nodes", "mpc+i")), targets=1, trials=1, time_limit=0.1)
+    tiny = Table3Preset(rows=(("original", "mpc"), ("less_nodes", "mpc+i")), targets=1, trials=1,
+                        protocol=paper_protocol(0.1))
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
     md = campaign.run_table3("quick", tmp_path / "t3", checkpoint=default_checkpoint(), workers=1, quiet=True)
     text = md.read_text()
@@ -69,14 +71,14 @@ def test_table4_in_the_simulator_runs_at_the_models_rate_on_perceived_shapes(tmp
     from dloshape.models.checkpoint import save_checkpoint
     from dloshape.pretrained import default_checkpoint
 
-    assert set(TABLE4_PRESETS["paper"].rows) == set(PAPER_TABLE4) and TABLE4_PRESETS["paper"].tolerance == 0.03
+    assert set(TABLE4_PRESETS["paper"].rows) == set(PAPER_TABLE4) and TABLE4_PRESETS["paper"].protocol.tolerance == 0.03
     ckpt = tmp_path / "five.pt"
     import torch
 
     torch.manual_seed(0)  # the untrained model's commands, so the trials, must not depend on earlier tests
     save_checkpoint(ckpt, build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(), fps=5.0)
     tiny = Table3Preset(rows=(("real_original", "mpc"), ("real_less_nodes", "mpc+i")), targets=1, trials=1,
-                        time_limit=0.4, tolerance=0.03)
+                        protocol=paper_protocol(0.4, 0.03))
     monkeypatch.setitem(campaign.TABLE4_PRESETS, "quick", tiny)
     md = campaign.run_table4("quick", tmp_path / "t4", checkpoint=ckpt, workers=1, quiet=True)
     assert "| real_original | mpc | 0/1 (4/5) | 0/1 (12/15) |" in md.read_text()
@@ -120,7 +122,8 @@ def test_a_resumed_campaign_with_other_settings_never_reuses_their_trials(tmp_pa
     from dloshape.experiments import campaign
     from dloshape.pretrained import default_checkpoint
 
-    tiny = Table3Preset(rows=(("original", "mpc"),), targets=1, trials=1, time_limit=0.1)
+    tiny = Table3Preset(rows=(("original", "mpc"),), targets=1, trials=1,
+                        protocol=paper_protocol(0.1))
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
     out = tmp_path / "t3"
     campaign.run_table3("quick", out, checkpoint=default_checkpoint(), workers=1, quiet=True)
@@ -140,7 +143,7 @@ def test_a_resumed_campaign_with_other_settings_never_reuses_their_trials(tmp_pa
     campaign.run_table3("quick", out, checkpoint=other, workers=1, quiet=True)
     assert len(calls) == 1  # another model file: run again, kept apart
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", Table3Preset(rows=tiny.rows, targets=1, trials=1,
-                                                                        time_limit=0.15))
+                                                                        protocol=paper_protocol(0.15)))
     campaign.run_table3("quick", out, checkpoint=default_checkpoint(), workers=1, quiet=True)
     assert len(calls) == 2  # another time limit: run again, kept apart
     keys = [json.loads(x)["key"] for x in (out / "results.jsonl").read_text().splitlines()]
@@ -204,7 +207,7 @@ def test_a_peer_style_campaign_runs_every_controller_on_the_same_trials(tmp_path
     chosen = select_targets(CABLES["original"], 2, (8.0, 14.0), min_distance=0.15)
     assert len(chosen) == 2 and chosen == sorted(set(chosen))
     tiny = Table3Preset(rows=(("original", "oracle"), ("original", "jacobian")), targets=2,
-                        trials=1, time_limit=3.0, tolerance=0.018, target_motion=(8.0, 14.0), hold=0.5,
+                        trials=1, protocol=paper_protocol(3.0, 0.018, hold=0.5), target_motion=(8.0, 14.0),
                         min_distance=0.15)
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
     md = campaign.run_table3("quick", tmp_path / "peer", checkpoint=default_checkpoint(), workers=1, quiet=True)
@@ -248,7 +251,7 @@ def test_mismatch_cables_are_the_original_with_one_property_scaled() -> None:
             obs = env.step(np.full(12, 0.1))
         assert obs.status.ok and obs.positions.shape == (base.n_nodes, 3)
     assert {c for c, _ in TABLE3_PRESETS["mismatch"].rows} == set(MISMATCH_CABLES)
-    assert TABLE3_PRESETS["mismatch-ol1e-4"].online_lr == 1e-4
+    assert TABLE3_PRESETS["mismatch-ol1e-4"].protocol.online.lr == 1e-4
 
 
 @pytest.fixture(scope="module")
@@ -298,8 +301,8 @@ def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(set
     data = tmp_path / "data"
     data.mkdir()
     (data / "original.h5").symlink_to(settled_data)
-    tiny = Table3Preset(rows=(("original", "mpc"), ("original", "oracle")), targets=2, trials=2, time_limit=0.2,
-                        targets_from="dataset", home_start=True)
+    tiny = Table3Preset(rows=(("original", "mpc"), ("original", "oracle")), targets=2, trials=2,
+                        protocol=paper_protocol(0.2), targets_from="dataset", home_start=True)
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", tiny)
     campaign.run_table3("quick", tmp_path / "p", checkpoint=default_checkpoint(), workers=1, quiet=True, data=data)
     rows = [json.loads(x) for x in (tmp_path / "p" / "results.jsonl").read_text().splitlines()]
@@ -308,48 +311,77 @@ def test_the_paper_protocol_draws_settled_held_out_frames_and_starts_at_home(set
         mine = [r for r in rows if r["target"] == t.index]
         assert len(mine) == 4 and len({round(r["start_error_m"], 9) for r in mine}) == 1
     monkeypatch.setitem(campaign.TABLE3_PRESETS, "quick", Table3Preset(rows=(("shorter", "mpc"),), targets=1,
-                                                                        trials=1, time_limit=0.2,
+                                                                        trials=1, protocol=paper_protocol(0.2),
                                                                         targets_from="dataset"))
     with _pytest.raises(ConfigError, match="dloshape collect --cable shorter"):
         campaign.run_table3("quick", tmp_path / "q", checkpoint=default_checkpoint(), workers=1, quiet=True,
                             data=data)
 
 
-def test_precision_and_horizon_are_part_of_a_trials_key_only_when_not_the_default(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_every_protocol_setting_is_part_of_a_trials_key(monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from dloshape.control.controllers import SettleConfig
     from dloshape.experiments.campaign import TrialTask
 
-    base = TrialTask("original", "mpc", 0, 0, "m.pt", 20.0, 0.04)
-    bf16 = TrialTask("original", "mpc", 0, 0, "m.pt", 20.0, 0.04, precision="bf16")
-    assert base.key("sha") != bf16.key("sha")  # a bf16 campaign never reuses fp32 trials
-    # The fp32 key is the digest of the fields without precision: journals made before it resume.
-    import dataclasses
-    import hashlib
-    import json
-
-    from dloshape.experiments.presets import cable_named
-    from dloshape.sim.scene import PHYSICS_VERSION
-
-    settings = {k: v for k, v in dataclasses.asdict(base).items()
-                if k not in ("checkpoint", "label", "precision", "horizon")}
-    settings.update(model_sha256="sha", cable_spec=cable_named("original").to_dict(), physics_version=PHYSICS_VERSION)
-    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
-    assert base.key("sha") == f"original|mpc|t0|s0|{digest}"
-    # the MPC's horizon likewise: in the key only when it is not the default 5
-    assert dataclasses.replace(base, horizon=10).key("sha") != base.key("sha")
-    assert dataclasses.replace(bf16, horizon=10).key("sha") not in (bf16.key("sha"), base.key("sha"))
-    assert dataclasses.replace(TABLE3_PRESETS["peer-h10"], horizon=5, rows=TABLE3_PRESETS["peer"].rows[:1]) == \
-        dataclasses.replace(TABLE3_PRESETS["peer"], rows=TABLE3_PRESETS["peer"].rows[:1])
-    assert TABLE3_PRESETS["quick-bf16"].precision == "bf16"
-    assert dataclasses.replace(TABLE3_PRESETS["quick-bf16"], precision="fp32") == TABLE3_PRESETS["quick"]
-    checked = TABLE3_PRESETS["quick-bf16-checked"]
-    assert dataclasses.replace(checked, precision="fp32") == TABLE3_PRESETS["quick"]
-    checked_key = dataclasses.replace(bf16, precision="bf16-checked").key("sha")
+    base = TrialTask("original", "mpc", 0, 0, "m.pt", paper_protocol(20.0))
+    changed = [paper_protocol(20.0, precision="bf16"), paper_protocol(20.0, horizon=10),
+               paper_protocol(20.0, hold=0.5), paper_protocol(20.0, online_lr=1e-4),
+               dataclasses.replace(paper_protocol(20.0), settle=SettleConfig()),
+               dataclasses.replace(paper_protocol(20.0), mpc=dataclasses.replace(paper_protocol(20.0).mpc, blocks=5))]
+    keys = {dataclasses.replace(base, config=c).key("sha") for c in changed}
+    assert len(keys) == len(changed) and base.key("sha") not in keys  # a journal never mixes their trials
+    bf16 = dataclasses.replace(base, config=changed[0])
+    checked = dataclasses.replace(base, config=paper_protocol(20.0, precision="bf16-checked"))
+    checked_key = checked.key("sha")
     assert checked_key != bf16.key("sha")
     from dloshape.control import mpc
 
     monkeypatch.setattr(mpc.ExactCheck, "cost_error", 1e-3)  # another default bound: other trials
-    assert dataclasses.replace(bf16, precision="bf16-checked").key("sha") != checked_key
+    assert checked.key("sha") != checked_key
+    assert dataclasses.replace(TABLE3_PRESETS["peer-h10"], protocol=TABLE3_PRESETS["peer"].protocol,
+                               rows=TABLE3_PRESETS["peer"].rows[:1]) == \
+        dataclasses.replace(TABLE3_PRESETS["peer"], rows=TABLE3_PRESETS["peer"].rows[:1])
+    assert TABLE3_PRESETS["quick-bf16"].protocol.precision == "bf16"
+
+
+def test_no_campaign_drops_a_setting_of_its_preset(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Table III, Table IV and the interpolation study hand run_trial their preset's protocol whole:
+    only the row's method, the DE seed of a home start and the study's interpolation differ."""
+    import dataclasses
+
+    from dloshape.control.controllers import SettleConfig
+    from dloshape.control.loop import Method
+    from dloshape.experiments import campaign
+    from dloshape.models.base import ModelSpec
+
+    seen: list = []
+
+    def capture(tasks, out, workers, backend, quiet, label):  # type: ignore[no-untyped-def]
+        seen.extend(tasks)
+        return []
+
+    monkeypatch.setattr(campaign, "_campaign", capture)
+    protocol = dataclasses.replace(paper_protocol(7.0, 0.02, hold=0.3, latency=2, noise=0.001, horizon=7,
+                                                  online_lr=3e-5, precision="bf16"), settle=SettleConfig())
+    odd = Table3Preset(rows=(("real_original", "mpc+ol"),), targets=1, trials=2, protocol=protocol)
+    monkeypatch.setitem(campaign.TABLE3_PRESETS, "odd", odd)
+    monkeypatch.setitem(campaign.TABLE4_PRESETS, "odd", odd)
+
+    class _Real:
+        spec = ModelSpec("timeseries", "pos", 5, 7)
+
+    monkeypatch.setattr("dloshape.models.load_model", lambda _path: _Real())
+    ckpt = tmp_path / "m.pt"
+    ckpt.write_bytes(b"x")
+    campaign.run_table3("odd", tmp_path / "a", checkpoint=ckpt)
+    campaign.run_table4("odd", tmp_path / "b", checkpoint=ckpt)
+    campaign.run_interpolation_comparison("odd", tmp_path / "c", checkpoint=ckpt)
+    assert {t.perception for t in seen} == {False, True} and {t.config.interpolation for t in seen} == {
+        "index", "arclength"}
+    for task in seen:
+        assert task.config == dataclasses.replace(protocol, method=Method.parse(task.method),
+                                                  interpolation=task.config.interpolation)
 
 
 def test_the_table_says_what_the_oracles_score_means() -> None:

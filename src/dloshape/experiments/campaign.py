@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.control.loop import TrialConfig
 from dloshape.experiments.presets import (
     PAPER_TABLE3,
     PAPER_TABLE4,
@@ -43,16 +44,14 @@ class TrialTask:
     Attributes:
         cable, method, target, trial: The row and the (target, start) pair.
         checkpoint: The model file.
-        time_limit, tolerance: T and e.
+        config: Every setting of the trial, as ``run_trial`` takes it (the preset's protocol with
+            the row's method; :class:`~dloshape.control.loop.TrialConfig`).
         target_motion: Seconds of random motion that make the targets (the presets' difficulty).
         perception: Observe through the stereo cameras (Table IV's protocol).
-        interpolation: Node-count mapping of ``+i`` methods.
-        hold, latency, noise: The protocol's options (see :class:`~dloshape.control.loop.TrialConfig`).
         target_positions, target_joints: A target given as data (the dataset's frames), instead of
             the generator's target ``target``.
-        home_start: Start from the nominal home configuration (trials then differ by their DE seed).
-        precision: The MPC model's arithmetic (:class:`~dloshape.control.loop.TrialConfig`).
-        horizon: The MPC's horizon H (steps).
+        home_start: Start from the nominal home configuration (trials then differ by their DE seed,
+            which ``config`` carries).
         label: Tells apart trials of the same row run with other settings in one journal (the
             interpolation study runs each trial twice).
     """
@@ -62,41 +61,28 @@ class TrialTask:
     target: int
     trial: int
     checkpoint: str
-    time_limit: float
-    tolerance: float
+    config: TrialConfig
     target_motion: tuple[float, float] = (2.0, 5.0)
     perception: bool = False
-    interpolation: str = "index"
-    hold: float = 0.0
-    latency: int = 0
-    noise: float = 0.0
-    online_lr: float | None = None
     target_positions: tuple[tuple[float, float, float], ...] | None = None
     target_joints: tuple[float, ...] | None = None
     home_start: bool = False
     label: str = ""
-    precision: str = "fp32"
-    horizon: int = 5
 
     def key(self, model_sha256: str) -> str:
         """The journal key: the trial, and a digest of everything else that changes its result (the
-        model file's contents, T, e, the target motion, perception, interpolation, the cable's spec and
-        the physics version). A journal resumed with other settings then never mixes in their trials."""
+        model file's contents, the whole trial protocol, the target motion, perception, the cable's
+        spec and the physics version). A journal resumed with other settings then never mixes in
+        their trials."""
         from dloshape.sim.scene import PHYSICS_VERSION
 
         settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("checkpoint", "label")}
-        if settings["precision"] == "fp32":  # the default path: keys as before precision was an option
-            del settings["precision"]
-        else:  # bf16 trials run on AMX or oneDNN: their journals must not mix
+        if self.config.precision != "fp32":  # bf16 trials run on AMX or oneDNN: their journals must not mix
+            from dloshape.control.mpc import ExactCheck
             from dloshape.models.fast import bf16_kernel
 
             settings["bf16_kernel"] = bf16_kernel()
-            if settings["precision"] == "bf16-checked":  # and the bounds that send comparisons to fp32
-                from dloshape.control.mpc import ExactCheck
-
-                settings["exact_check"] = [ExactCheck.cost_error, ExactCheck.span_error]
-        if settings["horizon"] == 5:  # likewise the default horizon (MPCConfig's, the paper's H)
-            del settings["horizon"]
+            settings["exact_check"] = [ExactCheck.cost_error, ExactCheck.span_error]
         settings.update(model_sha256=model_sha256, cable_spec=cable_named(self.cable).to_dict(),
                         physics_version=PHYSICS_VERSION)
         digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:12]
@@ -163,9 +149,6 @@ def _run_one(job: tuple[str, TrialTask]) -> TrialRecord:
 
 
 def _trial(key: str, task: TrialTask) -> TrialRecord:
-    from dloshape.control.loop import Method, TrialConfig
-    from dloshape.control.mpc import MPCConfig
-    from dloshape.control.online import OnlineConfig
     from dloshape.experiments.harness import PerceptionLostError, run_shape_trial
     from dloshape.experiments.targets import make_target
     from dloshape.models import load_model
@@ -178,19 +161,14 @@ def _trial(key: str, task: TrialTask) -> TrialRecord:
     else:
         made = make_target(cable, task.target, motion_seconds=task.target_motion)
         positions, joints = made.positions, made.joint_positions
-    mpc = MPCConfig(seed=task.trial if task.home_start else 0, horizon=task.horizon)
-    config = TrialConfig(method=Method.parse(task.method), time_limit=task.time_limit, tolerance=task.tolerance,
-                         hold=task.hold, latency=task.latency, noise=task.noise, interpolation=task.interpolation,
-                         online=OnlineConfig() if task.online_lr is None else OnlineConfig(lr=task.online_lr), mpc=mpc,
-                         precision=task.precision)
     try:
-        run = run_shape_trial(model, cable, positions, config, start=None if task.home_start else task.trial,
+        run = run_shape_trial(model, cable, positions, task.config, start=None if task.home_start else task.trial,
                               perception=task.perception, target_joints=joints)
     except PerceptionLostError:
-        return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation, success=False,
-                           failure="perception_lost", final_error_m=float("nan"), time_s=0.0, steps=0,
+        return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.config.interpolation,
+                           success=False, failure="perception_lost", final_error_m=float("nan"), time_s=0.0, steps=0,
                            mpc_step_ms_mean=0.0)
-    return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.interpolation,
+    return TrialRecord(key, task.cable, task.method, task.target, task.trial, task.config.interpolation,
                        start_error_m=run.result.errors[0], **run.result.to_dict())
 
 
@@ -222,13 +200,21 @@ def _campaign(tasks: list[TrialTask], out: Path, workers: int, backend: str, qui
 DEFAULT_TARGET_DATA = Path("data")
 
 
-def preset_task(p: Table3Preset, cable: str, method: str, target: int, trial: int, checkpoint: str,
+def preset_task(p: Table3Preset, cable: str, method: str, target: int, trial: int, checkpoint: str, *,
+                perception: bool = False, interpolation: str | None = None, label: str = "",
                 **given: Any) -> TrialTask:
-    """Trial ``(target, trial)`` of row ``(cable, method)`` with preset ``p``'s settings (``given``:
-    a target given as data)."""
-    return TrialTask(cable, method, target, trial, checkpoint, p.time_limit, p.tolerance, p.target_motion, hold=p.hold,
-                     latency=p.latency, noise=p.noise, online_lr=p.online_lr, home_start=p.home_start,
-                     precision=p.precision, horizon=p.horizon, **given)
+    """Trial ``(target, trial)`` of row ``(cable, method)`` with preset ``p``'s protocol, whole
+    (``interpolation``: another node-count mapping than the protocol's; ``given``: a target given as
+    data). Every campaign builds its trials here, so that none drops a setting of its preset."""
+    from dloshape.control.loop import Method
+
+    config = dataclasses.replace(p.protocol, method=Method.parse(method))
+    if p.home_start:  # every trial starts from home: they differ by DE's seed
+        config = dataclasses.replace(config, mpc=dataclasses.replace(config.mpc, seed=trial))
+    if interpolation is not None:
+        config = dataclasses.replace(config, interpolation=interpolation)
+    return TrialTask(cable, method, target, trial, checkpoint, config, p.target_motion, perception=perception,
+                     home_start=p.home_start, label=label, **given)
 
 
 def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = None, workers: int = 2,
@@ -285,8 +271,7 @@ def run_table4(preset: str, out: str | Path, checkpoint: str | Path | None = Non
         raise ConfigError(f"table4 needs a model of the real cables' 7 nodes; {checkpoint} has {spec.nodes}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [TrialTask(c, m, t, j, str(checkpoint), p.time_limit, p.tolerance, p.target_motion, perception=True,
-                       hold=p.hold, latency=p.latency, noise=p.noise, home_start=p.home_start, **given)
+    tasks = [preset_task(p, c, m, t, j, str(checkpoint), perception=True, **given)
              for c, m in p.rows for t, given in _targets(c, p, None) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table4")
     md = out / "table4.md"
@@ -355,15 +340,16 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
             failures[r.failure] = failures.get(r.failure, 0) + 1
     title = ("Table III, reproduced" if table == 3 else
              "Table IV's protocol in the simulator, perception in the loop (paper: real world)")
-    options = [f"held {preset.hold:g} s" if preset.hold else "",
-               f"latency K = {preset.latency}" if preset.latency else "",
-               f"noise {100 * preset.noise:g} cm" if preset.noise else "",
+    trial = preset.protocol
+    options = [f"held {trial.hold:g} s" if trial.hold else "",
+               f"latency K = {trial.latency}" if trial.latency else "",
+               f"noise {100 * trial.noise:g} cm" if trial.noise else "",
                f"targets >= {100 * preset.min_distance:g} cm from the start" if preset.min_distance else "",
-               f"MPC model in {preset.precision}" if preset.precision != "fp32" else "",
-               f"MPC horizon H = {preset.horizon}" if preset.horizon != 5 else ""]
+               f"MPC model in {trial.precision}" if trial.precision != "fp32" else "",
+               f"MPC horizon H = {trial.mpc.horizon}" if trial.mpc.horizon != 5 else ""]
     extra = "".join(f", {o}" for o in options if o)
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
-            f"T = {preset.time_limit:g} s, e = {100 * preset.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "
+            f"T = {trial.time_limit:g} s, e = {100 * trial.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "
             "Error and time are means over successful trials.\n\n" + _oracle_verdict(rows) + "\n".join(lines)
             + f"\n\nFailures: {json.dumps(failures) if failures else 'none'}\n\n## Statistics\n\n"
             "Success rates with 95 % Wilson intervals; time to threshold: the first time the error was below e "
@@ -445,7 +431,7 @@ def run_interpolation_comparison(preset: str, out: str | Path, checkpoint: str |
             errs = [1000 * float(np.sqrt(((back @ resample_nodes(s, 24, method) - s) ** 2).sum(-1).mean()))
                     for s in shapes]
             lines.append(f"| {c} | {n} | {method} | {np.mean(errs):.2f} / {np.max(errs):.2f} |")
-    tasks = [TrialTask(c, "mpc+ol+i", t, j, ckpt, p.time_limit, p.tolerance, interpolation=method, label=method)
+    tasks = [preset_task(p, c, "mpc+ol+i", t, j, ckpt, interpolation=method, label=method)
              for c in cables for method in methods for t in range(p.targets) for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "interpolation")
     lines += ["", "| cable | interpolation | success rate | error [m] | time [s] |", "|---|---|---|---|---|"]

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import NamedTuple, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
+from dloshape.control.differential_evolution import DEConfig
+from dloshape.control.loop import TrialConfig
+from dloshape.control.mpc import MPCConfig
+from dloshape.control.online import OnlineConfig
 from dloshape.errors import ConfigError
 from dloshape.sim.cable import CABLES, CableSpec
 
@@ -14,6 +18,7 @@ T = TypeVar("T")
 
 __all__ = [
     "MISMATCH_CABLES",
+    "PAPER_MPC",
     "PAPER_TABLE1",
     "PAPER_TABLE2",
     "PAPER_TABLE3",
@@ -29,6 +34,7 @@ __all__ = [
     "Table2Preset",
     "Table3Preset",
     "cable_named",
+    "paper_protocol",
     "pick",
 ]
 
@@ -159,24 +165,34 @@ PAPER_TABLE3: dict[tuple[str, str], PaperTrials] = {k: PaperTrials(*v) for k, v 
 
 @dataclass(frozen=True)
 class Table3Preset:
-    """How to reproduce Table III: which rows, how many targets and trials, and the trial settings."""
+    """How to reproduce Table III: which rows, how many targets and trials, where the targets and
+    starts come from, and ``protocol``: every setting of a trial (its method is the row's)."""
 
     rows: tuple[tuple[str, str], ...]
     targets: int
     trials: int
-    time_limit: float
-    tolerance: float = 0.04
+    protocol: TrialConfig
     target_motion: tuple[float, float] = (2.0, 5.0)  # seconds of random motion that make a target
-    hold: float = 0.0  # seconds the error must stay below the tolerance (0: once, the paper's rule)
-    latency: int = 0  # K: commands act on measurements K control steps old
-    noise: float = 0.0  # m of Gaussian noise on every node the controller sees
     min_distance: float = 0.0  # targets at least this RMS (m) from the nominal start; others are skipped
-    online_lr: float | None = None  # online learning's lr (None: OnlineConfig's, the paper's 5e-7)
     targets_from: str = "generator"  # "generator": make_target; "dataset": settled held-out dataset frames
     target_min_time: float = 2.0  # dataset targets: settled frames at least this far (s) into their episode
     home_start: bool = False  # every trial from the nominal home configuration (trials differ by DE seed)
-    precision: str = "fp32"  # the MPC model's arithmetic: fp32, or bf16 (AMX / AVX512-BF16)
-    horizon: int = 5  # the MPC's horizon H (the paper's 5)
+
+
+# The paper's controller (section IV-A): DE-MPC with H = 5, one command held over the horizon, P 32,
+# G 10, no stop-and-settle rule. Table III's and IV's presets keep it, whatever the default becomes.
+PAPER_MPC = MPCConfig(horizon=5, blocks=1, move_steps=None, terminal_weight=0.0, velocity_weight=0.0,
+                      de=DEConfig(population=32, generations=10, mutation=0.5, crossover=0.9))
+
+
+def paper_protocol(time_limit: float, tolerance: float = 0.04, *, horizon: int = 5, online_lr: float | None = None,
+                   precision: str = "fp32", **options: Any) -> TrialConfig:
+    """A trial protocol with the paper's controller (``PAPER_MPC``, H = ``horizon``), online learning
+    at ``online_lr`` (``None``: the paper's 5e-7), the MPC's model in ``precision``; ``options``: the
+    other :class:`~dloshape.control.loop.TrialConfig` fields (hold, latency, noise, ...)."""
+    online = OnlineConfig() if online_lr is None else OnlineConfig(lr=online_lr)
+    return TrialConfig(time_limit=time_limit, tolerance=tolerance, mpc=dataclasses.replace(PAPER_MPC, horizon=horizon),
+                       online=online, precision=precision, settle=None, **options)
 
 
 def _mismatch(name: str, **scale: float) -> CableSpec:
@@ -213,49 +229,54 @@ PEER_ROWS = tuple(("original", method) for method in ("mpc", "mpc+ol", "jacobian
 
 TABLE3_PRESETS = {
     # About 20 minutes on 2 cores: every row, 2 targets x 1 trial, 20 s per trial.
-    "quick": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0),
+    "quick": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, protocol=paper_protocol(20.0)),
     # The same trials with the MPC's model in bfloat16 (issue 13: the same success with either path).
-    "quick-bf16": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0, precision="bf16"),
-    "quick-bf16-checked": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1, time_limit=20.0,
-                                       precision="bf16-checked"),
+    "quick-bf16": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1,
+                                protocol=paper_protocol(20.0, precision="bf16")),
+    "quick-bf16-checked": Table3Preset(rows=tuple(PAPER_TABLE3), targets=2, trials=1,
+                                       protocol=paper_protocol(20.0, precision="bf16-checked")),
     # The paper's procedure: 10 targets "randomly selected from the training dataset" (settled frames
     # of held-out episodes, with their joints) x 3 trials from the nominal home configuration,
     # T = 70 s, e = 4 cm.
     # The two baselines run on the original cable's trials too: the oracle says whether the protocol
     # measures more than gripper matching, the Jacobian servo what a model-free peer achieves.
-    "paper": Table3Preset(rows=tuple(PAPER_TABLE3) + BASELINE_ROWS, targets=10, trials=3, time_limit=70.0,
-                          targets_from="dataset", home_start=True),
+    "paper": Table3Preset(rows=tuple(PAPER_TABLE3) + BASELINE_ROWS, targets=10, trials=3,
+                          protocol=paper_protocol(70.0), targets_from="dataset", home_start=True),
     # The paper's sizes on generated targets (2-5 s of random motion from perturbed starts): the
     # protocol this package ran as "paper" before 2026-12-15.
-    "near": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0),
+    "near": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, protocol=paper_protocol(70.0)),
     # The paper's protocol on targets made by 8-14 s of random motion: further from the starts.
-    "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, time_limit=70.0, target_motion=(8.0, 14.0)),
+    "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, protocol=paper_protocol(70.0),
+                         target_motion=(8.0, 14.0)),
     # Yu et al. (T-RO 2023)'s protocol: e = 1.8 cm held for 1 s, T = 30 s, targets at least 15 cm RMS
     # from the start; every controller on the same trials, the oracle as the sanity check.
     # The MPC's model runs in bf16 (the AMX kernel where the CPU has it; issue 13): 30 x 3 trials of
     # 30 s, 600 MPC steps each at 20 Hz, are then about 40 minutes on 2 cores instead of about 2 hours.
-    "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3, time_limit=30.0, tolerance=0.018,
-                         target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15, precision="bf16"),
+    "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3,
+                         protocol=paper_protocol(30.0, 0.018, hold=1.0, precision="bf16"),
+                         target_motion=(8.0, 14.0), min_distance=0.15),
     # peer's MPC row with a horizon of 10 steps (0.5 s) instead of 5: scripts/peer_diagnosis.py found
     # the reached-but-not-held trials held with H = 10 and not with 4x the DE budget.
-    "peer-h10": Table3Preset(rows=(("original", "mpc"),), targets=30, trials=3, time_limit=30.0, tolerance=0.018,
-                             target_motion=(8.0, 14.0), hold=1.0, min_distance=0.15, precision="bf16", horizon=10),
+    "peer-h10": Table3Preset(rows=(("original", "mpc"),), targets=30, trials=3,
+                             protocol=paper_protocol(30.0, 0.018, hold=1.0, precision="bf16", horizon=10),
+                             target_motion=(8.0, 14.0), min_distance=0.15),
     # The same protocol on the shorter cable (its own 30 targets).
     "peer-shorter": Table3Preset(rows=tuple(("shorter", m) for _, m in PEER_ROWS), targets=30, trials=3,
-                                 time_limit=30.0, tolerance=0.018, target_motion=(8.0, 14.0), hold=1.0,
-                                 min_distance=0.15, precision="bf16"),
+                                 protocol=paper_protocol(30.0, 0.018, hold=1.0, precision="bf16"),
+                                 target_motion=(8.0, 14.0), min_distance=0.15),
     # The paper protocol with the real system's loop: each command computed from the measurement one
     # control step old (K = 1, as at the paper's 5 Hz) and 3 mm of Gaussian noise on every observed
     # node (our stereo perception's errors: mean 1.2-2.3 mm, max 4.3 mm; docs/real_world.md).
-    "realtime": Table3Preset(rows=REALTIME_ROWS, targets=10, trials=3, time_limit=70.0, targets_from="dataset",
-                             home_start=True, latency=1, noise=0.003),
+    "realtime": Table3Preset(rows=REALTIME_ROWS, targets=10, trials=3,
+                             protocol=paper_protocol(70.0, latency=1, noise=0.003), targets_from="dataset",
+                             home_start=True),
     # The model meets cables it was not trained on (E*I, mass, length), with the paper's online
     # learning (lr 5e-7) ...
-    "mismatch": Table3Preset(rows=MISMATCH_ROWS, targets=10, trials=3, time_limit=70.0),
+    "mismatch": Table3Preset(rows=MISMATCH_ROWS, targets=10, trials=3, protocol=paper_protocol(70.0)),
     # ... and with the faster online learning the replay study supports (lr 1e-4, with its guard).
     # Only its online rows: mpc and jacobian do not learn, so their trials are the mismatch preset's.
     "mismatch-ol1e-4": Table3Preset(rows=tuple((c, "mpc+ol") for c in MISMATCH_CABLES), targets=10, trials=3,
-                                    time_limit=70.0, online_lr=1e-4),
+                                    protocol=paper_protocol(70.0, online_lr=1e-4)),
 }
 
 
@@ -276,9 +297,9 @@ PAPER_TABLE4: dict[tuple[str, str], PaperTrials] = {k: PaperTrials(*v) for k, v 
 # at the rate the model was trained at: the paper's 5 Hz with a 5 fps model).
 TABLE4_PRESETS = {
     # 8 rows x 2 targets x 1 trial.
-    "quick": Table3Preset(rows=tuple(PAPER_TABLE4), targets=2, trials=1, time_limit=85.0, tolerance=0.03),
+    "quick": Table3Preset(rows=tuple(PAPER_TABLE4), targets=2, trials=1, protocol=paper_protocol(85.0, 0.03)),
     # The paper's real-world protocol: 5 targets x 3 trials, T = 85 s, e = 3 cm.
-    "paper": Table3Preset(rows=tuple(PAPER_TABLE4), targets=5, trials=3, time_limit=85.0, tolerance=0.03),
+    "paper": Table3Preset(rows=tuple(PAPER_TABLE4), targets=5, trials=3, protocol=paper_protocol(85.0, 0.03)),
 }
 
 

@@ -19,7 +19,7 @@ from dloshape.errors import ConfigError
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv
 
-__all__ = ["Target", "dataset_targets", "make_target", "select_targets", "start_trial"]
+__all__ = ["Target", "dataset_targets", "make_target", "rigid_target", "select_targets", "start_trial"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,60 @@ def make_target(cable: CableSpec, index: int, seed: int = 0, max_attempts: int =
         if obs is not None and obs.status.ok and np.abs(obs.velocities).max() < 1e-2:
             return Target(obs.positions.copy(), obs.joint_positions.copy(), index)
     raise ConfigError(f"could not make a feasible target {index} for cable {cable.name!r}")
+
+
+def _yaw(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rigid_target(cable: CableSpec, index: int, seed: int = 0, max_attempts: int = 20,
+                 shift: tuple[float, float, float] = (0.15, 0.15, 0.10), max_yaw: float = np.pi / 4,
+                 seconds: float = 3.0) -> Target:
+    """Target ``index`` of ``cable`` made another way than :func:`make_target`: the gripper pair,
+    from the nominal home configuration, moves as one rigid body (a random shift within ``shift``
+    metres per axis and a yaw about the vertical through its midpoint within ``max_yaw``) along a
+    minimum-jerk path of ``seconds``, the grippers' orientations turning with it (resolved rate
+    with feedback); then 2 s with the arms still. Gravity does not change under such a motion, so
+    the settled shape is the home shape moved rigidly, up to the cable's hysteresis."""
+    env = DualArmCableEnv(cable)
+    period = env.control_period
+    steps = round(seconds / period)
+    for attempt in range(max_attempts):
+        rng = np.random.default_rng([seed, index, attempt, 13])
+        env.reset()
+        d = rng.uniform(-1.0, 1.0, 3) * np.asarray(shift)
+        yaw = float(rng.uniform(-max_yaw, max_yaw))
+        p0 = env.grip_positions()
+        centre = p0.mean(axis=0)
+        r0 = [env.data.site_xmat[site].reshape(3, 3).copy() for site in env.index.grip_sites]
+        ok = True
+        for k in range(steps):
+            t = (k + 1) / steps  # where the path is at the end of this control period
+            s = 10 * t**3 - 15 * t**4 + 6 * t**5
+            ds = (30 * t**2 - 60 * t**3 + 30 * t**4) / seconds
+            rot = _yaw(s * yaw)
+            omega = np.array([0.0, 0.0, ds * yaw])
+            twists = np.zeros((2, 6))
+            pos = env.grip_positions()
+            for g in range(2):
+                arm = rot @ (p0[g] - centre)
+                want = centre + s * d + arm
+                twists[g, :3] = ds * d + np.cross(omega, arm) + 10.0 * (want - pos[g])
+                current = env.data.site_xmat[env.index.grip_sites[g]].reshape(3, 3)
+                wanted = rot @ r0[g]
+                twists[g, 3:] = omega + 10.0 * 0.5 * np.cross(current.T, wanted.T).sum(axis=0)
+            if not env.step(env.twist_to_command(twists)).status.ok:
+                ok = False
+                break
+        if not ok:
+            continue
+        obs = None
+        for _ in range(round(2.0 / period)):
+            obs = env.step(np.zeros(N_JOINTS))
+        if obs is not None and obs.status.ok and np.abs(obs.velocities).max() < 1e-2:
+            return Target(obs.positions.copy(), obs.joint_positions.copy(), index)
+    raise ConfigError(f"could not make a feasible rigid-motion target {index} for cable {cable.name!r}")
 
 
 def start_trial(env: DualArmCableEnv, trial: int, seed: int = 0) -> Observation:

@@ -1,0 +1,169 @@
+"""Reach and hold: candidate controllers on the same trials, under the strict protocol.
+
+Every candidate is a :class:`~dloshape.control.loop.TrialConfig` (controller, plan shape, DE budget,
+the stop-and-settle rule) run on the same (cable, target, start) trials: ``peer``'s targets (8-14 s
+of random motion, at least 15 cm RMS from the start) and, as a check on targets the generator never
+made, rigid motions of the gripper pair (:func:`rigid_targets`). Success: RMSE < e held for
+``hold`` seconds within T. Each finished trial is a journal line, so an interrupted study resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dloshape.control.controllers import SettleConfig
+from dloshape.control.differential_evolution import DEConfig
+from dloshape.control.loop import Method, TrialConfig
+from dloshape.control.mpc import MPCConfig
+from dloshape.experiments.presets import PAPER_MPC
+from dloshape.jobs import Journal, run_jobs
+
+__all__ = ["CANDIDATES", "StudyTrial", "run_hold_study"]
+
+_PAPER = PAPER_MPC
+# "Move, then stop": one command for 4 steps (0.2 s), then the arms stopped for 12 (0.6 s, about one
+# period of the swing at 1.6 Hz), the last shape weighted: the plan is judged by where the cable
+# settles, not by where it swings through. P 16, G 6: about the paper's arithmetic per step.
+_MOVE_STOP = MPCConfig(horizon=16, move_steps=4, terminal_weight=4.0, de=DEConfig(population=16, generations=6))
+
+
+
+def _peer(method: str = "mpc", mpc: MPCConfig = _PAPER, settle: SettleConfig | None = None) -> TrialConfig:
+    """A trial under ``peer``'s protocol: e = 1.8 cm held 1 s, T = 30 s."""
+    return TrialConfig(method=Method.parse(method), time_limit=30.0, tolerance=0.018, hold=1.0, mpc=mpc,
+                       settle=settle)
+
+
+CANDIDATES: dict[str, TrialConfig] = {
+    "paper": _peer(),
+    "paper+settle": _peer(settle=SettleConfig()),
+    "move-stop": _peer(mpc=_MOVE_STOP),
+    "move-stop+settle": _peer(mpc=_MOVE_STOP, settle=SettleConfig()),
+    "oracle": _peer("oracle"),
+}
+
+
+@dataclass(frozen=True)
+class StudyTrial:
+    candidate: str
+    cable: str
+    targets: str  # "peer" (the generator) or "rigid" (rigid motions of the gripper pair)
+    target: int
+    trial: int
+    checkpoint: str
+
+    def key(self, config: TrialConfig) -> str:
+        digest = hashlib.sha256(json.dumps(dataclasses.asdict(config), sort_keys=True, default=str).encode())
+        return (f"{self.candidate}|{self.cable}|{self.targets}|t{self.target}|s{self.trial}|"
+                f"{digest.hexdigest()[:10]}")
+
+
+def _run(job: tuple[str, StudyTrial, TrialConfig]) -> dict[str, Any]:
+    from dloshape.experiments.harness import run_shape_trial
+    from dloshape.experiments.presets import cable_named
+    from dloshape.experiments.targets import make_target
+    from dloshape.models import load_model
+    from dloshape.runtime import torch_threads
+
+    key, task, config = job
+    cable = cable_named(task.cable)
+    with torch_threads(1):
+        model = load_model(task.checkpoint)
+        if task.targets == "peer":
+            made = make_target(cable, task.target, motion_seconds=(8.0, 14.0))
+        else:
+            from dloshape.experiments.targets import rigid_target
+
+            made = rigid_target(cable, task.target)
+        run = run_shape_trial(model, cable, made.positions, config, start=task.trial,
+                              target_joints=made.joint_positions, log=lambda _s: None)
+    res = run.result
+    errors = np.asarray(res.errors)
+    return {"key": key, **dataclasses.asdict(task), **res.to_dict(), "start_error_m": float(errors[0]),
+            "errors": [round(float(e), 5) for e in errors]}
+
+
+def run_hold_study(out: str | Path, candidates: list[str], cable: str = "original", targets: str = "peer",
+                   count: int = 10, trials: int = 1, checkpoint: str | None = None, workers: int = 2) -> Path:
+    """Run (or resume) ``candidates`` on ``count`` targets x ``trials`` starts; writes ``study.md``."""
+    from tqdm import tqdm
+
+    from dloshape.experiments.presets import TABLE3_PRESETS, cable_named
+    from dloshape.experiments.targets import select_targets
+    from dloshape.pretrained import default_checkpoint
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = str(checkpoint or default_checkpoint())
+    if targets == "peer":
+        p = TABLE3_PRESETS["peer"]
+        indices = select_targets(cable_named(cable), count, p.target_motion, p.min_distance)
+    else:
+        indices = list(range(count))
+    journal = Journal(out / "results.jsonl")
+    done = journal.load()
+    jobs = []
+    for t in indices:
+        for j in range(trials):
+            for name in candidates:
+                task = StudyTrial(name, cable, targets, t, j, ckpt)
+                key = task.key(CANDIDATES[name])
+                if key not in done:
+                    jobs.append((key, task, CANDIDATES[name]))
+    bar = tqdm(total=len(jobs), unit="trial", desc="hold study")
+
+    def keep(row: dict[str, Any]) -> None:
+        journal.append(row)
+        done[row["key"]] = row
+        bar.update(1)
+
+    try:
+        run_jobs(_run, jobs, keep, workers=workers, in_flight=1)
+    finally:
+        bar.close()
+    md = out / "study.md"
+    md.write_text(study_markdown(list(done.values()), candidates))
+    return md
+
+
+def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:
+    from dloshape.experiments.campaign import wilson_interval
+
+    lines = ["| candidate | targets | success [95 % CI] | time to hold [s], median / p90 | final error [cm], median | "
+             "compute per step [ms] |", "|---|---|---|---|---|---|"]
+    for name in candidates:
+        for kind in sorted({r["targets"] for r in rows}):
+            mine = [r for r in rows if r["candidate"] == name and r["targets"] == kind]
+            if not mine:
+                continue
+            ok = [r for r in mine if r["success"]]
+            low, high = wilson_interval(len(ok), len(mine))
+            times = [r["time_s"] for r in ok]
+            held = f"{np.median(times):.1f} / {np.quantile(times, 0.9):.1f}" if times else "—"
+            lines.append(f"| {name} | {kind} | {len(ok)}/{len(mine)} [{100 * low:.0f}, {100 * high:.0f}] | {held} | "
+                         f"{100 * np.median([r['final_error_m'] for r in mine]):.2f} | "
+                         f"{np.mean([r['mpc_step_ms_mean'] for r in mine]):.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/hold-study")
+    parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
+    parser.add_argument("--cable", default="original")
+    parser.add_argument("--targets", default="peer", choices=["peer", "rigid"])
+    parser.add_argument("--count", type=int, default=10)
+    parser.add_argument("--trials", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    print(run_hold_study(args.out, args.candidates, args.cable, args.targets, args.count, args.trials,
+                         workers=args.workers).read_text())
