@@ -206,7 +206,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     import torch
 
     from dloshape.control.loop import TrialConfig
-    from dloshape.control.mpc import MPC, ExactCheck, MPCConfig, rollout
+    from dloshape.control.mpc import MPC, ExactCheck, rollout
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
@@ -229,7 +229,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     target = make_target(CABLES["original"], 0).positions
     states = np.repeat(obs.positions[None], m, axis=0)
     past = np.zeros((m - 1, N_COMMANDS))
-    config = MPCConfig()
+    config = TrialConfig().mpc  # the MPC `dloshape control` runs by default
     threshold = config.stretch_ratio * end_node_span(env.cable)
     default_threads = torch.get_num_threads()
     fast_threads = 2 if default_threads >= 2 else 1
@@ -323,6 +323,10 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "speedup_vs_per_candidate": med["per_candidate"] / med["default"], "max_command_diff": diff,
         "cost_gap": gap("default"), "exact_evaluations_per_step": float(np.mean(exact)),
         "population": config.de.population, "generations": config.de.generations, "horizon": config.horizon,
+        "move_steps": config.moving, "blocks": config.blocks,
+        "solver": f"DE/rand/1/bin, P {config.de.population}, G {config.de.generations}, warm-started",
+        "control_period_ms": 1000 * env.control_period,
+        "fits_control_period": med["default"] <= 1000 * env.control_period,
         "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
     if checked:
         result.update(mpc_step_ms_bf16=med["bf16"], speedup_bf16=med["batched"] / med["bf16"],

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["default_results_dir", "machine", "package_commit", "publish", "stamp_line"]
+__all__ = ["default_results_dir", "isa_class", "machine", "package_commit", "publish", "stamp_line"]
 
 
 def default_results_dir() -> Path | None:
@@ -28,8 +28,23 @@ def default_results_dir() -> Path | None:
     return here if here.is_dir() else None
 
 
+def isa_class() -> str:
+    """The vector instruction-set class of this CPU, as the speed figures depend on it: ``amx``
+    (AMX-BF16), ``avx512-bf16``, ``avx512``, ``avx2`` or the machine's name elsewhere."""
+    try:
+        flags = next((set(line.split(":", 1)[1].split()) for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("flags")), set())
+    except OSError:
+        flags = set()
+    for isa, needs in (("amx", {"amx_bf16", "amx_tile"}), ("avx512-bf16", {"avx512_bf16"}), ("avx512", {"avx512f"}),
+                       ("avx2", {"avx2", "fma"})):
+        if needs <= flags:
+            return isa
+    return platform.machine()
+
+
 def machine() -> str:
-    """The CPU model and its core count, e.g. ``Intel(R) Xeon(R) Processor, 2 cores``."""
+    """The CPU model, its vector class and its core count, e.g. ``Intel(R) Xeon(R) Processor (amx), 2 cores``."""
     name = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -39,7 +54,7 @@ def machine() -> str:
     except OSError:
         pass
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{name}, {cores} cores"
+    return f"{name} ({isa_class()}), {cores} cores"
 
 
 def package_commit() -> str:
@@ -60,7 +75,8 @@ def stamp_line(command: str, when: datetime.datetime | None = None) -> str:
     from dloshape.sim.scene import PHYSICS_VERSION
 
     when = when or datetime.datetime.now(datetime.timezone.utc)
-    return (f"*Generated {when:%Y-%m-%d %H:%M} UTC on {machine()} by `{command}` "
+    load = f", load average {os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else ""
+    return (f"*Generated {when:%Y-%m-%d %H:%M} UTC on {machine()}{load} by `{command}` "
             f"(package commit {package_commit()}, physics version {PHYSICS_VERSION}).*")
 
 
