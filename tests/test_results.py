@@ -21,7 +21,8 @@ def test_publish_stamps_the_file_and_copies_its_pictures(tmp_path: Path) -> None
     text = out.read_text().splitlines()
     assert text[0] == "# Table 9"
     text = text[2:]
-    assert re.fullmatch(r"\*Generated \d{4}-\d\d-\d\d \d\d:\d\d UTC on .+ \((amx|avx512-bf16|avx512|avx2|\w+)\), \d+ cores, load average [\d.]+ by `dloshape reproduce table9` "
+    assert re.fullmatch(r"\*Generated \d{4}-\d\d-\d\d \d\d:\d\d UTC on .+ \((amx|avx512-bf16|avx512|avx2|\w+)\), "
+                        r"\d+ cores, load average [\d.]+ by `dloshape reproduce table9` "
                         r"\(package commit \S+, physics version \d+\)\.\*", text[0])
     assert text[2] == "Two other jobs shared the cores."
     assert "![curve](table9-quick-curve.png)" in text
