@@ -11,9 +11,24 @@ Quick use::
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING, Any
 
 from dloshape.errors import ConfigError, DataError, DloShapeError, SimulationDivergedError
-from dloshape.sim import CABLES, CableSpec, DualArmCableEnv, EnvConfig, Observation, SceneConfig, Status
+
+if TYPE_CHECKING:
+    from dloshape.sim import CABLES, CableSpec, DualArmCableEnv, EnvConfig, Observation, SceneConfig, Status
+
+# The simulator's names load MuJoCo: they are imported on first use, so that ``import dloshape.control``
+# (or models, or train) does not load the simulator.
+_FROM_SIM = ("CABLES", "CableSpec", "DualArmCableEnv", "EnvConfig", "Observation", "SceneConfig", "Status")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FROM_SIM:
+        import dloshape.sim
+
+        return getattr(dloshape.sim, name)
+    raise AttributeError(f"module 'dloshape' has no attribute {name!r}")
 
 try:
     __version__ = version("dloshape")
