@@ -366,7 +366,7 @@ def _cmd_control(args: argparse.Namespace) -> None:
     import dataclasses
 
     from dloshape.control.loop import Method, TrialConfig
-    from dloshape.control.mpc import MPCConfig
+    from dloshape.control.mpc import MPC_PRESETS
     from dloshape.experiments.harness import TrialOutputs, run_shape_trial
     from dloshape.experiments.plots import check_plot_path
     from dloshape.models import load_model
@@ -394,9 +394,11 @@ def _cmd_control(args: argparse.Namespace) -> None:
     method = Method.parse(args.method)
     if method.controller == "oracle" and target_joints is None:
         raise ConfigError("--method oracle needs a target with its joint configuration: a target index, not a .npy")
+    mpc = MPC_PRESETS[args.controller]
+    mpc = dataclasses.replace(mpc, seed=args.seed, horizon=args.horizon or mpc.horizon)
     config = TrialConfig(method=method, time_limit=args.time_limit, tolerance=args.tolerance, hold=args.hold,
-                         latency=args.latency, noise=args.noise, interpolation=args.interpolation,
-                         mpc=dataclasses.replace(MPCConfig(), seed=args.seed, horizon=args.horizon),
+                         latency=args.latency, noise=args.noise, interpolation=args.interpolation, mpc=mpc,
+                         settle=TrialConfig().settle if args.controller == "hold" else None,
                          fast_threads=args.threads or default_threads(), precision=args.precision,
                          device=args.device)
     run = run_shape_trial(model, cable, target, config, start=args.seed, perception=args.perception == "stereo",
@@ -533,14 +535,14 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from dloshape import __version__
     from dloshape.control.loop import METHODS, TrialConfig
-    from dloshape.control.mpc import MAX_HORIZON, MPCConfig
+    from dloshape.control.mpc import MAX_HORIZON, MPC_PRESETS
     from dloshape.data.collect import CollectConfig
     from dloshape.demo import DEMO_METHODS, DEMO_TIME_LIMIT
     from dloshape.models.base import LIMITS
     from dloshape.models.fast import PRECISIONS
 
     # The defaults of the options below are the dataclasses' own.
-    trial, mpc = TrialConfig(), MPCConfig()
+    trial = TrialConfig()
     collect = SimpleNamespace(**{f.name: f.default for f in dataclasses.fields(CollectConfig)})
 
     parser = argparse.ArgumentParser(prog="dloshape", description="Data-driven 3D shape control of cables held by "
@@ -653,8 +655,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Gaussian noise on every observed node, m, in [0, 1) (default: %(default)s)")
     p.add_argument("--tolerance", type=_positive(), default=trial.tolerance,
                    help="success threshold e, m, > 0 (default: %(default)s)")
-    p.add_argument("--horizon", type=_int_in(1, MAX_HORIZON), default=mpc.horizon,
-                   help=f"MPC horizon h, 1..{MAX_HORIZON} steps (default: %(default)s)")
+    p.add_argument("--controller", choices=list(MPC_PRESETS), default="hold",
+                   help="the MPC's plan: hold (move, then stop, over a 0.8 s horizon, with the stop-and-settle "
+                   "rule) or paper (the paper's H = 5 held command; default: %(default)s)")
+    p.add_argument("--horizon", type=_int_in(1, MAX_HORIZON),
+                   help=f"MPC horizon h, 1..{MAX_HORIZON} steps (default: the controller's, "
+                   f"{'/'.join(str(c.horizon) for c in MPC_PRESETS.values())})")
     p.add_argument("--seed", type=_int_in(0), default=0, help="start configuration and DE seed, >= 0 (default: "
                    "%(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

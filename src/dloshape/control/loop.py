@@ -24,7 +24,7 @@ from dloshape.control.controllers import (
     StepInput,
 )
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
-from dloshape.control.mpc import MPC, ExactCheck, MPCConfig
+from dloshape.control.mpc import HOLD_MPC, MPC, ExactCheck, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
 from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, OracleConfig
 from dloshape.core import N_JOINTS, Cell, Observation, end_node_span
@@ -82,7 +82,7 @@ class TrialConfig:
             metres (success is judged on the cell's own observation).
         noise_seed: Seed of that noise.
         interpolation: ``index`` (Eq. 8) or ``arclength``.
-        mpc: MPC settings.
+        mpc: MPC settings (default ``HOLD_MPC``, "move, then stop"; the paper's is ``PAPER_MPC``).
         online: Online-learning settings.
         jacobian: Jacobian-servo settings.
         oracle: Oracle settings.
@@ -95,7 +95,7 @@ class TrialConfig:
             :class:`~dloshape.control.mpc.ExactCheck`) or ``auto`` (the default: bf16-checked
             where the native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
         settle: The stop-and-settle rule around the controller (:class:`~dloshape.control.controllers.SettleGate`;
-            ``None``: none).
+            ``None``: none, the paper's loop).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
             model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
             run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).
@@ -109,14 +109,14 @@ class TrialConfig:
     noise: float = 0.0
     noise_seed: int = 0
     interpolation: str = "index"
-    mpc: MPCConfig = field(default_factory=MPCConfig)
+    mpc: MPCConfig = HOLD_MPC
     online: OnlineConfig = field(default_factory=OnlineConfig)
     jacobian: JacobianConfig = field(default_factory=JacobianConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
     fast_threads: int = 1
     precision: str = "auto"
     device: str = "cpu"
-    settle: SettleConfig | None = None
+    settle: SettleConfig | None = field(default_factory=SettleConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))

@@ -26,7 +26,8 @@ from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
 from dloshape.models.base import rollout
 
-__all__ = ["MAX_HORIZON", "MPC", "ExactCheck", "MPCConfig", "Predictor", "rollout"]
+__all__ = ["HOLD_MPC", "MAX_HORIZON", "MPC", "MPC_PRESETS", "PAPER_MPC", "ExactCheck", "MPCConfig", "Predictor",
+           "rollout"]
 
 MAX_HORIZON = 100  # predicted steps; 20 times the paper's H = 5 (each step of the horizon is one more rollout)
 
@@ -95,6 +96,17 @@ class MPCConfig:
     def block_of_step(self) -> np.ndarray:
         """(moving,) the block whose command each moving step applies."""
         return np.repeat(np.arange(self.blocks), [len(b) for b in np.array_split(np.arange(self.moving), self.blocks)])
+
+
+# The paper's controller (section IV-A): H = 5 (0.25 s at 20 Hz), one command held over it, P 32, G 10.
+PAPER_MPC = MPCConfig()
+# The default controller's plan, "move, then stop": one command for 4 steps (0.2 s at 20 Hz), then
+# the arms stopped for 12 (0.6 s, about one period of the cable's swing at 1.6 Hz), the last predicted
+# shape weighted 4 times more: a plan is judged by where the cable settles, not by where it swings
+# through. P 16 and G 6 keep the arithmetic of a step near the paper's (7 x 16 x 16 = 1792 candidate
+# steps against 11 x 32 x 5 = 1760). Chosen by ``dloshape.experiments.hold_study`` (docs/control.md).
+HOLD_MPC = MPCConfig(horizon=16, move_steps=4, terminal_weight=4.0, de=DEConfig(population=16, generations=6))
+MPC_PRESETS = {"hold": HOLD_MPC, "paper": PAPER_MPC}
 
 
 @dataclass(frozen=True)

@@ -128,9 +128,45 @@ def run_hold_study(out: str | Path, candidates: list[str], cable: str = "origina
         run_jobs(_run, jobs, keep, workers=workers, in_flight=1)
     finally:
         bar.close()
+    rows = list(done.values())
     md = out / "study.md"
-    md.write_text(study_markdown(list(done.values()), candidates))
+    picture = plot_errors(rows, candidates, out / "errors.png")
+    md.write_text(study_markdown(rows, candidates) + (f"\n![error over time]({picture.name})\n" if picture else ""))
     return md
+
+
+def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, period: float = 0.05,
+                tolerance: float = 0.018) -> Path | None:
+    """A PNG: each candidate's shape error over time (median over its trials, and the 25-75 % band;
+    a finished trial keeps its last error), on a log scale, with the tolerance."""
+    from matplotlib.figure import Figure
+
+    kinds = sorted({r["targets"] for r in rows})
+    if not rows:
+        return None
+    fig = Figure(figsize=(6.5 * len(kinds), 4))
+    axes = fig.subplots(1, len(kinds), squeeze=False)[0]
+    for ax, kind in zip(axes, kinds, strict=True):
+        for name in candidates:
+            mine = [r["errors"] for r in rows if r["candidate"] == name and r["targets"] == kind and r.get("errors")]
+            if not mine:
+                continue
+            length = max(len(e) for e in mine)
+            padded = np.array([e + [e[-1]] * (length - len(e)) for e in mine])
+            t = np.arange(length) * period
+            (line,) = ax.plot(t, 100 * np.median(padded, axis=0), label=f"{name} ({len(mine)})")
+            ax.fill_between(t, 100 * np.quantile(padded, 0.25, axis=0), 100 * np.quantile(padded, 0.75, axis=0),
+                            color=line.get_color(), alpha=0.15)
+        ax.axhline(100 * tolerance, color="k", ls="--", lw=0.8)
+        ax.set_yscale("log")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("shape RMSE [cm], median and 25-75 %")
+        ax.set_title(f"{kind} targets", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:

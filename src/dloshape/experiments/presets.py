@@ -7,9 +7,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, NamedTuple, TypeVar
 
-from dloshape.control.differential_evolution import DEConfig
 from dloshape.control.loop import TrialConfig
-from dloshape.control.mpc import MPCConfig
+from dloshape.control.mpc import PAPER_MPC
 from dloshape.control.online import OnlineConfig
 from dloshape.errors import ConfigError
 from dloshape.sim.cable import CABLES, CableSpec
@@ -179,15 +178,10 @@ class Table3Preset:
     home_start: bool = False  # every trial from the nominal home configuration (trials differ by DE seed)
 
 
-# The paper's controller (section IV-A): DE-MPC with H = 5, one command held over the horizon, P 32,
-# G 10, no stop-and-settle rule. Table III's and IV's presets keep it, whatever the default becomes.
-PAPER_MPC = MPCConfig(horizon=5, blocks=1, move_steps=None, terminal_weight=0.0, velocity_weight=0.0,
-                      de=DEConfig(population=32, generations=10, mutation=0.5, crossover=0.9))
-
-
 def paper_protocol(time_limit: float, tolerance: float = 0.04, *, horizon: int = 5, online_lr: float | None = None,
                    precision: str = "fp32", **options: Any) -> TrialConfig:
-    """A trial protocol with the paper's controller (``PAPER_MPC``, H = ``horizon``), online learning
+    """A trial protocol with the paper's controller (``PAPER_MPC``, H = ``horizon``, no stop-and-settle
+    rule: Table III's and IV's presets keep it, whatever the default controller is), online learning
     at ``online_lr`` (``None``: the paper's 5e-7), the MPC's model in ``precision``; ``options``: the
     other :class:`~dloshape.control.loop.TrialConfig` fields (hold, latency, noise, ...)."""
     online = OnlineConfig() if online_lr is None else OnlineConfig(lr=online_lr)
