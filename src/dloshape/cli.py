@@ -528,8 +528,12 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     if args.results:
         from dloshape.results import publish
 
+        from dloshape.results import isa_class
+
+        # speed depends on the CPU's vector class: one published run per class (bench-mpc-avx2.md, ...)
+        name = f"bench-{args.target}-{isa_class()}" if args.target in ("mpc", "model") else f"bench-{args.target}"
         md = f"# `dloshape bench {args.target}`\n\n```json\n{json.dumps(result, indent=1)}\n```\n"
-        print(f"published: {publish(md, f'bench-{args.target}', args.results)}")
+        print(f"published: {publish(md, name, args.results)}")
 
 
 def build_parser() -> argparse.ArgumentParser:
