@@ -394,3 +394,20 @@ def test_the_table_says_what_the_oracles_score_means() -> None:
     assert "gripper matching" in _oracle_verdict([record(True)] * 19 + [record(False)])  # 95 %
     assert "does not suffice" in _oracle_verdict([record(True)] * 5 + [record(False)] * 5)
     assert _oracle_verdict([]) == ""
+
+
+def test_the_papers_controller_stays_in_every_table_preset() -> None:
+    """The default controller may change; Tables III and IV keep the paper's (H = 5, one held
+    command, P 32, G 10, no stop-and-settle rule)."""
+    from dloshape.control.loop import TrialConfig
+    from dloshape.control.mpc import HOLD_MPC, PAPER_MPC
+    from dloshape.experiments.presets import TABLE4_PRESETS
+
+    assert (PAPER_MPC.horizon, PAPER_MPC.blocks, PAPER_MPC.moving, PAPER_MPC.de.population,
+            PAPER_MPC.de.generations, PAPER_MPC.terminal_weight) == (5, 1, 5, 32, 10, 0.0)
+    for name, preset in {**TABLE3_PRESETS, **{f"table4-{k}": v for k, v in TABLE4_PRESETS.items()}}.items():
+        mpc = preset.protocol.mpc
+        assert preset.protocol.settle is None, name
+        expected = 10 if name == "peer-h10" else 5
+        assert mpc == PAPER_MPC.__class__(**{**PAPER_MPC.__dict__, "horizon": expected}), name
+    assert TrialConfig().mpc == HOLD_MPC and TrialConfig().settle is not None
