@@ -526,9 +526,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         for key, value in result.items():
             print(f"{key}: {value}")
     if args.results:
-        from dloshape.results import publish
-
-        from dloshape.results import isa_class
+        from dloshape.results import isa_class, publish
 
         # speed depends on the CPU's vector class: one published run per class (bench-mpc-avx2.md, ...)
         name = f"bench-{args.target}-{isa_class()}" if args.target in ("mpc", "model") else f"bench-{args.target}"

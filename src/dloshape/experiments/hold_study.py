@@ -141,14 +141,15 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
     a finished trial keeps its last error), on a log scale, with the tolerance."""
     from matplotlib.figure import Figure
 
-    kinds = sorted({r["targets"] for r in rows})
+    groups = sorted({(r["cable"], r["targets"]) for r in rows}, key=lambda g: (g[0] != "original", g))
     if not rows:
         return None
-    fig = Figure(figsize=(6.5 * len(kinds), 4))
-    axes = fig.subplots(1, len(kinds), squeeze=False)[0]
-    for ax, kind in zip(axes, kinds, strict=True):
+    fig = Figure(figsize=(5.5 * len(groups), 4))
+    axes = fig.subplots(1, len(groups), squeeze=False)[0]
+    for ax, (cable, kind) in zip(axes, groups, strict=True):
         for name in candidates:
-            mine = [r["errors"] for r in rows if r["candidate"] == name and r["targets"] == kind and r.get("errors")]
+            mine = [r["errors"] for r in rows
+                    if r["candidate"] == name and r["targets"] == kind and r["cable"] == cable and r.get("errors")]
             if not mine:
                 continue
             length = max(len(e) for e in mine)
@@ -161,7 +162,7 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
         ax.set_yscale("log")
         ax.set_xlabel("time [s]")
         ax.set_ylabel("shape RMSE [cm], median and 25-75 %")
-        ax.set_title(f"{kind} targets", fontsize=10)
+        ax.set_title(f"{cable}, {kind} targets", fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -172,18 +173,19 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
 def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:
     from dloshape.experiments.campaign import wilson_interval
 
-    lines = ["| candidate | targets | success [95 % CI] | time to hold [s], median / p90 | final error [cm], median | "
-             "compute per step [ms] |", "|---|---|---|---|---|---|"]
-    for name in candidates:
-        for kind in sorted({r["targets"] for r in rows}):
-            mine = [r for r in rows if r["candidate"] == name and r["targets"] == kind]
+    lines = ["| cable | targets | candidate | success [95 % CI] | time to hold [s], median / p90 | "
+             "final error [cm], median | compute per step [ms] |", "|---|---|---|---|---|---|---|"]
+    for cable, kind in sorted({(r["cable"], r["targets"]) for r in rows}, key=lambda g: (g[0] != "original", g)):
+        for name in candidates:
+            mine = [r for r in rows if r["candidate"] == name and r["targets"] == kind and r["cable"] == cable]
             if not mine:
                 continue
             ok = [r for r in mine if r["success"]]
             low, high = wilson_interval(len(ok), len(mine))
             times = [r["time_s"] for r in ok]
             held = f"{np.median(times):.1f} / {np.quantile(times, 0.9):.1f}" if times else "—"
-            lines.append(f"| {name} | {kind} | {len(ok)}/{len(mine)} [{100 * low:.0f}, {100 * high:.0f}] | {held} | "
+            rate = f"{len(ok)}/{len(mine)} [{100 * low:.0f}, {100 * high:.0f}]"
+            lines.append(f"| {cable} | {kind} | {name} | {rate} | {held} | "
                          f"{100 * np.median([r['final_error_m'] for r in mine]):.2f} | "
                          f"{np.mean([r['mpc_step_ms_mean'] for r in mine]):.0f} |")
     return "\n".join(lines) + "\n"
