@@ -41,11 +41,16 @@ def _peer(method: str = "mpc", mpc: MPCConfig = _PAPER, settle: SettleConfig | N
                        settle=settle)
 
 
+# The same plan at about a third of the arithmetic (5 x 10 x 12 = 600 candidate steps), stopped for 8
+# steps (0.4 s): what fits a 50 ms control period on a CPU without AVX-512 (bench-mpc-avx2.md).
+_MOVE_STOP_LITE = MPCConfig(horizon=12, move_steps=4, terminal_weight=4.0, de=DEConfig(population=10, generations=4))
+
 CANDIDATES: dict[str, TrialConfig] = {
     "paper": _peer(),
     "paper+settle": _peer(settle=SettleConfig()),
     "move-stop": _peer(mpc=_MOVE_STOP),
     "move-stop+settle": _peer(mpc=_MOVE_STOP, settle=SettleConfig()),
+    "move-stop-lite+settle": _peer(mpc=_MOVE_STOP_LITE, settle=SettleConfig()),
     "oracle": _peer("oracle"),
 }
 
