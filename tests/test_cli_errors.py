@@ -83,10 +83,12 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def _row(name: str, args: str, message: str, *, env: dict[str, str] | None = None, needs: str = "") -> object:
-    """One probe: the arguments (split on spaces), a fragment of the message, extra environment, and
-    what it needs (``readonly``: a folder the user cannot write; ``cv2``; ``no-ur-rtde``)."""
-    return pytest.param(args.split(), message, env or {}, needs, id=name)
+def _row(name: str, args: str | list[str], message: str, *, env: dict[str, str] | None = None,
+         needs: str = "") -> object:
+    """One probe: the arguments (a string split on spaces, or a list), a fragment of the message,
+    extra environment, and what it needs (``readonly``: a folder the user cannot write; ``cv2``;
+    ``no-ur-rtde``)."""
+    return pytest.param(args.split() if isinstance(args, str) else args, message, env or {}, needs, id=name)
 
 
 ROWS = [
@@ -136,8 +138,8 @@ ROWS = [
     _row("demo-scripted-too-short", "demo --scripted --duration 0.1 --out d", "duration must be a finite number of "
          "seconds >= 0.2"),
     # 4. seeds and devices
-    _row("collect-seed-negative", "collect --seed -1 --out c.h5", "argument --seed: must be an integer >= 0"),
-    _row("control-seed-negative", "control --seed -1", "argument --seed: must be an integer >= 0"),
+    _row("collect-seed-negative", "collect --seed -1 --out c.h5", "argument --seed: must be an integer in 0.."),
+    _row("control-seed-negative", "control --seed -1", "argument --seed: must be an integer in 0.."),
     _row("train-seed-negative", "train --data tiny.h5 --seed -1 --out t.pt", "argument --seed: must be an integer"),
     _row("train-device-unknown", "train --data tiny.h5 --device gpu7 --out t.pt", "argument --device: invalid choice"),
     _row("evaluate-device-unknown", "evaluate --data tiny.h5 --checkpoint tiny.pt --device gpu7",
@@ -192,6 +194,15 @@ ROWS = [
     _row("control-plot-extension", "control --plot p.xyz", "--plot p.xyz: plot path must end in one of"),
     _row("control-plot-read-only", "control --plot ro/p.png", "--plot ro/p.png: cannot write in ro", needs="readonly"),
     _row("control-video-extension", "control --video v.txt", "--video v.txt: video path must end in .mp4 or .gif"),
+    # 13. an empty value is a mistake, not "not given" (collect --out '' wrote data/original.h5)
+    _row("collect-out-empty", ["collect", "--out", ""], "argument --out: must not be empty"),
+    _row("control-checkpoint-empty", ["control", "--checkpoint", ""], "argument --checkpoint: must not be empty"),
+    _row("control-plot-empty", ["control", "--plot", ""], "argument --plot: must not be empty"),
+    _row("control-video-empty", ["control", "--video", ""], "argument --video: must not be empty"),
+    # 14. a seed HDF5 cannot store (it failed only at the final write, on every rerun)
+    _row("collect-seed-huge", "collect --seed 99999999999999999999999 --out c.h5",
+         "argument --seed: must be an integer in 0..9223372036854775807"),
+    _row("collect-seed-2-64", f"collect --seed {2**64} --out c.h5", "argument --seed: must be an integer in 0.."),
 ]
 
 
@@ -288,3 +299,14 @@ def test_a_known_gl_backend_without_its_library_breaks_only_rendering(tmp_path: 
     # Whether `import mujoco` or the context fails depends on the PyOpenGL build; either way one line
     # that names the backend's library.
     assert len(lines) == 1 and "osmesa" in lines[0] and "install" in lines[0] and "libosmesa6" in lines[0], lines
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
+    """``dloshape cables --json --no-pluck | head -c 20``: no BrokenPipeError traceback, the SIGPIPE status."""
+    proc = subprocess.Popen([sys.executable, "-m", "dloshape.cli", "cables", "--json", "--no-pluck"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path, env=_env({}))
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the reader goes away before the writer is done (it is still importing)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "BrokenPipeError" not in err

@@ -27,6 +27,10 @@ MAX_WORKERS = 256  # parallel worker processes of collect, reproduce and bench c
 # Checks of arguments: argparse types (bad values end as argparse's "error: argument --x: ...")
 # and checks of outputs, all made before any long work starts.
 
+# Seeds are stored as HDF5 int64 attributes and journal keys: larger ones would fail at the final write.
+SEED_MAX = 2**63 - 1
+
+
 def _int_in(lowest: int, highest: int | None = None) -> Callable[[str], int]:
     """An argparse type: an integer in ``lowest..highest`` (no upper end when ``highest`` is None)."""
     span = f"in {lowest}..{highest}" if highest is not None else f">= {lowest}"
@@ -581,7 +585,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=_positive(), default=None,
                    help=f"frames per second, > 0; 1/fps a multiple of the physics step (default: {collect.fps:g}; "
                    "with --real, the cell's rate)")
-    p.add_argument("--seed", type=_int_in(0), default=collect.seed, help="root seed, >= 0 (default: %(default)s)")
+    p.add_argument("--seed", type=_int_in(0, SEED_MAX), default=collect.seed,
+                   help="root seed, 0..2^63 - 1 (default: %(default)s)")
     p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=None,
                    help=f"parallel workers, 1..{MAX_WORKERS} (default: 2)")
     p.add_argument("--backend", choices=["processes", "ray"], default="processes", help="where episodes run")
@@ -608,7 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=_int_in(1), help="override the preset's epochs (>= 1)")
     p.add_argument("--batch-size", type=_int_in(1), help="override the preset's batch size (>= 1)")
     p.add_argument("--lr", type=_positive(), help="override the preset's learning rate (> 0)")
-    p.add_argument("--seed", type=_int_in(0), help="override the preset's seed (>= 0)")
+    p.add_argument("--seed", type=_int_in(0, SEED_MAX), help="override the preset's seed (0..2^63 - 1)")
     p.add_argument("--checkpoint-every", type=_int_in(1), help="epochs between checkpoints (>= 1)")
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="override the device (default: auto)")
     p.add_argument("--precision", choices=["fp32", "bf16"], help="bf16: train under bfloat16 autocast (AMX / "
@@ -663,8 +668,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=_int_in(1, MAX_HORIZON),
                    help=f"MPC horizon h, 1..{MAX_HORIZON} steps (default: the controller's, "
                    f"{'/'.join(str(c.horizon) for c in MPC_PRESETS.values())})")
-    p.add_argument("--seed", type=_int_in(0), default=0, help="start configuration and DE seed, >= 0 (default: "
-                   "%(default)s)")
+    p.add_argument("--seed", type=_int_in(0, SEED_MAX), default=0,
+                   help="start configuration and DE seed, >= 0 (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--video", help="write a video of the trial (.mp4 or .gif)")
     p.add_argument("--plot", help="write a Fig. 5-style picture of the trial (.png, or .pdf, .svg, ...)")
@@ -691,7 +696,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how many of the cable's 10 targets, 1..10 (default: %(default)s)")
     p.add_argument("--bound", type=_positive(math.pi), help="epsilon, the command bound of the minimisation, in "
                    "(0, pi] rad/s (default: the MPC's)")
-    p.add_argument("--seed", type=_int_in(0), default=0, help="DE seed, >= 0 (default: %(default)s)")
+    p.add_argument("--seed", type=_int_in(0, SEED_MAX), default=0, help="DE seed, >= 0 (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_stability)
 
@@ -750,7 +755,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes to collect, >= 1 (collect; default: %(default)s)")
     p.add_argument("--workers", type=_int_in(1, MAX_WORKERS), default=2,
                    help=f"worker processes, 1..{MAX_WORKERS} (collect; default: %(default)s)")
-    p.add_argument("--seed", type=_int_in(0), default=0, help="random seed, >= 0 (default: %(default)s)")
+    p.add_argument("--seed", type=_int_in(0, SEED_MAX), default=0, help="random seed, >= 0 (default: %(default)s)")
     p.add_argument("--results", metavar="DIR", help="also publish the figures, stamped with date, machine and "
                    "command, into DIR (e.g. docs/results)")
     p.set_defaults(func=_cmd_bench)
@@ -763,6 +768,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    for name, value in vars(args).items():  # an empty path or name is a mistake, never "not given"
+        if value == "":
+            print(f"dloshape: error: argument --{name.replace('_', '-')}: must not be empty", file=sys.stderr)
+            return 2
     with warnings.catch_warnings():  # restored on return: main() may run inside another program
         # A warning is one line too: "dloshape: warning: ...".
         warnings.showwarning = lambda message, *_a, **_k: print(f"dloshape: warning: {message}", file=sys.stderr)
@@ -774,6 +783,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("dloshape: interrupted", file=sys.stderr)
             return 130
+        except BrokenPipeError:  # the reader went away (``dloshape cables --json | head``): quiet, as CLI tools are
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # so that Python's own flush at exit does not fail again
+            return 141  # 128 + SIGPIPE
     return 0
 
 

@@ -51,6 +51,8 @@ CANDIDATES: dict[str, TrialConfig] = {
     "move-stop": _peer(mpc=_MOVE_STOP),
     "move-stop+settle": _peer(mpc=_MOVE_STOP, settle=SettleConfig()),
     "move-stop-lite+settle": _peer(mpc=_MOVE_STOP_LITE, settle=SettleConfig()),
+    # the arms stop only below 0.8 cm instead of 1.2: more margin to e where the settled shape drifts
+    "move-stop+settle-0.8": _peer(mpc=_MOVE_STOP, settle=SettleConfig(on_target=0.008)),
     "oracle": _peer("oracle"),
 }
 
