@@ -137,9 +137,30 @@ def run_hold_study(out: str | Path, candidates: list[str], cable: str = "origina
         bar.close()
     rows = list(done.values())
     md = out / "study.md"
-    picture = plot_errors(rows, candidates, out / "errors.png")
-    md.write_text(study_markdown(rows, candidates) + (f"\n![error over time]({picture.name})\n" if picture else ""))
+    picture = plot_errors(rows, list(CANDIDATES), out / "errors.png")
+    md.write_text(_HEADER + study_markdown(rows, list(CANDIDATES))
+                  + (f"\n![error over time]({picture.name})\n" if picture else ""))
     return md
+
+
+_HEADER = """# Reach and hold: candidate controllers on the same trials
+
+Success: shape RMSE below e = 1.8 cm held for 1 s within T = 30 s (`peer`'s protocol), from the
+perturbed start configurations. `peer` targets: 8-14 s of random motion, at least 15 cm RMS from
+the nominal start (the benchmark's generator); `rigid` targets: the gripper pair moved as one rigid
+body from home (a shift of up to 15/15/10 cm and a yaw of up to 45 degrees), a set the candidates
+were not chosen on. Every candidate runs the same (target, start) trials; the oracle is the joint
+servo to the target's recorded joints. Time to hold: when the held second ended (successes).
+Compute: the controller's mean time per step on this machine, one trial per core (two in
+parallel), the model in fp32. Candidates (`dloshape.experiments.hold_study.CANDIDATES`):
+
+- `paper`: the paper's MPC (H = 5, one command held over it, P 32, G 10);
+- `move-stop`: one command for 4 steps, then the arms stopped for 12, the last shape weighted 4x
+  (P 16, G 6; the default's `HOLD_MPC`); `move-stop-lite`: the same for 4 + 8 steps, P 10, G 4;
+- `+settle`: with the stop-and-settle rule (stop while within 1.2 cm, or while within 3 cm and the
+  cable moves faster than 2 cm/s RMS; `-0.8`: stop within 0.8 cm).
+
+"""
 
 
 def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, period: float = 0.05,
@@ -209,6 +230,12 @@ if __name__ == "__main__":
     parser.add_argument("--count", type=int, default=10)
     parser.add_argument("--trials", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--results", help="also publish the study into this folder (docs/results)")
     args = parser.parse_args()
-    print(run_hold_study(args.out, args.candidates, args.cable, args.targets, args.count, args.trials,
-                         workers=args.workers).read_text())
+    made = run_hold_study(args.out, args.candidates, args.cable, args.targets, args.count, args.trials,
+                          workers=args.workers)
+    print(made.read_text())
+    if args.results:
+        from dloshape.results import publish
+
+        print("published:", publish(made, "hold-study", args.results))

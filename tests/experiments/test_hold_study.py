@@ -1,0 +1,50 @@
+"""The reach-and-hold study's table, figure and target sets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dloshape.experiments.hold_study import CANDIDATES, plot_errors, study_markdown
+
+
+def _row(candidate: str, target: int, success: bool, cable: str = "original", kind: str = "peer") -> dict:
+    errors = [0.2, 0.05, 0.01, 0.01] if success else [0.2, 0.1, 0.05, 0.04]
+    return {"candidate": candidate, "cable": cable, "targets": kind, "target": target, "trial": 0,
+            "success": success, "time_s": 0.15 if success else 30.0, "final_error_m": errors[-1],
+            "mpc_step_ms_mean": 10.0, "errors": errors}
+
+
+def test_the_study_table_counts_each_candidate_on_each_target_set(tmp_path: Path) -> None:
+    rows = [_row("paper", 0, True), _row("paper", 1, False), _row("oracle", 0, True), _row("oracle", 1, True),
+            _row("oracle", 0, False, kind="rigid"), _row("oracle", 0, True, cable="shorter")]
+    md = study_markdown(rows, list(CANDIDATES))
+    lines = md.splitlines()
+    assert "| original | peer | paper | 1/2 [" in md and "| original | peer | oracle | 2/2 [" in md
+    assert "| original | rigid | oracle | 0/1 [0, " in md and "| shorter | peer | oracle | 1/1 [" in md
+    assert lines.index(next(x for x in lines if "| shorter |" in x)) > lines.index(
+        next(x for x in lines if "| original | rigid |" in x))  # the original cable first
+    assert "move-stop+settle |" not in md  # no rows: no line
+    picture = plot_errors(rows, list(CANDIDATES), tmp_path / "e.png")
+    assert picture is not None and picture.stat().st_size > 1000
+
+
+def test_rigid_targets_are_the_home_shape_moved_rigidly() -> None:
+    """Gravity does not change under a shift and a yaw of the gripper pair: the settled shape is the
+    home shape moved the same way (up to hysteresis), far from home, and reproducible."""
+    from dloshape.experiments.targets import rigid_target
+    from dloshape.sim import CABLES, DualArmCableEnv
+
+    cable = CABLES["original"]
+    home = DualArmCableEnv(cable).reset().positions
+    target = rigid_target(cable, 0)
+    assert np.array_equal(target.positions, rigid_target(cable, 0).positions)
+    assert np.sqrt(((target.positions - home) ** 2).sum(-1).mean()) > 0.05
+    # the best rigid fit (Kabsch) of home onto the target leaves millimetres, not centimetres
+    a, b = home - home.mean(0), target.positions - target.positions.mean(0)
+    u, _s, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(u @ vt))
+    rot = u @ np.diag([1.0, 1.0, d]) @ vt
+    residual = np.sqrt((((a @ rot) - b) ** 2).sum(-1).mean())
+    assert residual < 0.01, residual
