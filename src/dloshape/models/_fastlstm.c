@@ -983,8 +983,9 @@ static void run_job(job_t *j, int threads) {
 void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const float *states,
                  const float *commands, const float *packed, float *out, float *scratch, int threads,
                  const uint16_t *packed_bf16) {
-    job_t j = {B, M, S, A, MC, H, L, O, 1, M, O, states, commands, packed, out, scratch,
-               DLO_AMX ? packed_bf16 : 0, 0};
+    job_t j = {.B = B, .M = M, .S = S, .A = A, .MC = MC, .H = H, .L = L, .O = O, .lanes = 1, .MS = M, .LDO = O,
+               .states = states, .commands = commands, .packed = packed, .out = out, .scratch = scratch,
+               .packed_bf16 = DLO_AMX ? packed_bf16 : 0, .P = 0};
     pthread_mutex_lock(&call_mu);  /* one call at a time: the lanes share the pool */
     run_job(&j, threads);
     pthread_mutex_unlock(&call_mu);
@@ -1001,8 +1002,10 @@ void dlo_rollout(int B, int M, int HZ, int S, int A, int H, int L, float *traj, 
     pthread_mutex_lock(&call_mu);
     for (int i = 0; i < HZ; i++) {
         const int P = shared && M - 1 - i > 0 ? M - 1 - i : 0;
-        job_t j = {B, M, S, A, M - 1 + HZ, H, L, S, 1, M + HZ, (M + HZ) * S, traj + (long)i * S,
-                   commands + (long)i * A, packed, traj + (long)(M + i) * S, scratch, DLO_AMX ? packed_bf16 : 0, P};
+        job_t j = {.B = B, .M = M, .S = S, .A = A, .MC = M - 1 + HZ, .H = H, .L = L, .O = S, .lanes = 1,
+                   .MS = M + HZ, .LDO = (M + HZ) * S, .states = traj + (long)i * S, .commands = commands + (long)i * A,
+                   .packed = packed, .out = traj + (long)(M + i) * S, .scratch = scratch,
+                   .packed_bf16 = DLO_AMX ? packed_bf16 : 0, .P = P};
         run_job(&j, threads);
     }
     pthread_mutex_unlock(&call_mu);

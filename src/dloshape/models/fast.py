@@ -397,9 +397,10 @@ class FastTimeSeries:
         u = commands.contiguous()
         out = torch.empty(b, *self._out_shape)
         assert self._lib is not None
-        self._lib.dlo_forward(b, m, self._size, u.shape[-1], u.shape[1], self._hidden, self._num_layers, self._size,
-                              s.data_ptr(), u.data_ptr(), self._packed_ptr, out.data_ptr(), self._scratch_ptr,
-                              self.threads, self._bf16_ptr)
+        native.call(self._lib, "dlo_forward", B=b, M=m, S=self._size, A=u.shape[-1], MC=u.shape[1], H=self._hidden,
+                    L=self._num_layers, O=self._size, states=s.data_ptr(), commands=u.data_ptr(),
+                    packed=self._packed_ptr, out=out.data_ptr(), scratch=self._scratch_ptr, threads=self.threads,
+                    packed_bf16=self._bf16_ptr)
         return out
 
     def forward_unchecked(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
@@ -466,9 +467,10 @@ class FastTimeSeries:
         ``shared``: every sample has the same history (used where ``share_prefix`` is on)."""
         assert self._lib is not None
         b, m = traj.shape[0], traj.shape[1] - horizon
-        self._lib.dlo_rollout(b, m, horizon, self._size, u.shape[-1], self._hidden, self._num_layers,
-                              traj.ctypes.data, u.ctypes.data, self._packed_ptr, self._scratch_ptr, self.threads,
-                              self._bf16_ptr, int(shared and self.share_prefix))
+        native.call(self._lib, "dlo_rollout", B=b, M=m, HZ=horizon, S=self._size, A=u.shape[-1], H=self._hidden,
+                    L=self._num_layers, traj=traj.ctypes.data, commands=u.ctypes.data, packed=self._packed_ptr,
+                    scratch=self._scratch_ptr, threads=self.threads, packed_bf16=self._bf16_ptr,
+                    shared=int(shared and self.share_prefix))
         return traj[:, m:].reshape(b, horizon, *self._out_shape)
 
     def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:

@@ -20,8 +20,9 @@ import tempfile
 from functools import cache
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
-__all__ = ["amx_available", "cache_dir", "load"]
+__all__ = ["SIGNATURES", "amx_available", "cache_dir", "call", "load"]
 
 log = logging.getLogger(__name__)
 
@@ -87,22 +88,38 @@ def load() -> ctypes.CDLL | None:
             log.warning("building the native fast path failed (%s); using Numba", exc)
             return None
     lib = ctypes.CDLL(str(target))
-    c_int, ptr = ctypes.c_int, ctypes.c_void_p
-    lib.dlo_forward.argtypes = [c_int] * 8 + [ptr] * 5 + [c_int, ptr]
-    lib.dlo_forward.restype = None
-    lib.dlo_rollout.argtypes = [c_int] * 7 + [ptr] * 4 + [c_int, ptr, c_int]
-    lib.dlo_rollout.restype = None
-    lib.dlo_amx_init.argtypes = []
-    lib.dlo_amx_init.restype = c_int
-    lib.dlo_amx_size.argtypes = [c_int, c_int]
-    lib.dlo_amx_size.restype = ctypes.c_long
-    lib.dlo_amx_pack.argtypes = [c_int, c_int, ptr, ptr]
-    lib.dlo_amx_pack.restype = None
-    lib.dlo_scratch_size.argtypes = [c_int, c_int, c_int, c_int]
-    lib.dlo_scratch_size.restype = ctypes.c_long
-    lib.dlo_start_worker.argtypes = []
-    lib.dlo_start_worker.restype = c_int
+    for name, (restype, params) in SIGNATURES.items():
+        function = getattr(lib, name)
+        function.argtypes = [kind for _, kind in params]
+        function.restype = restype
     return lib
+
+
+_int, _ptr = ctypes.c_int, ctypes.c_void_p
+# The kernel's entry points, each parameter by its name in _fastlstm.c: ``call`` passes arguments by
+# these names, so that a reordered or missing argument is an error, not memory written in silence.
+SIGNATURES: dict[str, tuple[Any, tuple[tuple[str, Any], ...]]] = {
+    "dlo_forward": (None, (("B", _int), ("M", _int), ("S", _int), ("A", _int), ("MC", _int), ("H", _int),
+                           ("L", _int), ("O", _int), ("states", _ptr), ("commands", _ptr), ("packed", _ptr),
+                           ("out", _ptr), ("scratch", _ptr), ("threads", _int), ("packed_bf16", _ptr))),
+    "dlo_rollout": (None, (("B", _int), ("M", _int), ("HZ", _int), ("S", _int), ("A", _int), ("H", _int),
+                           ("L", _int), ("traj", _ptr), ("commands", _ptr), ("packed", _ptr), ("scratch", _ptr),
+                           ("threads", _int), ("packed_bf16", _ptr), ("shared", _int))),
+    "dlo_amx_init": (_int, ()),
+    "dlo_amx_size": (ctypes.c_long, (("K", _int), ("N", _int))),
+    "dlo_amx_pack": (None, (("K", _int), ("N", _int), ("w", _ptr), ("out", _ptr))),
+    "dlo_scratch_size": (ctypes.c_long, (("B", _int), ("M", _int), ("H", _int), ("K0", _int))),
+    "dlo_start_worker": (_int, ()),
+}
+
+
+def call(lib: ctypes.CDLL, name: str, **arguments: Any) -> Any:
+    """``lib.name(...)`` with every parameter given by its name (``SIGNATURES``)."""
+    params = [p for p, _ in SIGNATURES[name][1]]
+    if set(arguments) != set(params):
+        missing, extra = sorted(set(params) - set(arguments)), sorted(set(arguments) - set(params))
+        raise TypeError(f"{name}: missing {missing}, unexpected {extra}")
+    return getattr(lib, name)(*(arguments[p] for p in params))
 
 
 @cache
