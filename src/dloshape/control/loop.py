@@ -155,6 +155,7 @@ class TrialResult:
         online_restorations: Online-learning steps undone by its guard.
         time_to_threshold_s: First time the RMSE was below e (``None``: never).
         mean_error_m: The RMSE averaged over the trial's observations.
+        settled_steps: Control steps the stop-and-settle rule held the arms still.
     """
 
     success: bool
@@ -168,12 +169,13 @@ class TrialResult:
     online_restorations: int = 0
     time_to_threshold_s: float | None = None
     mean_error_m: float = float("nan")
+    settled_steps: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {"success": self.success, "failure": self.failure, "final_error_m": self.final_error_m,
                 "time_s": self.time_s, "steps": self.steps, "mpc_step_ms_mean": self.mpc_step_ms_mean,
                 "online_restorations": self.online_restorations, "time_to_threshold_s": self.time_to_threshold_s,
-                "mean_error_m": self.mean_error_m}
+                "mean_error_m": self.mean_error_m, "settled_steps": self.settled_steps}
 
 
 def _error(positions: np.ndarray, target: np.ndarray) -> float:
@@ -312,4 +314,5 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                        mpc_step_ms_mean=float(np.mean(solve_ms)) if solve_ms else 0.0, errors=errors, shapes=shapes,
                        online_restorations=learner.restorations if learner else 0,
                        time_to_threshold_s=None if first is None else first * env.control_period,
-                       mean_error_m=float(np.mean(errors)))
+                       mean_error_m=float(np.mean(errors)),
+                       settled_steps=controller.stopped if isinstance(controller, SettleGate) else 0)

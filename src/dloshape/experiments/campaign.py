@@ -110,6 +110,7 @@ class TrialRecord:
     start_error_m: float = float("nan")
     time_to_threshold_s: float | None = None
     mean_error_m: float = float("nan")
+    settled_steps: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
