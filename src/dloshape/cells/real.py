@@ -72,7 +72,7 @@ class RealCell:
         self.nodes = nodes
         self.cable = cable
         self._period = control_period
-        self.d_L = overextension_ratio * end_node_span(cable)
+        self.end_span_limit = overextension_ratio * end_node_span(cable)
         self._wait = wait
         self._clock = clock
         self._t0 = clock()
@@ -102,7 +102,7 @@ class RealCell:
             positions = np.asarray(nodes, dtype=float)
         velocities = (np.zeros_like(positions) if lost or previous is None
                       else (positions - previous.positions) / self._period)
-        overextended = bool(not lost and np.linalg.norm(positions[0] - positions[-1]) >= self.d_L)
+        overextended = bool(not lost and np.linalg.norm(positions[0] - positions[-1]) >= self.end_span_limit)
         status = Status(perception_lost=lost, overextended=overextended, speed_clipped=clipped)
         qd = np.zeros(N_JOINTS) if previous is None else (q - previous.joint_positions) / self._period
         self._last = Observation(positions=positions, velocities=velocities, joint_positions=q, joint_velocities=qd,

@@ -116,7 +116,9 @@ class DualArmCableEnv:
         self._seed = seed
         self.rng = np.random.default_rng(seed)
         self._node_weights = _node_weights(cable)
-        self.d_L = self.config.overextension_ratio * cable.length
+        # the simulator's overextension limit is on the grippers' distance (ratio x L); the real cell,
+        # which sees only the nodes, limits the end nodes' span (ratio x L (n - 1) / n, end_span_limit)
+        self.grip_distance_limit = self.config.overextension_ratio * cable.length
         self._geom_group = _geom_groups(self.model, self.index)
         lo, hi = self.index.joint_range[:, 0], self.index.joint_range[:, 1]
         self._setpoint_lo = lo + self.config.joint_limit_margin
@@ -283,7 +285,7 @@ class DualArmCableEnv:
             raise SimulationDivergedError(f"simulation diverged at t = {self.time:.3f} s (a cable node moves faster "
                                           f"than {self.config.max_node_speed} m/s)")
         grips = self.grip_positions()
-        if np.linalg.norm(grips[0] - grips[1]) >= self.d_L or obs.end_gap > self.config.max_end_gap:
+        if np.linalg.norm(grips[0] - grips[1]) >= self.grip_distance_limit or obs.end_gap > self.config.max_end_gap:
             obs = dataclasses.replace(obs, status=dataclasses.replace(status, overextended=True))
         self._last = obs
         return obs
@@ -306,7 +308,7 @@ class DualArmCableEnv:
         try:
             while float(d.time) < end - 0.5 * coarse:
                 grips = d.site_xpos[sites]
-                if float(np.linalg.norm(grips[1] - grips[0])) >= self.d_L:
+                if float(np.linalg.norm(grips[1] - grips[0])) >= self.grip_distance_limit:
                     return
                 chunk = min(self._chunk, round((end - float(d.time)) / coarse))
                 if float(np.abs(d.qvel[self.index.cable_dof]).max()) >= scene.taut_joint_speed:
