@@ -109,7 +109,9 @@ def run_hold_study(out: str | Path, candidates: list[str], cable: str = "origina
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
-    if targets == "peer":
+    if count == 0:  # only the table and the figure, from the journal
+        indices = []
+    elif targets == "peer":
         p = TABLE3_PRESETS["peer"]
         indices = select_targets(cable_named(cable), count, p.target_motion, p.min_distance)
     else:
@@ -183,9 +185,10 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
             length = max(len(e) for e in mine)
             padded = np.array([e + [e[-1]] * (length - len(e)) for e in mine])
             t = np.arange(length) * period
-            (line,) = ax.plot(t, 100 * np.median(padded, axis=0), label=f"{name} ({len(mine)})")
+            colour = f"C{candidates.index(name) % 10}"  # one colour per candidate in every panel
+            ax.plot(t, 100 * np.median(padded, axis=0), color=colour, label=f"{name} ({len(mine)})")
             ax.fill_between(t, 100 * np.quantile(padded, 0.25, axis=0), 100 * np.quantile(padded, 0.75, axis=0),
-                            color=line.get_color(), alpha=0.15)
+                            color=colour, alpha=0.15)
         ax.axhline(100 * tolerance, color="k", ls="--", lw=0.8)
         ax.set_yscale("log")
         ax.set_xlabel("time [s]")
@@ -227,7 +230,7 @@ if __name__ == "__main__":
     parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
     parser.add_argument("--cable", default="original")
     parser.add_argument("--targets", default="peer", choices=["peer", "rigid"])
-    parser.add_argument("--count", type=int, default=10)
+    parser.add_argument("--count", type=int, default=10, help="targets (0: only write the table from the journal)")
     parser.add_argument("--trials", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--results", help="also publish the study into this folder (docs/results)")
