@@ -161,6 +161,12 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     from tqdm import tqdm
 
     device = config.resolved_device()
+    if config.precision == "bf16" and device.type == "cpu":
+        from dloshape.models.fast import bf16_supported
+
+        if not bf16_supported():  # oneDNN has no bfloat16 LSTM here: it fails at the first batch otherwise
+            raise ConfigError("precision bf16 needs a CPU with native bfloat16 (AVX512-BF16 or AMX), which this one "
+                              "lacks: use precision fp32")
     train_set = WindowDataset(data, spec.history, spec.state, 1, "train", config.val_fraction, config.split_seed)
     val_set = WindowDataset(val_data or data, spec.history, spec.state, 1, "val" if val_data is None else "all",
                             config.val_fraction, config.split_seed)

@@ -213,7 +213,16 @@ def test_fine_tuning_starts_from_a_checkpoint_and_can_freeze_its_lstm(tiny_data:
 
 
 def test_bf16_training_keeps_fp32_weights_and_learns_as_fp32_does(tiny_data: Path, tmp_path: Path) -> None:
+    from dloshape import ConfigError
+    from dloshape.models.fast import bf16_supported
+
     spec = ModelSpec("timeseries", "pos", 2, hidden=32, layers=1)
+    if not bf16_supported():  # refused in one line before any work, not a oneDNN error at the first batch
+        with pytest.raises(ConfigError, match="precision bf16 needs a CPU with native bfloat16"):
+            train(tiny_data, spec, dataclasses.replace(CFG, epochs=1, precision="bf16"), tmp_path / "b.pt",
+                  progress=False)
+        assert not (tmp_path / "b.pt").exists()
+        pytest.skip("no native bfloat16 on this CPU: bf16 training is refused (checked above)")
     rows = {}
     for precision in ("fp32", "bf16"):
         out = tmp_path / f"{precision}.pt"
