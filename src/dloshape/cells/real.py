@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from dloshape.core import D_L_RATIO, N_JOINTS, Observation, Status, end_node_span, split_arms
@@ -39,6 +38,7 @@ from dloshape.perception.stereo import StereoPerception
 from dloshape.robots.cameras import CameraPair, OpenCVCameraPair, camera_spec, open_camera_pair
 from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
 from dloshape.robots.safety import SafeArm, SafetyConfig, SafetyStop
+from dloshape.sim import mujoco  # MuJoCo as dloshape.sim imports it: under a checked MUJOCO_GL
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.scene import build_scene
 

@@ -13,11 +13,11 @@ import copy
 import math
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
+from dloshape.sim import mujoco  # MuJoCo as dloshape.sim imports it: under a checked MUJOCO_GL
 from dloshape.sim.env import DualArmCableEnv
 from dloshape.sim.scene import ARMS
 
