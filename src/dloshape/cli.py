@@ -717,12 +717,14 @@ def build_parser() -> argparse.ArgumentParser:
                    "loop; interpolation: index vs arc-length on the n = 28 and n = 12 cables; online: how much "
                    "online learning changes the predictions within a trial, at several learning rates; finetune: "
                    "a model of another hose fine-tuned on 160 episodes against one trained from scratch on them)")
-    p.add_argument("--preset", choices=["quick", "quick-bf16", "quick-bf16-checked", "paper", "near", "hard", "peer",
-                                        "peer-shorter", "peer-h10", "realtime", "mismatch", "mismatch-ol1e-4"],
+    from dloshape.experiments.presets import TABLE3_PRESETS, TABLE4_PRESETS
+
+    p.add_argument("--preset", choices=list(dict.fromkeys([*TABLE3_PRESETS, *TABLE4_PRESETS])),
                    default="quick", help="size and protocol (default: %(default)s). table3: paper: targets from the "
                    "held-out frames of data/<cable>.h5, home starts; near: the paper's sizes on generated targets; "
                    "hard: targets further away; peer: Yu et al.'s e = 1.8 cm held 1 s, every controller (MPC in bf16), "
-                   "on the original cable (peer-shorter: on the shorter one; peer-h10: its MPC row with H = 10); "
+                   "on the original cable (peer-shorter: on the shorter one; peer-h10: its MPC row with H = 10; "
+                   "peer-hold: the default controller on the six cables, beside the oracle); "
                    "realtime: paper with a one-step measurement delay and 3 mm node noise; quick-bf16: quick with "
                    "the MPC's model in bfloat16 (quick-bf16-checked: with precision bf16-checked); "
                    "mismatch: cables the model was not trained on")

@@ -405,8 +405,13 @@ def test_the_papers_controller_stays_in_every_table_preset() -> None:
 
     assert (PAPER_MPC.horizon, PAPER_MPC.blocks, PAPER_MPC.moving, PAPER_MPC.de.population,
             PAPER_MPC.de.generations, PAPER_MPC.terminal_weight) == (5, 1, 5, 32, 10, 0.0)
+    from dloshape.experiments.presets import DEFAULT_CONTROLLER_PRESETS
+
     for name, preset in {**TABLE3_PRESETS, **{f"table4-{k}": v for k, v in TABLE4_PRESETS.items()}}.items():
         mpc = preset.protocol.mpc
+        if name in DEFAULT_CONTROLLER_PRESETS:
+            assert mpc == HOLD_MPC and preset.protocol.settle == TrialConfig().settle, name
+            continue
         assert preset.protocol.settle is None, name
         expected = 10 if name == "peer-h10" else 5
         assert mpc == PAPER_MPC.__class__(**{**PAPER_MPC.__dict__, "horizon": expected}), name

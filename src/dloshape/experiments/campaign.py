@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from dloshape.control.loop import TrialConfig
+from dloshape.control.mpc import HOLD_MPC
 from dloshape.experiments.presets import (
     PAPER_TABLE3,
     PAPER_TABLE4,
@@ -347,7 +348,8 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
                f"noise {100 * trial.noise:g} cm" if trial.noise else "",
                f"targets >= {100 * preset.min_distance:g} cm from the start" if preset.min_distance else "",
                f"MPC model in {trial.precision}" if trial.precision != "fp32" else "",
-               f"MPC horizon H = {trial.mpc.horizon}" if trial.mpc.horizon != 5 else ""]
+               f"MPC horizon H = {trial.mpc.horizon}" if trial.mpc.horizon != 5 and trial.mpc != HOLD_MPC else "",
+               "the default controller (hold: move, then stop, with the settle rule)" if trial.mpc == HOLD_MPC else ""]
     extra = "".join(f", {o}" for o in options if o)
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
             f"T = {trial.time_limit:g} s, e = {100 * trial.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "

@@ -220,6 +220,10 @@ REALTIME_ROWS = tuple((cable, method) for cable in ("original", "shorter")
                       for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
 MISMATCH_ROWS = tuple((cable, method) for cable in MISMATCH_CABLES for method in ("mpc", "mpc+ol", "jacobian"))
 PEER_ROWS = tuple(("original", method) for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
+HOLD_ROWS = tuple((cable, method) for cable in ("original", "heavier", "longer", "shorter", "more_nodes", "less_nodes")
+                  for method in ("mpc+i" if cable.endswith("_nodes") else "mpc", "oracle"))
+# Presets that run the default controller rather than the paper's.
+DEFAULT_CONTROLLER_PRESETS = ("peer-hold",)
 
 TABLE3_PRESETS = {
     # About 20 minutes on 2 cores: every row, 2 targets x 1 trial, 20 s per trial.
@@ -258,6 +262,11 @@ TABLE3_PRESETS = {
     "peer-shorter": Table3Preset(rows=tuple(("shorter", m) for _, m in PEER_ROWS), targets=30, trials=3,
                                  protocol=paper_protocol(30.0, 0.018, hold=1.0, precision="bf16"),
                                  target_motion=(8.0, 14.0), min_distance=0.15),
+    # peer's protocol with the default controller (hold: move, then stop, and the stop-and-settle rule)
+    # on the six cables of Table III, beside the oracle (issue 26's target: >= 95 %, at or above the oracle).
+    "peer-hold": Table3Preset(rows=HOLD_ROWS, targets=30, trials=3,
+                              protocol=TrialConfig(time_limit=30.0, tolerance=0.018, hold=1.0),
+                              target_motion=(8.0, 14.0), min_distance=0.15),
     # The paper protocol with the real system's loop: each command computed from the measurement one
     # control step old (K = 1, as at the paper's 5 Hz) and 3 mm of Gaussian noise on every observed
     # node (our stereo perception's errors: mean 1.2-2.3 mm, max 4.3 mm; docs/real_world.md).
