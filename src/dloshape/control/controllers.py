@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from dloshape.control.cost import shape_rmse
 from dloshape.control.mpc import MPC
 from dloshape.control.online import OnlineLearner
 from dloshape.control.servo import JacobianServo, JointServo
@@ -69,10 +70,6 @@ class MPCController:
     def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
         if self.learner is not None:
             self.learner.update(states, commands, measured)
-
-    @property
-    def restorations(self) -> int:
-        return self.learner.restorations if self.learner is not None else 0
 
 
 class JacobianController:
@@ -142,7 +139,7 @@ class SettleGate:
     def step(self, view: StepInput) -> np.ndarray:
         start = time.perf_counter()
         obs = view.observation
-        error = float(np.sqrt(((obs.positions - self.target) ** 2).sum(-1).mean()))
+        error = float(shape_rmse(obs.positions, self.target))
         speed = float(np.sqrt((obs.velocities ** 2).sum(-1).mean()))
         cfg = self.config
         if error < cfg.on_target or (error < cfg.near and speed > cfg.speed):

@@ -188,6 +188,7 @@ class MPC:
         self.check = check
         self.last_exact_evaluations = 0
         self.rng = np.random.default_rng(self.config.seed)
+        self._block_of_step = self.config.block_of_step  # once: _commands runs every DE generation
         self._previous: np.ndarray | None = None
         self.last_solve_ms = 0.0
         self.last_cost = float("nan")
@@ -212,7 +213,7 @@ class MPC:
         if c.moving == h and c.blocks in (1, h):
             return np.broadcast_to(blocks, (p, h, N_JOINTS))
         out = np.zeros((p, h, N_JOINTS), dtype=x.dtype)
-        out[:, :c.moving] = blocks[:, c.block_of_step]
+        out[:, :c.moving] = blocks[:, self._block_of_step]
         return out
 
     def _sequences(self, x: np.ndarray) -> torch.Tensor:

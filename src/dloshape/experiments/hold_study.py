@@ -27,7 +27,6 @@ from dloshape.jobs import Journal, run_jobs
 
 __all__ = ["CANDIDATES", "StudyTrial", "run_hold_study"]
 
-_PAPER = PAPER_MPC
 # "Move, then stop": one command for 4 steps (0.2 s), then the arms stopped for 12 (0.6 s, about one
 # period of the swing at 1.6 Hz), the last shape weighted: the plan is judged by where the cable
 # settles, not by where it swings through. P 16, G 6: about the paper's arithmetic per step.
@@ -35,7 +34,7 @@ _MOVE_STOP = MPCConfig(horizon=16, move_steps=4, terminal_weight=4.0, de=DEConfi
 
 
 
-def _peer(method: str = "mpc", mpc: MPCConfig = _PAPER, settle: SettleConfig | None = None) -> TrialConfig:
+def _peer(method: str = "mpc", mpc: MPCConfig = PAPER_MPC, settle: SettleConfig | None = None) -> TrialConfig:
     """A trial under ``peer``'s protocol: e = 1.8 cm held 1 s, T = 30 s."""
     return TrialConfig(method=Method.parse(method), time_limit=30.0, tolerance=0.018, hold=1.0, mpc=mpc,
                        settle=settle)
