@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from dloshape.control.cost import settle_cost, shape_rmse
+from dloshape.control.differential_evolution import DEConfig
 from dloshape.control.mpc import MPC, MPCConfig
 from dloshape.errors import ConfigError
 
@@ -60,10 +63,35 @@ def test_settle_cost_terms() -> None:
     np.testing.assert_allclose(torch_cost.numpy(), settle_cost(preds, target, 2.0, 1.0))
 
 
+def _drifting(states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+    """The integrator with a bias: it predicts every node drifting 2 mm per step along x whatever
+    the command, where the true cell stays put (a model's error at rest)."""
+    return _integrator(states, commands) + torch.tensor([0.002, 0.0, 0.0], dtype=states.dtype)
+
+
+def test_rest_speed_takes_a_drift_at_rest_as_the_model_s_bias() -> None:
+    """On target and at rest, the biased model's plan works against its phantom drift (u = -0.02
+    on joint 0, moving the true cell off target); offset-free at rest, it keeps the arms still. A
+    cable that moves faster than rest_speed keeps the model's own free response."""
+    target = _straight(4)
+    at_rest = np.stack([target, target])  # M = 2: the last two states, the same
+    config = MPCConfig(horizon=4, move_steps=1, terminal_weight=2.0, de=DEConfig(population=24, generations=20))
+    biased = MPC(_drifting, 2, target, 10.0, config).step(at_rest, np.zeros((1, 12)))
+    assert biased[0] == pytest.approx(-0.08, abs=0.02)  # 4 steps of 2 mm drift, undone by 0.1 x u
+    rest = dataclasses.replace(config, rest_speed=0.05)
+    still = MPC(_drifting, 2, target, 10.0, rest).step(at_rest, np.zeros((1, 12)))
+    assert abs(still[0]) < 0.01
+    moving = np.stack([target - [0.01, 0.0, 0.0], target])  # 1 cm in 0.05 s: 0.2 m/s, above 0.05
+    fast = MPC(_drifting, 2, target, 10.0, rest).step(moving, np.zeros((1, 12)))
+    plain = MPC(_drifting, 2, target, 10.0, config).step(moving, np.zeros((1, 12)))
+    np.testing.assert_allclose(fast, plain)
+
+
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"move_steps": 0}, "move_steps"), ({"move_steps": 6}, "move_steps"),
     ({"blocks": 6}, "blocks"), ({"move_steps": 2, "blocks": 3}, "blocks"),
     ({"terminal_weight": -1.0}, "terminal_weight"), ({"velocity_weight": float("inf")}, "velocity_weight"),
+    ({"rest_speed": -0.1}, "rest_speed"), ({"rest_speed": float("nan")}, "rest_speed"),
 ])
 def test_plan_settings_are_checked(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):

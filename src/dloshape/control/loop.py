@@ -252,7 +252,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             learner = OnlineLearner(model, config.online, device=device, predictors=(predictor, exact))
         to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
         mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * end_node_span(env.cable), config.mpc, to_cost,
-                  device=device, check=check)
+                  device=device, check=check, control_period=env.control_period)
         controller = MPCController(mpc, learner)
     elif method.controller == "jacobian":
         controller = JacobianController(JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]),

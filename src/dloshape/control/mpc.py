@@ -52,6 +52,12 @@ class MPCConfig:
         terminal_weight: Extra weight on the last predicted shape's RMSE (the shape the plan ends on).
         velocity_weight: Weight on the RMS node displacement of the last predicted step, metres per
             step (the swing a plan leaves in the cable).
+        rest_speed: Offset-free prediction at rest, m/s (RMS node speed; 0: off). Where the measured
+            cable moves slower than this, its free response is taken to be rest: each candidate's
+            predicted trajectory is corrected by what the model predicts with the arms stopped
+            (that prediction minus the newest state), weighted by 1 - speed / ``rest_speed``. A
+            model's drift at rest is its bias, not the cable's motion; left in, the plan works
+            against a drift that never comes and settles off target.
         warm_start: Seed DE with the previous step's solution.
         de: Differential evolution settings.
         seed: Seed of DE's random generator (>= 0).
@@ -65,6 +71,7 @@ class MPCConfig:
     move_steps: int | None = None
     terminal_weight: float = 0.0
     velocity_weight: float = 0.0
+    rest_speed: float = 0.0
     warm_start: bool = True
     de: DEConfig = field(default_factory=DEConfig)
     seed: int = 0
@@ -84,6 +91,8 @@ class MPCConfig:
             raise ConfigError(f"blocks must be in 1..{self.moving} (the steps the arms move), got {self.blocks}")
         if not (0 <= self.terminal_weight < np.inf and 0 <= self.velocity_weight < np.inf):
             raise ConfigError("terminal_weight and velocity_weight must be finite and >= 0")
+        if not 0 <= self.rest_speed < np.inf:
+            raise ConfigError(f"rest_speed must be finite and >= 0 m/s, got {self.rest_speed}")
         if self.velocity_weight and self.horizon < 2:
             raise ConfigError("velocity_weight needs a horizon of at least 2 steps")
 
@@ -156,12 +165,13 @@ class MPC:
         check: Where ``predict`` approximates an exact model: that model and the error bounds, so
             that comparisons within the bounds are settled exactly (``last_exact_evaluations``
             counts the candidates scored again in the last step).
+        control_period: Seconds per step (the measured speed of ``config.rest_speed``).
     """
 
     def __init__(self, predict: Predictor, history: int, target: np.ndarray, stretch_threshold: float,
                  config: MPCConfig | None = None, to_cost_nodes: np.ndarray | None = None,
                  device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32,
-                 check: ExactCheck | None = None):
+                 check: ExactCheck | None = None, control_period: float = 0.05):
         from dloshape.runtime import check_device
 
         self.predict = predict
@@ -192,6 +202,10 @@ class MPC:
         self._previous: np.ndarray | None = None
         self.last_solve_ms = 0.0
         self.last_cost = float("nan")
+        self.control_period = control_period
+        # per step: the rest weight, and each predictor's correction (H, N_model, D) (see rest_speed)
+        self._rest_weight = 0.0
+        self._rest: dict[int, np.ndarray] = {}
 
     @property
     def last_decision(self) -> np.ndarray:
@@ -223,7 +237,24 @@ class MPC:
     def evaluate(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray,
                  predict: Predictor | None = None) -> np.ndarray:
         """Costs (P,) of candidate decision vectors ``(P, dim)`` (by ``predict``, default the MPC's)."""
-        return self._cost(self._predict(predict or self.predict, states, past_commands, candidates))
+        predict = predict or self.predict
+        return self._cost(self._corrected(predict, states, past_commands, candidates))
+
+    def _corrected(self, predict: Predictor, states: torch.Tensor, past_commands: torch.Tensor,
+                   candidates: np.ndarray) -> torch.Tensor | np.ndarray:
+        """``_predict``, less the model's drift at rest where the cable is at rest (``rest_speed``)."""
+        preds = self._predict(predict, states, past_commands, candidates)
+        if self._rest_weight == 0.0:
+            return preds
+        key = id(predict)
+        if key not in self._rest:  # once per step and predictor: the plan that stops the arms now
+            stopped = self._predict(predict, states, past_commands, np.zeros((1, self.dim)))
+            stopped = stopped if isinstance(stopped, np.ndarray) else stopped.detach().cpu().numpy()
+            newest = states[0, -1].detach().cpu().numpy()
+            self._rest[key] = (self._rest_weight * (stopped[0] - newest)).astype(np.float32)
+        if isinstance(preds, np.ndarray):
+            return preds - self._rest[key]
+        return preds - torch.as_tensor(self._rest[key], dtype=preds.dtype, device=preds.device)
 
     def _predict(self, predict: Predictor, states: torch.Tensor, past_commands: torch.Tensor,
                  candidates: np.ndarray) -> torch.Tensor | np.ndarray:
@@ -245,7 +276,7 @@ class MPC:
                  candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Approximate costs (P,) and bounds on their errors: ``check.cost_error``, plus the stretch
         penalty where a predicted span is within ``check.span_error`` of d_L."""
-        cost, span = self._cost_and_span(self._predict(self.predict, states, past_commands, candidates))
+        cost, span = self._cost_and_span(self._corrected(self.predict, states, past_commands, candidates))
         near = (np.abs(span - self.stretch_threshold) <= check.span_error * self.stretch_threshold).any(-1)
         return cost, np.where(near, check.cost_error + self.config.stretch_penalty, check.cost_error)
 
@@ -296,6 +327,12 @@ class MPC:
                               f"got states of shape {tuple(s.shape[1:])}")
         if not torch.isfinite(s).all():
             raise ConfigError("observation contains NaN or inf")
+        self._rest.clear()
+        self._rest_weight = 0.0
+        if self.config.rest_speed > 0 and m >= 2:
+            d = (s[0, -1, :, :3] - s[0, -2, :, :3]).double()
+            speed = float((d * d).sum(-1).mean() ** 0.5) / self.control_period
+            self._rest_weight = max(0.0, 1.0 - speed / self.config.rest_speed)
         bound = self.config.command_bound
         lower, upper = np.full(self.dim, -bound), np.full(self.dim, bound)
         initial = None

@@ -52,6 +52,9 @@ CANDIDATES: dict[str, TrialConfig] = {
     "move-stop-lite+settle": _peer(mpc=_MOVE_STOP_LITE, settle=SettleConfig()),
     # the arms stop only below 0.8 cm instead of 1.2: more margin to e where the settled shape drifts
     "move-stop+settle-0.8": _peer(mpc=_MOVE_STOP, settle=SettleConfig(on_target=0.008)),
+    # offset-free at rest: the model's drift with the arms stopped is taken as bias where the cable
+    # moves slower than 5 cm/s (MPCConfig.rest_speed)
+    "move-stop+settle+rest": _peer(mpc=dataclasses.replace(_MOVE_STOP, rest_speed=0.05), settle=SettleConfig()),
     "oracle": _peer("oracle"),
 }
 
