@@ -44,8 +44,13 @@ def test_trial_reports_timeout_and_its_figures(model_path: Path) -> None:
     target = make_target(CABLES["original"], 0).positions
     # A tolerance no 0.2 s motion can meet: the trial must run all 4 steps and time out.
     config = TrialConfig(method="mpc+ol", time_limit=0.2, tolerance=1e-4)
-    result = run_trial(env, load_model(model_path), target, config, start=start)
+    applied = [np.zeros(12)]
+    result = run_trial(env, load_model(model_path), target, config, start=start,
+                       on_step=lambda _k, obs, _e: applied.append(obs.command))
     assert not result.success and result.failure == "timeout"
+    changes = np.diff(applied, axis=0)  # (4, 12), from rest
+    assert result.max_command_step == pytest.approx(np.abs(changes).max()) and result.max_command_step > 0
+    assert result.rms_command_step == pytest.approx(np.sqrt((changes ** 2).mean()))
     assert result.steps == 4 and result.time_s == pytest.approx(4 * env.control_period)
     assert len(result.errors) == len(result.shapes) == 5 and result.mpc_step_ms_mean > 0
     rmse = lambda x: float(np.sqrt(((x - target) ** 2).sum(-1).mean()))  # noqa: E731

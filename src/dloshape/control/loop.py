@@ -156,6 +156,10 @@ class TrialResult:
         time_to_threshold_s: First time the RMSE was below e (``None``: never).
         mean_error_m: The RMSE averaged over the trial's observations.
         settled_steps: Control steps the stop-and-settle rule held the arms still.
+        max_command_step: The largest change of one joint's applied command between consecutive
+            control steps, rad/s, from rest before the first (smoothness: a change of c rad/s in one period
+            is a setpoint acceleration of c / period).
+        rms_command_step: The RMS over steps and joints of that change, rad/s.
     """
 
     success: bool
@@ -170,12 +174,15 @@ class TrialResult:
     time_to_threshold_s: float | None = None
     mean_error_m: float = float("nan")
     settled_steps: int = 0
+    max_command_step: float = 0.0
+    rms_command_step: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"success": self.success, "failure": self.failure, "final_error_m": self.final_error_m,
                 "time_s": self.time_s, "steps": self.steps, "mpc_step_ms_mean": self.mpc_step_ms_mean,
                 "online_restorations": self.online_restorations, "time_to_threshold_s": self.time_to_threshold_s,
-                "mean_error_m": self.mean_error_m, "settled_steps": self.settled_steps}
+                "mean_error_m": self.mean_error_m, "settled_steps": self.settled_steps,
+                "max_command_step": self.max_command_step, "rms_command_step": self.rms_command_step}
 
 
 def _error(positions: np.ndarray, target: np.ndarray) -> float:
@@ -265,6 +272,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     errors = [_error(obs.positions, target)]
     shapes = [obs.positions.copy()]
     solve_ms: list[float] = []
+    applied: list[np.ndarray] = []  # the commands the cell applied (after its clipping)
     max_steps = round(config.time_limit / env.control_period)
     hold_steps = round(config.hold / env.control_period)
     below = 1 if errors[-1] < config.tolerance else 0  # consecutive observations below e
@@ -290,6 +298,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                 failure = "diverged"
                 break
             steps += 1
+            applied.append(obs.command)
             seen.append(measured(obs))
             states.append(to_model(state_of(seen[-1])))
             arrived = steps - config.latency  # the observation that reaches the controller now
@@ -309,10 +318,13 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     if not success and failure is None:
         failure = "timeout"
     first = next((k for k, e in enumerate(errors) if e < config.tolerance), None)
+    changes = np.diff(np.stack([np.zeros(N_JOINTS), *applied]), axis=0) if applied else np.zeros((1, N_JOINTS))
     return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],
                        time_s=steps * env.control_period, steps=steps,
                        mpc_step_ms_mean=float(np.mean(solve_ms)) if solve_ms else 0.0, errors=errors, shapes=shapes,
                        online_restorations=learner.restorations if learner else 0,
                        time_to_threshold_s=None if first is None else first * env.control_period,
                        mean_error_m=float(np.mean(errors)),
-                       settled_steps=controller.stopped if isinstance(controller, SettleGate) else 0)
+                       settled_steps=controller.stopped if isinstance(controller, SettleGate) else 0,
+                       max_command_step=float(np.abs(changes).max()),
+                       rms_command_step=float(np.sqrt((changes ** 2).mean())))

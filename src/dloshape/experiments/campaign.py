@@ -112,6 +112,8 @@ class TrialRecord:
     time_to_threshold_s: float | None = None
     mean_error_m: float = float("nan")
     settled_steps: int = 0
+    max_command_step: float = float("nan")
+    rms_command_step: float = float("nan")
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

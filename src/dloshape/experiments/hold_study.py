@@ -156,7 +156,9 @@ body from home (a shift of up to 15/15/10 cm and a yaw of up to 45 degrees), a s
 were not chosen on. Every candidate runs the same (target, start) trials; the oracle is the joint
 servo to the target's recorded joints. Time to hold: when the held second ended (successes).
 Compute: the controller's mean time per step on this machine, one trial per core (two in
-parallel), the model in fp32. Candidates (`dloshape.experiments.hold_study.CANDIDATES`):
+parallel), the model in fp32. Command step: the largest change of one joint's applied command from
+one control step to the next (over the trials), and its RMS over steps and joints (smoothness; the
+bound is 0.3 rad/s, so a full reversal is 0.6). Candidates (`dloshape.experiments.hold_study.CANDIDATES`):
 
 - `paper`: the paper's MPC (H = 5, one command held over it, P 32, G 10);
 - `move-stop`: one command for 4 steps, then the arms stopped for 12, the last shape weighted 4x
@@ -207,7 +209,8 @@ def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:
     from dloshape.experiments.campaign import wilson_interval
 
     lines = ["| cable | targets | candidate | success [95 % CI] | time to hold [s], median / p90 | "
-             "final error [cm], median | compute per step [ms] |", "|---|---|---|---|---|---|---|"]
+             "final error [cm], median | compute per step [ms] | command step [rad/s], max / RMS |",
+             "|---|---|---|---|---|---|---|---|"]
     for cable, kind in sorted({(r["cable"], r["targets"]) for r in rows}, key=lambda g: (g[0] != "original", g)):
         for name in candidates:
             mine = [r for r in rows if r["candidate"] == name and r["targets"] == kind and r["cable"] == cable]
@@ -218,9 +221,12 @@ def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:
             times = [r["time_s"] for r in ok]
             held = f"{np.median(times):.1f} / {np.quantile(times, 0.9):.1f}" if times else "—"
             rate = f"{len(ok)}/{len(mine)} [{100 * low:.0f}, {100 * high:.0f}]"
+            smooth = [r for r in mine if "max_command_step" in r]  # (rows from before it was recorded lack it)
+            steps = (f"{max(r['max_command_step'] for r in smooth):.2f} / "
+                     f"{np.sqrt(np.mean([r['rms_command_step'] ** 2 for r in smooth])):.3f}") if smooth else "—"
             lines.append(f"| {cable} | {kind} | {name} | {rate} | {held} | "
                          f"{100 * np.median([r['final_error_m'] for r in mine]):.2f} | "
-                         f"{np.mean([r['mpc_step_ms_mean'] for r in mine]):.0f} |")
+                         f"{np.mean([r['mpc_step_ms_mean'] for r in mine]):.0f} | {steps} |")
     return "\n".join(lines) + "\n"
 
 
