@@ -92,6 +92,7 @@ def test_rest_speed_takes_a_drift_at_rest_as_the_model_s_bias() -> None:
     ({"blocks": 6}, "blocks"), ({"move_steps": 2, "blocks": 3}, "blocks"),
     ({"terminal_weight": -1.0}, "terminal_weight"), ({"velocity_weight": float("inf")}, "velocity_weight"),
     ({"rest_speed": -0.1}, "rest_speed"), ({"rest_speed": float("nan")}, "rest_speed"),
+    ({"step_budget_ms": 0.0}, "step_budget_ms"), ({"step_budget_ms": float("inf")}, "step_budget_ms"),
 ])
 def test_plan_settings_are_checked(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):

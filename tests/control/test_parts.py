@@ -86,6 +86,40 @@ def test_de_warm_start_and_determinism() -> None:
     assert np.array_equal(a.x, b.x)
 
 
+class _Clock:
+    """A fake clock for DE's deadline: each scored population takes ``cost`` seconds."""
+
+    def __init__(self, cost: float):
+        self.now, self.cost, self.calls = 100.0, cost, 0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def objective(self, x: np.ndarray) -> np.ndarray:
+        self.now += self.cost
+        self.calls += 1
+        return (x ** 2).sum(-1)
+
+
+def test_de_with_a_deadline_runs_the_generations_that_fit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A deadline 45 ms away, 10 ms per population: the initial one and 3 generations (a fourth
+    would end at 50 ms), on the same path as the run without a deadline up to there."""
+    import sys
+
+    clock = _Clock(0.010)  # (the module: dloshape.control's differential_evolution is the function)
+    monkeypatch.setattr(sys.modules["dloshape.control.differential_evolution"], "_clock", clock)
+    config = DEConfig(population=8, generations=10)
+    lower, upper = -np.ones(3), np.ones(3)
+    timed = differential_evolution(clock.objective, lower, upper, config, np.random.default_rng(0),
+                                   deadline=100.045)
+    assert len(timed.history) == 4 and clock.calls == 4 and clock.now <= 100.045
+    full = differential_evolution(lambda x: (x ** 2).sum(-1), lower, upper, dataclasses.replace(config, generations=3),
+                                  np.random.default_rng(0))
+    np.testing.assert_array_equal(timed.x, full.x)
+    late = differential_evolution(clock.objective, lower, upper, config, np.random.default_rng(0), deadline=clock.now)
+    assert len(late.history) == 1  # past the deadline already: the initial population only
+
+
 def test_de_draws_what_textbook_de_rand_1_bin_draws() -> None:
     # Every published MPC decision depends on DE's random stream: the run must stay the plain
     # DE/rand/1/bin below (partners from rng.permutation, then the crossover mask and its forced

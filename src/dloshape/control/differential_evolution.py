@@ -11,6 +11,7 @@ the exact objective's path and ends on its choice.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -62,13 +63,16 @@ class DEResult:
     cost_bound: float = 0.0
 
 
+_clock = time.perf_counter  # what a deadline is measured by (a test's fake clock stands in for it)
+
 Objective = Callable[[np.ndarray], np.ndarray] | Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.ndarray,
                            config: DEConfig, rng: np.random.Generator,
                            initial: np.ndarray | None = None,
-                           exact: Callable[[np.ndarray], np.ndarray] | None = None) -> DEResult:
+                           exact: Callable[[np.ndarray], np.ndarray] | None = None,
+                           deadline: float | None = None) -> DEResult:
     """Minimise ``objective`` over the box [lower, upper].
 
     Args:
@@ -84,7 +88,12 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
             compared (in the last generation, only where one of the two may be the best: which
             one survives matters nowhere else), and at the end so are the candidates that may be
             the best, where there are several.
+        deadline: Optional ``time.perf_counter()`` time to end by (an anytime solver): a generation
+            starts only where one more, as long as the mean so far (the initial population
+            counts as one), ends before it; the initial population is always scored. Where it
+            stops the run early, the result depends on the machine's speed.
     """
+    began = _clock()
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     dim, p = lower.shape[0], config.population
     pop = rng.uniform(lower, upper, size=(p, dim))
@@ -136,6 +145,10 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     idx, others = np.arange(p), np.tile(np.arange(p - 1), (p, 1))
     paired = None  # the members of the last generation's close pairs, whose parents stand beside
     for generation in range(config.generations):
+        if deadline is not None:
+            now = _clock()
+            if now + (now - began) / (generation + 1) > deadline:
+                break
         # Three distinct partners per member, none equal to the member itself: the first three of a
         # permutation of the others. Shuffling the rows of one array draws, row after row, what p
         # calls of rng.permutation(p - 1) draw, in one call.

@@ -58,6 +58,10 @@ class MPCConfig:
             (that prediction minus the newest state), weighted by 1 - speed / ``rest_speed``. A
             model's drift at rest is its bias, not the cable's motion; left in, the plan works
             against a drift that never comes and settles off target.
+        step_budget_ms: Real time: DE ends each step within this many milliseconds, running as many
+            of its G generations as fit (an anytime solver: the best plan so far; at least the
+            initial population). ``None``: all G generations, whatever they take (reproducible
+            on any machine; with a budget, a slower or busier machine plans with fewer).
         warm_start: Seed DE with the previous step's solution.
         de: Differential evolution settings.
         seed: Seed of DE's random generator (>= 0).
@@ -72,6 +76,7 @@ class MPCConfig:
     terminal_weight: float = 0.0
     velocity_weight: float = 0.0
     rest_speed: float = 0.0
+    step_budget_ms: float | None = None
     warm_start: bool = True
     de: DEConfig = field(default_factory=DEConfig)
     seed: int = 0
@@ -93,6 +98,8 @@ class MPCConfig:
             raise ConfigError("terminal_weight and velocity_weight must be finite and >= 0")
         if not 0 <= self.rest_speed < np.inf:
             raise ConfigError(f"rest_speed must be finite and >= 0 m/s, got {self.rest_speed}")
+        if self.step_budget_ms is not None and not 0 < self.step_budget_ms < np.inf:
+            raise ConfigError(f"step_budget_ms must be a positive number of milliseconds, got {self.step_budget_ms}")
         if self.velocity_weight and self.horizon < 2:
             raise ConfigError("velocity_weight needs a horizon of at least 2 steps")
 
@@ -206,6 +213,7 @@ class MPC:
         # per step: the rest weight, and each predictor's correction (H, N_model, D) (see rest_speed)
         self._rest_weight = 0.0
         self._rest: dict[int, np.ndarray] = {}
+        self.last_generations = 0  # DE generations the last step ran (fewer than G where a budget ended it)
 
     @property
     def last_decision(self) -> np.ndarray:
@@ -314,6 +322,7 @@ class MPC:
             states: (M, N, D) the last M measured states (in the model's node count), oldest first.
             past_commands: (M - 1, 12) the commands applied after the first M - 1 of them.
         """
+        started = time.perf_counter()  # the budget counts the whole step
         m = self.history
         s = torch.as_tensor(np.asarray(states, dtype=np.float64), dtype=self.dtype, device=self.device)[None]
         u = torch.as_tensor(np.asarray(past_commands, dtype=np.float64).reshape(m - 1, N_JOINTS), dtype=self.dtype,
@@ -345,16 +354,19 @@ class MPC:
             initial = np.stack([prev, np.zeros(self.dim)])
         else:
             initial = np.zeros((1, self.dim))
-        start = time.perf_counter()
+        budget = self.config.step_budget_ms
+        deadline = None if budget is None else started + budget / 1000
         check = self.check
         if check is None:
             result = differential_evolution(lambda x: self.evaluate(s, u, x), lower, upper, self.config.de, self.rng,
-                                            initial)
+                                            initial, deadline=deadline)
         else:
             result = differential_evolution(lambda x: self._bounded(check, s, u, x), lower, upper, self.config.de,
-                                            self.rng, initial, exact=lambda x: self.evaluate(s, u, x, check.predict))
+                                            self.rng, initial, exact=lambda x: self.evaluate(s, u, x, check.predict),
+                                            deadline=deadline)
+        self.last_generations = len(result.history) - 1
         self.last_exact_evaluations = result.exact_evaluations
-        self.last_solve_ms = 1000 * (time.perf_counter() - start)
+        self.last_solve_ms = 1000 * (time.perf_counter() - started)
         self.last_cost = result.cost
         self._previous = result.x
         return result.x[:N_JOINTS].copy()

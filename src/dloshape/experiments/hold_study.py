@@ -55,6 +55,9 @@ CANDIDATES: dict[str, TrialConfig] = {
     # offset-free at rest: the model's drift with the arms stopped is taken as bias where the cable
     # moves slower than 5 cm/s (MPCConfig.rest_speed)
     "move-stop+settle+rest": _peer(mpc=dataclasses.replace(_MOVE_STOP, rest_speed=0.05), settle=SettleConfig()),
+    # the same, real time: DE ends each step within 45 ms (of the 50 ms period), with the generations that fit
+    "move-stop+settle+rest@45ms": _peer(mpc=dataclasses.replace(_MOVE_STOP, rest_speed=0.05, step_budget_ms=45.0),
+                                        settle=SettleConfig()),
     "oracle": _peer("oracle"),
 }
 
