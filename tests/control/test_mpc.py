@@ -87,11 +87,31 @@ def test_rest_speed_takes_a_drift_at_rest_as_the_model_s_bias() -> None:
     np.testing.assert_allclose(fast, plain)
 
 
+def test_integral_action_removes_the_offset_of_a_biased_model() -> None:
+    """Closed loop on the true integrator with the drifting model: without integral action the cell
+    settles H x 2 mm off target (the plan pre-empts a drift that never comes); with it, on target."""
+    target = _straight(4)
+    base = MPCConfig(horizon=4, move_steps=1, terminal_weight=2.0, de=DEConfig(population=24, generations=20))
+
+    def settled_error(config: MPCConfig) -> float:
+        mpc = MPC(_drifting, 2, target, 10.0, config)
+        states = [target - [0.02, 0.0, 0.0]] * 2
+        u = np.zeros(12)
+        for _ in range(40):
+            u = mpc.step(np.stack(states[-2:]), u[None])
+            states.append(states[-1] + 0.1 * u[None, :3])  # the true cell: 0.1 x u, no drift
+        return float(shape_rmse(states[-1], target))
+
+    assert settled_error(base) == pytest.approx(4 * 0.002, abs=0.002)
+    assert settled_error(dataclasses.replace(base, integral_gain=0.3, integral_speed=1.0)) < 0.001
+
+
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"move_steps": 0}, "move_steps"), ({"move_steps": 6}, "move_steps"),
     ({"blocks": 6}, "blocks"), ({"move_steps": 2, "blocks": 3}, "blocks"),
     ({"terminal_weight": -1.0}, "terminal_weight"), ({"velocity_weight": float("inf")}, "velocity_weight"),
     ({"rest_speed": -0.1}, "rest_speed"), ({"rest_speed": float("nan")}, "rest_speed"),
+    ({"integral_gain": 1.5}, "integral_gain"), ({"integral_limit": -0.01}, "integral_gain"),
     ({"step_budget_ms": 0.0}, "step_budget_ms"), ({"step_budget_ms": float("inf")}, "step_budget_ms"),
 ])
 def test_plan_settings_are_checked(kwargs: dict, match: str) -> None:

@@ -58,6 +58,13 @@ class MPCConfig:
             (that prediction minus the newest state), weighted by 1 - speed / ``rest_speed``. A
             model's drift at rest is its bias, not the cable's motion; left in, the plan works
             against a drift that never comes and settles off target.
+        integral_gain: Integral action on the settled error, per step (0: off). While the measured
+            cable moves slower than ``integral_speed``, this fraction of its remaining error to the
+            target is added to the shape the plan aims at (up to ``integral_limit`` RMS), so that
+            a model biased near the target still settles the cable on it (``last_cost`` is then
+            the cost to the aim: the target plus the accumulated error).
+        integral_speed: m/s, RMS node speed below which the error is integrated.
+        integral_limit: Metres, the largest RMS shift of the aim.
         step_budget_ms: Real time: DE ends each step within this many milliseconds, running as many
             of its G generations as fit (an anytime solver: the best plan so far; at least the
             initial population). ``None``: all G generations, whatever they take (reproducible
@@ -76,6 +83,9 @@ class MPCConfig:
     terminal_weight: float = 0.0
     velocity_weight: float = 0.0
     rest_speed: float = 0.0
+    integral_gain: float = 0.0
+    integral_speed: float = 0.02
+    integral_limit: float = 0.03
     step_budget_ms: float | None = None
     warm_start: bool = True
     de: DEConfig = field(default_factory=DEConfig)
@@ -98,6 +108,10 @@ class MPCConfig:
             raise ConfigError("terminal_weight and velocity_weight must be finite and >= 0")
         if not 0 <= self.rest_speed < np.inf:
             raise ConfigError(f"rest_speed must be finite and >= 0 m/s, got {self.rest_speed}")
+        if not (0 <= self.integral_gain <= 1 and 0 < self.integral_speed < np.inf
+                and 0 <= self.integral_limit < np.inf):
+            raise ConfigError("integral_gain must be in [0, 1], integral_speed > 0 and integral_limit >= 0, got "
+                              f"{self.integral_gain}, {self.integral_speed} and {self.integral_limit}")
         if self.step_budget_ms is not None and not 0 < self.step_budget_ms < np.inf:
             raise ConfigError(f"step_budget_ms must be a positive number of milliseconds, got {self.step_budget_ms}")
         if self.velocity_weight and self.horizon < 2:
@@ -201,6 +215,8 @@ class MPC:
                               f"{self.target.shape[0]} nodes, got {tuple(self.to_cost.shape)}")
         # the same in NumPy, for predictions that come as arrays (see _predict)
         self._target_np = self.target.detach().cpu().float().numpy()
+        self._goal = self._target_np.astype(np.float64)  # the target itself: self.target is the aim (integral_gain)
+        self._aim_shift = np.zeros_like(self._goal)
         self._to_cost_np = None if self.to_cost is None else self.to_cost.detach().cpu().float().numpy()
         self.check = check
         self.last_exact_evaluations = 0
@@ -214,6 +230,17 @@ class MPC:
         self._rest_weight = 0.0
         self._rest: dict[int, np.ndarray] = {}
         self.last_generations = 0  # DE generations the last step ran (fewer than G where a budget ended it)
+
+    def _integrate(self, positions: np.ndarray) -> None:
+        """Add ``integral_gain`` x the remaining error of ``positions`` (N_model, 3) to the aim."""
+        nodes = positions if self._to_cost_np is None else self._to_cost_np.astype(np.float64) @ positions
+        shift = self._aim_shift + self.config.integral_gain * (self._goal - nodes)
+        rms = float(np.sqrt((shift ** 2).sum(-1).mean()))
+        if rms > self.config.integral_limit:
+            shift *= self.config.integral_limit / rms
+        self._aim_shift = shift
+        self._target_np = (self._goal + shift).astype(np.float32)
+        self.target = torch.as_tensor(self._goal + shift, dtype=self.dtype, device=self.device)
 
     @property
     def last_decision(self) -> np.ndarray:
@@ -338,10 +365,14 @@ class MPC:
             raise ConfigError("observation contains NaN or inf")
         self._rest.clear()
         self._rest_weight = 0.0
-        if self.config.rest_speed > 0 and m >= 2:
+        c = self.config
+        if (c.rest_speed > 0 or c.integral_gain > 0) and m >= 2:
             d = (s[0, -1, :, :3] - s[0, -2, :, :3]).double()
             speed = float((d * d).sum(-1).mean() ** 0.5) / self.control_period
-            self._rest_weight = max(0.0, 1.0 - speed / self.config.rest_speed)
+            if c.rest_speed > 0:
+                self._rest_weight = max(0.0, 1.0 - speed / c.rest_speed)
+            if c.integral_gain > 0 and speed < c.integral_speed:
+                self._integrate(np.asarray(states, dtype=np.float64)[-1, :, :3])
         bound = self.config.command_bound
         lower, upper = np.full(self.dim, -bound), np.full(self.dim, bound)
         initial = None

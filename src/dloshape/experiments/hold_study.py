@@ -58,6 +58,9 @@ CANDIDATES: dict[str, TrialConfig] = {
     # the same, real time: DE ends each step within 45 ms (of the 50 ms period), with the generations that fit
     "move-stop+settle+rest@45ms": _peer(mpc=dataclasses.replace(_MOVE_STOP, rest_speed=0.05, step_budget_ms=45.0),
                                         settle=SettleConfig()),
+    # integral action: while the cable moves slower than 2 cm/s, 0.1 of its remaining error per step
+    # is added to the shape the plan aims at (up to 3 cm RMS; MPCConfig.integral_gain)
+    "move-stop+settle+integral": _peer(mpc=dataclasses.replace(_MOVE_STOP, integral_gain=0.1), settle=SettleConfig()),
     "oracle": _peer("oracle"),
 }
 
