@@ -170,7 +170,16 @@ bound is 0.3 rad/s, so a full reversal is 0.6). Candidates (`dloshape.experiment
 - `move-stop`: one command for 4 steps, then the arms stopped for 12, the last shape weighted 4x
   (P 16, G 6; the default's `HOLD_MPC`); `move-stop-lite`: the same for 4 + 8 steps, P 10, G 4;
 - `+settle`: with the stop-and-settle rule (stop while within 1.2 cm, or while within 3 cm and the
-  cable moves faster than 2 cm/s RMS; `-0.8`: stop within 0.8 cm).
+  cable moves faster than 2 cm/s RMS; `-0.8`: stop within 0.8 cm);
+- `+rest`: offset-free at rest (where the cable moves slower than 5 cm/s, the model's drift with the
+  arms stopped is taken as its bias and removed from every prediction; `MPCConfig.rest_speed`);
+  `@45ms`: the same, real time: DE ends each step within 45 ms with the generations that fit
+  (`MPCConfig.step_budget_ms`);
+- `+integral`: integral action (while the cable moves slower than 2 cm/s, 0.1 of its remaining
+  error per step is added to the shape the plan aims at, up to 3 cm RMS; `MPCConfig.integral_gain`).
+
+Compute per step depends on what else ran on the machine at the time (the stamp and the note say);
+`dloshape bench mpc` is the reference for speed.
 
 """
 
@@ -248,6 +257,8 @@ if __name__ == "__main__":
     parser.add_argument("--trials", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--results", help="also publish the study into this folder (docs/results)")
+    parser.add_argument("--note", default="", help="a paragraph under the published page's stamp (how the "
+                        "journal's trials were run)")
     args = parser.parse_args()
     made = run_hold_study(args.out, args.candidates, args.cable, args.targets, args.count, args.trials,
                           workers=args.workers)
@@ -255,4 +266,4 @@ if __name__ == "__main__":
     if args.results:
         from dloshape.results import publish
 
-        print("published:", publish(made, "hold-study", args.results))
+        print("published:", publish(made, "hold-study", args.results, note=args.note))
