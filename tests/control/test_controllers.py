@@ -1,11 +1,11 @@
-"""The controller protocol's wrappers: the stop-and-settle gate."""
+"""The controller protocol's wrappers: the stop-and-settle gate and the rate limit."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from dloshape.control.controllers import SettleConfig, SettleGate, StepInput
+from dloshape.control.controllers import RateLimit, SettleConfig, SettleGate, StepInput
 from dloshape.core import N_JOINTS, Observation, Status
 from dloshape.errors import ConfigError
 
@@ -55,3 +55,26 @@ def test_settle_config_is_checked() -> None:
         SettleConfig(on_target=0.05, near=0.03)
     with pytest.raises(ConfigError, match="settle"):
         SettleConfig(speed=0.0)
+
+
+class _Sequence:
+    """Gives the commands of ``values`` in turn (each the same on every joint)."""
+
+    def __init__(self, values: list[float]):
+        self.values, self.last_solve_ms = list(values), 0.0
+
+    def step(self, view: StepInput) -> np.ndarray:
+        return np.full(N_JOINTS, self.values.pop(0))
+
+    def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
+        pass
+
+
+def test_rate_limit_ramps_starts_stops_and_reversals() -> None:
+    wanted = [0.3, 0.3, 0.3, -0.3, -0.3, -0.3, -0.3, 0.0, 0.0, 0.0]
+    limit = RateLimit(_Sequence(wanted), max_step=0.1)
+    out = [limit.step(_view(0.0, 0.0))[0] for _ in wanted]
+    np.testing.assert_allclose(out, [0.1, 0.2, 0.3, 0.2, 0.1, 0.0, -0.1, 0.0, 0.0, 0.0], atol=1e-12)
+    assert np.abs(np.diff([0.0, *out])).max() <= 0.1 + 1e-12
+    with pytest.raises(ConfigError, match="max_command_step"):
+        RateLimit(_Sequence([]), max_step=0.0)

@@ -78,6 +78,17 @@ def test_a_checked_bf16_trial_learns_online_and_runs_to_its_limit(model_path: Pa
         TrialConfig(precision="bf16-exact")
 
 
+def test_max_command_step_bounds_every_change_of_the_applied_command(model_path: Path) -> None:
+    env = DualArmCableEnv("original")
+    start = start_trial(env, 1)
+    target = make_target(CABLES["original"], 0).positions
+    config = TrialConfig(time_limit=0.2, tolerance=1e-4, max_command_step=0.02)
+    result = run_trial(env, load_model(model_path), target, config, start=start)
+    assert result.steps == 4 and 0 < result.max_command_step <= 0.02 + 1e-12
+    with pytest.raises(ConfigError, match="max_command_step"):
+        TrialConfig(max_command_step=0.0)
+
+
 def test_methods_parse_and_print_as_in_the_paper() -> None:
     for name in METHODS:
         method = Method.parse(name)

@@ -53,6 +53,21 @@ def test_move_then_stop_plans_to_end_on_the_target() -> None:
     assert held[0] < 0.06  # a held command reaches the target mid-horizon and passes it
 
 
+def test_max_command_step_narrows_the_first_command_around_the_last() -> None:
+    """The plan that ends on the target wants u = 0.1 on joint 0; from a last command of 0 and a
+    step of at most 0.04, the MPC takes 0.04 there, and no joint leaves 0 +- 0.04."""
+    start = _straight(4)
+    target = start + np.array([0.01, 0.0, 0.0])
+    config = MPCConfig(horizon=5, move_steps=1, terminal_weight=5.0)
+    mpc = MPC(_integrator, 2, target, 10.0, config, max_command_step=0.04)
+    u = mpc.step(np.stack([start, start]), np.zeros((1, 12)))
+    assert u[0] == pytest.approx(0.04, abs=1e-3) and np.abs(u).max() <= 0.04 + 1e-12
+    near = mpc.step(np.stack([start, start]), np.full((1, 12), 0.08))  # around the last applied command
+    assert near[0] == pytest.approx(0.1, abs=0.01) and (near >= 0.04 - 1e-12).all()
+    with pytest.raises(ConfigError, match="max_command_step"):
+        MPC(_integrator, 2, target, 10.0, config, max_command_step=-1.0)
+
+
 def test_settle_cost_terms() -> None:
     target = _straight(4)
     preds = np.stack([target + 0.02, target + 0.01, target + 0.04])[None]  # (1, 3, 4, 3)

@@ -21,8 +21,8 @@ from dloshape.control.servo import JacobianServo, JointServo
 from dloshape.core import N_JOINTS, Observation
 from dloshape.errors import ConfigError
 
-__all__ = ["Controller", "JacobianController", "MPCController", "OracleController", "SettleConfig", "SettleGate",
-           "StepInput"]
+__all__ = ["Controller", "JacobianController", "MPCController", "OracleController", "RateLimit", "SettleConfig",
+           "SettleGate", "StepInput"]
 
 
 @dataclass(frozen=True)
@@ -149,6 +149,34 @@ class SettleGate:
         u = self.inner.step(view)
         self.last_solve_ms = 1000 * (time.perf_counter() - start)
         return u
+
+    def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
+        self.inner.learn(states, commands, measured)
+
+
+class RateLimit:
+    """Wraps a controller so that no joint's command changes by more than ``max_step`` rad/s from
+    one control step to the next (from rest before the first): a stop becomes a ramp, a reversal
+    takes several steps. The inner controller keeps learning from every step."""
+
+    def __init__(self, inner: Controller, max_step: float):
+        if not 0 < max_step < np.inf:
+            raise ConfigError(f"max_command_step must be a positive number of rad/s, got {max_step}")
+        self.inner = inner
+        self.max_step = max_step
+        self.last = np.zeros(N_JOINTS)
+        self.last_solve_ms = 0.0
+
+    @property
+    def stopped(self) -> int:
+        """The steps a stop-and-settle rule inside held the arms (0 where there is none)."""
+        return int(getattr(self.inner, "stopped", 0))
+
+    def step(self, view: StepInput) -> np.ndarray:
+        u = self.inner.step(view)
+        self.last_solve_ms = self.inner.last_solve_ms
+        self.last = np.clip(u, self.last - self.max_step, self.last + self.max_step)
+        return self.last.copy()
 
     def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
         self.inner.learn(states, commands, measured)

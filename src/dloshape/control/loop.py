@@ -19,6 +19,7 @@ from dloshape.control.controllers import (
     JacobianController,
     MPCController,
     OracleController,
+    RateLimit,
     SettleConfig,
     SettleGate,
     StepInput,
@@ -96,6 +97,9 @@ class TrialConfig:
             where the native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
         settle: The stop-and-settle rule around the controller (:class:`~dloshape.control.controllers.SettleGate`;
             ``None``: none, the paper's loop).
+        max_command_step: Smoothness, rad/s: no joint's command changes by more than this from one
+            control step to the next (:class:`~dloshape.control.controllers.RateLimit`; the MPC
+            plans within it; ``None``: any change within |U| <= epsilon).
         device: Where the model runs: ``cpu`` (the fast paths above), or ``cuda`` / ``cuda:N``: the
             model is moved there and the MPC's rollouts, the Jacobian's probes and online learning
             run there in float32 (PyTorch's own kernels; ``precision`` must then be ``fp32``).
@@ -117,6 +121,7 @@ class TrialConfig:
     precision: str = "auto"
     device: str = "cpu"
     settle: SettleConfig | None = field(default_factory=SettleConfig)
+    max_command_step: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
@@ -135,6 +140,8 @@ class TrialConfig:
             raise ConfigError(f"latency must be a whole number of control steps in 0..100, got {self.latency!r}")
         if not 0 <= self.noise < 1:
             raise ConfigError(f"noise must be in [0, 1) m, got {self.noise}")
+        if self.max_command_step is not None and not 0 < self.max_command_step < np.inf:
+            raise ConfigError(f"max_command_step must be a positive number of rad/s, got {self.max_command_step}")
         if self.fast_threads not in (1, 2):
             raise ConfigError(f"fast_threads must be 1 or 2, got {self.fast_threads}")
 
@@ -259,7 +266,8 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             learner = OnlineLearner(model, config.online, device=device, predictors=(predictor, exact))
         to_cost = interpolation_matrix(spec.nodes, n_env, config.interpolation) if n_env != spec.nodes else None
         mpc = MPC(predictor, m, target, config.mpc.stretch_ratio * end_node_span(env.cable), config.mpc, to_cost,
-                  device=device, check=check, control_period=env.control_period)
+                  device=device, check=check, control_period=env.control_period,
+                  max_command_step=config.max_command_step)
         controller = MPCController(mpc, learner)
     elif method.controller == "jacobian":
         controller = JacobianController(JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]),
@@ -269,6 +277,8 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         controller = OracleController(JointServo(target_joints, config.oracle))
     if config.settle is not None:
         controller = SettleGate(controller, target, config.settle)
+    if config.max_command_step is not None:
+        controller = RateLimit(controller, config.max_command_step)
     errors = [_error(obs.positions, target)]
     shapes = [obs.positions.copy()]
     solve_ms: list[float] = []
@@ -325,6 +335,6 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                        online_restorations=learner.restorations if learner else 0,
                        time_to_threshold_s=None if first is None else first * env.control_period,
                        mean_error_m=float(np.mean(errors)),
-                       settled_steps=controller.stopped if isinstance(controller, SettleGate) else 0,
+                       settled_steps=controller.stopped if isinstance(controller, (SettleGate, RateLimit)) else 0,
                        max_command_step=float(np.abs(changes).max()),
                        rms_command_step=float(np.sqrt((changes ** 2).mean())))

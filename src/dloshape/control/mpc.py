@@ -187,12 +187,16 @@ class MPC:
             that comparisons within the bounds are settled exactly (``last_exact_evaluations``
             counts the candidates scored again in the last step).
         control_period: Seconds per step (the measured speed of ``config.rest_speed``).
+        max_command_step: rad/s: the command applied now stays this close to the one applied last
+            (``past_commands[-1]``; with M = 1, the MPC's own last command), per joint: the first
+            block's box is narrowed to it (``None``: only |U| <= epsilon).
     """
 
     def __init__(self, predict: Predictor, history: int, target: np.ndarray, stretch_threshold: float,
                  config: MPCConfig | None = None, to_cost_nodes: np.ndarray | None = None,
                  device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32,
-                 check: ExactCheck | None = None, control_period: float = 0.05):
+                 check: ExactCheck | None = None, control_period: float = 0.05,
+                 max_command_step: float | None = None):
         from dloshape.runtime import check_device
 
         self.predict = predict
@@ -226,6 +230,9 @@ class MPC:
         self.last_solve_ms = 0.0
         self.last_cost = float("nan")
         self.control_period = control_period
+        if max_command_step is not None and not 0 < max_command_step < np.inf:
+            raise ConfigError(f"max_command_step must be a positive number of rad/s, got {max_command_step}")
+        self.max_command_step = max_command_step
         # per step: the rest weight, and each predictor's correction (H, N_model, D) (see rest_speed)
         self._rest_weight = 0.0
         self._rest: dict[int, np.ndarray] = {}
@@ -375,6 +382,11 @@ class MPC:
                 self._integrate(np.asarray(states, dtype=np.float64)[-1, :, :3])
         bound = self.config.command_bound
         lower, upper = np.full(self.dim, -bound), np.full(self.dim, bound)
+        if self.max_command_step is not None:  # the first block starts within the step of the last command
+            last = (np.asarray(past_commands, dtype=float).reshape(m - 1, N_JOINTS)[-1] if m > 1
+                    else (self._previous[:N_JOINTS] if self._previous is not None else np.zeros(N_JOINTS)))
+            lower[:N_JOINTS] = np.clip(last - self.max_command_step, -bound, bound)
+            upper[:N_JOINTS] = np.clip(last + self.max_command_step, -bound, bound)
         initial = None
         if self.config.warm_start and self._previous is not None:
             prev = self._previous

@@ -34,10 +34,11 @@ _MOVE_STOP = MPCConfig(horizon=16, move_steps=4, terminal_weight=4.0, de=DEConfi
 
 
 
-def _peer(method: str = "mpc", mpc: MPCConfig = PAPER_MPC, settle: SettleConfig | None = None) -> TrialConfig:
+def _peer(method: str = "mpc", mpc: MPCConfig = PAPER_MPC, settle: SettleConfig | None = None,
+          max_command_step: float | None = None) -> TrialConfig:
     """A trial under ``peer``'s protocol: e = 1.8 cm held 1 s, T = 30 s."""
     return TrialConfig(method=Method.parse(method), time_limit=30.0, tolerance=0.018, hold=1.0, mpc=mpc,
-                       settle=settle)
+                       settle=settle, max_command_step=max_command_step)
 
 
 # The same plan at about a third of the arithmetic (5 x 10 x 12 = 600 candidate steps), stopped for 8
@@ -61,6 +62,10 @@ CANDIDATES: dict[str, TrialConfig] = {
     # integral action: while the cable moves slower than 2 cm/s, 0.1 of its remaining error per step
     # is added to the shape the plan aims at (up to 3 cm RMS; MPCConfig.integral_gain)
     "move-stop+settle+integral": _peer(mpc=dataclasses.replace(_MOVE_STOP, integral_gain=0.1), settle=SettleConfig()),
+    # the same, smooth: no joint's command changes by more than 0.1 rad/s a step (2 rad/s^2; a
+    # reversal takes 0.3 s), the MPC planning within it (TrialConfig.max_command_step)
+    "move-stop+settle+integral+smooth": _peer(mpc=dataclasses.replace(_MOVE_STOP, integral_gain=0.1),
+                                              settle=SettleConfig(), max_command_step=0.1),
     "oracle": _peer("oracle"),
 }
 
@@ -176,7 +181,9 @@ bound is 0.3 rad/s, so a full reversal is 0.6). Candidates (`dloshape.experiment
   `@45ms`: the same, real time: DE ends each step within 45 ms with the generations that fit
   (`MPCConfig.step_budget_ms`);
 - `+integral`: integral action (while the cable moves slower than 2 cm/s, 0.1 of its remaining
-  error per step is added to the shape the plan aims at, up to 3 cm RMS; `MPCConfig.integral_gain`).
+  error per step is added to the shape the plan aims at, up to 3 cm RMS; `MPCConfig.integral_gain`);
+  `+smooth`: no joint's command changes by more than 0.1 rad/s from one step to the next (the MPC
+  plans within it; the settle rule's stops become ramps; `TrialConfig.max_command_step`).
 
 Compute per step depends on what else ran on the machine at the time (the stamp and the note say);
 `dloshape bench mpc` is the reference for speed.
