@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
-from dloshape.control.controllers import RateLimit, SettleConfig, SettleGate, StepInput
+from dloshape.control.controllers import (
+    ApproachConfig,
+    FinalApproach,
+    RateLimit,
+    SettleConfig,
+    SettleGate,
+    StepInput,
+)
 from dloshape.core import N_JOINTS, Observation, Status
 from dloshape.errors import ConfigError
 
@@ -78,3 +86,34 @@ def test_rate_limit_ramps_starts_stops_and_reversals() -> None:
     assert np.abs(np.diff([0.0, *out])).max() <= 0.1 + 1e-12
     with pytest.raises(ConfigError, match="max_command_step"):
         RateLimit(_Sequence([]), max_step=0.0)
+
+
+def _moves_x(states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+    """Every node moves along x by 0.05 x joint 0's command (a model whose J is known)."""
+    step = torch.zeros_like(states[:, -1])
+    step[..., 0] = 0.05 * commands[:, -1, None, 0]
+    return states[:, -1] + step
+
+
+def test_final_approach_hands_over_near_the_target_and_back() -> None:
+    target = _view(0.0, 0.0).observation.positions
+    mpc = _Constant()
+    approach = FinalApproach(mpc, _moves_x, 2, target, target, ApproachConfig(enter=0.025, leave=0.04, speed=0.02))
+
+    def at(offset: float, speed: float = 0.0) -> StepInput:
+        view = _view(offset, speed)
+        return StepInput(np.stack([view.observation.positions] * 2), view.past_commands, view.observation)
+
+    approach.step(at(0.10))
+    assert mpc.steps == 1 and approach.servo is None  # far: the MPC
+    approach.step(at(0.02, speed=0.05))
+    assert mpc.steps == 2 and approach.servo is None  # near but swinging: still the MPC
+    u = approach.step(at(0.02))
+    assert approach.servo is not None and mpc.steps == 2
+    assert u[0] < 0 and np.abs(u[1:]).max() < 1e-6  # the servo moves joint 0 back towards the target, only it
+    approach.step(at(0.035))
+    assert approach.servo is not None and mpc.steps == 2  # between enter and leave: the servo keeps it
+    approach.step(at(0.05))
+    assert approach.servo is None and mpc.steps == 3 and approach.servo_steps == 2
+    with pytest.raises(ConfigError, match="approach"):
+        ApproachConfig(enter=0.05, leave=0.04)

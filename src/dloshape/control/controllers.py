@@ -9,7 +9,7 @@ rule.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -17,12 +17,13 @@ import numpy as np
 from dloshape.control.cost import shape_rmse
 from dloshape.control.mpc import MPC
 from dloshape.control.online import OnlineLearner
-from dloshape.control.servo import JacobianServo, JointServo
+from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo
 from dloshape.core import N_JOINTS, Observation
 from dloshape.errors import ConfigError
+from dloshape.models.fast import Predictor
 
-__all__ = ["Controller", "JacobianController", "MPCController", "OracleController", "RateLimit", "SettleConfig",
-           "SettleGate", "StepInput"]
+__all__ = ["ApproachConfig", "Controller", "FinalApproach", "JacobianController", "MPCController", "OracleController",
+           "RateLimit", "SettleConfig", "SettleGate", "StepInput"]
 
 
 @dataclass(frozen=True)
@@ -180,3 +181,72 @@ class RateLimit:
 
     def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
         self.inner.learn(states, commands, measured)
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    """When the final approach takes over from the MPC (:class:`FinalApproach`).
+
+    Attributes:
+        enter: Metres: the Jacobian servo takes over once the shape RMSE is below this and the
+            cable moves slower than ``speed``.
+        leave: Metres: back to the MPC where the RMSE grows above this (``>= enter``).
+        speed: m/s, RMS over the nodes: "the cable has settled".
+        jacobian: The servo's gains (its J: the model's finite differences at the state where it
+            takes over, refined by Broyden's update from the cell's own motion while it drives).
+    """
+
+    enter: float = 0.025
+    leave: float = 0.04
+    speed: float = 0.02
+    jacobian: JacobianConfig = field(default_factory=JacobianConfig)
+
+    def __post_init__(self) -> None:
+        if not (0 < self.enter <= self.leave < np.inf and 0 < self.speed < np.inf):
+            raise ConfigError(f"approach needs 0 < enter <= leave and speed > 0, got {self}")
+
+
+class FinalApproach:
+    """The MPC far from the target, a Jacobian servo on the cell's measured motion near it.
+
+    Near the target the model's bias (about the tolerance there) decides where the MPC settles;
+    the servo's J starts from the same model but is corrected by what the cable actually does, so
+    its fixed point is the target itself. ``predict`` is the model's one-step predictor, ``history``
+    its m, ``target`` (n_model, 3) the target in the model's nodes and ``target_env`` on the cell's.
+    """
+
+    def __init__(self, mpc: Controller, predict: Predictor, history: int, target: np.ndarray,
+                 target_env: np.ndarray, config: ApproachConfig):
+        self.mpc = mpc
+        self.predict = predict
+        self.history = history
+        self.target = np.asarray(target, dtype=float)
+        self.target_env = np.asarray(target_env, dtype=float)
+        self.config = config
+        self.servo: JacobianServo | None = None
+        self.servo_steps = 0
+        self.last_solve_ms = 0.0
+
+    def step(self, view: StepInput) -> np.ndarray:
+        start = time.perf_counter()
+        obs = view.observation
+        error = float(shape_rmse(obs.positions, self.target_env))
+        speed = float(np.sqrt((obs.velocities ** 2).sum(-1).mean()))
+        cfg = self.config
+        if self.servo is not None and error > cfg.leave:
+            self.servo = None
+        if self.servo is None and error < cfg.enter and speed < cfg.speed:
+            self.servo = JacobianServo(self.predict, self.history, self.target, view.states, cfg.jacobian)
+        if self.servo is None:
+            u = self.mpc.step(view)
+            self.last_solve_ms = self.mpc.last_solve_ms
+            return u
+        self.servo_steps += 1
+        u = self.servo.step(view.states[-1][..., :3])
+        self.last_solve_ms = 1000 * (time.perf_counter() - start)
+        return u
+
+    def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
+        self.mpc.learn(states, commands, measured)
+        if self.servo is not None:  # its J learns from its own commands only (the MPC's swing is not quasi-static)
+            self.servo.learn(states[-1][..., :3], commands[-1], measured[..., :3])

@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 
 from dloshape.control.controllers import (
+    ApproachConfig,
     Controller,
+    FinalApproach,
     JacobianController,
     MPCController,
     OracleController,
@@ -97,6 +99,9 @@ class TrialConfig:
             where the native kernel runs it on AMX tiles, fp32 elsewhere and on a GPU).
         settle: The stop-and-settle rule around the controller (:class:`~dloshape.control.controllers.SettleGate`;
             ``None``: none, the paper's loop).
+        approach: The MPC's final approach (:class:`~dloshape.control.controllers.FinalApproach`:
+            a Jacobian servo on the cell's measured motion near the target; ``None``: the MPC
+            all the way).
         max_command_step: Smoothness, rad/s: no joint's command changes by more than this from one
             control step to the next (:class:`~dloshape.control.controllers.RateLimit`; the MPC
             plans within it; ``None``: any change within |U| <= epsilon).
@@ -122,6 +127,7 @@ class TrialConfig:
     device: str = "cpu"
     settle: SettleConfig | None = field(default_factory=SettleConfig)
     max_command_step: float | None = None
+    approach: ApproachConfig | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
@@ -269,6 +275,8 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                   device=device, check=check, control_period=env.control_period,
                   max_command_step=config.max_command_step)
         controller = MPCController(mpc, learner)
+        if config.approach is not None:
+            controller = FinalApproach(controller, predictor, m, to_model(target), target, config.approach)
     elif method.controller == "jacobian":
         controller = JacobianController(JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]),
                                                       config.jacobian, device=device))

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.control.controllers import SettleConfig
+from dloshape.control.controllers import ApproachConfig, SettleConfig
 from dloshape.control.differential_evolution import DEConfig
 from dloshape.control.loop import Method, TrialConfig
 from dloshape.control.mpc import MPCConfig
@@ -35,10 +35,10 @@ _MOVE_STOP = MPCConfig(horizon=16, move_steps=4, terminal_weight=4.0, de=DEConfi
 
 
 def _peer(method: str = "mpc", mpc: MPCConfig = PAPER_MPC, settle: SettleConfig | None = None,
-          max_command_step: float | None = None) -> TrialConfig:
+          max_command_step: float | None = None, approach: ApproachConfig | None = None) -> TrialConfig:
     """A trial under ``peer``'s protocol: e = 1.8 cm held 1 s, T = 30 s."""
     return TrialConfig(method=Method.parse(method), time_limit=30.0, tolerance=0.018, hold=1.0, mpc=mpc,
-                       settle=settle, max_command_step=max_command_step)
+                       settle=settle, max_command_step=max_command_step, approach=approach)
 
 
 # The same plan at about a third of the arithmetic (5 x 10 x 12 = 600 candidate steps), stopped for 8
@@ -66,6 +66,9 @@ CANDIDATES: dict[str, TrialConfig] = {
     # reversal takes 0.3 s), the MPC planning within it (TrialConfig.max_command_step)
     "move-stop+settle+integral+smooth": _peer(mpc=dataclasses.replace(_MOVE_STOP, integral_gain=0.1),
                                               settle=SettleConfig(), max_command_step=0.1),
+    # the final approach: within 2.5 cm and settled, a Jacobian servo on the cell's measured motion
+    # (J from the model there, refined by Broyden's update) instead of the MPC; back above 4 cm
+    "move-stop+settle+approach": _peer(mpc=_MOVE_STOP, settle=SettleConfig(), approach=ApproachConfig()),
     "oracle": _peer("oracle"),
 }
 
@@ -183,7 +186,10 @@ bound is 0.3 rad/s, so a full reversal is 0.6). Candidates (`dloshape.experiment
 - `+integral`: integral action (while the cable moves slower than 2 cm/s, 0.1 of its remaining
   error per step is added to the shape the plan aims at, up to 3 cm RMS; `MPCConfig.integral_gain`);
   `+smooth`: no joint's command changes by more than 0.1 rad/s from one step to the next (the MPC
-  plans within it; the settle rule's stops become ramps; `TrialConfig.max_command_step`).
+  plans within it; the settle rule's stops become ramps; `TrialConfig.max_command_step`);
+- `+approach`: the final approach (within 2.5 cm and settled, below 2 cm/s, a Jacobian servo takes
+  over: J from the model's finite differences there, refined by Broyden's update from the cable's
+  measured motion; the MPC again above 4 cm; `TrialConfig.approach`).
 
 Compute per step depends on what else ran on the machine at the time (the stamp and the note say);
 `dloshape bench mpc` is the reference for speed.
