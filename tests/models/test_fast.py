@@ -201,18 +201,52 @@ def test_the_bf16_path_predicts_what_fp32_does_within_bf16s_precision() -> None:
         make_fast(model, precision="fp16")
 
 
-def _amx() -> bool:
-    from dloshape.models import native
+def _path_skip(name: str) -> str | None:
+    """Why the kernel path ``name`` (fast.KERNEL_PATHS) cannot be tested here, or None."""
+    from dloshape.models import fast
 
-    return native.amx_available()
+    if native.load() is None:
+        return "no C compiler"
+    isa = fast.KERNEL_PATHS[name][0]
+    reason = native.unavailable(isa)
+    if reason is None and name not in fast.kernel_paths():
+        reason = "this CPU has AMX but Linux refused the tile state"
+    return reason
 
 
-@pytest.mark.skipif(not _amx(), reason="no AMX-BF16 here (or Linux refused the tile state)")
+def _paths(*names: str) -> list:  # type: ignore[type-arg]
+    """The kernel paths as parameters, each skipped with the reason (a CPU-flag check) where it cannot run."""
+    from dloshape.models import fast
+
+    names = names or tuple(fast.KERNEL_PATHS)
+    return [pytest.param(n, marks=pytest.mark.skipif(_path_skip(n) is not None, reason=f"{n}: {_path_skip(n)}"))
+            for n in names]
+
+
+def _forced(model: torch.nn.Module, path: str, threads: int = 1) -> FastTimeSeries:
+    from dloshape.models import fast
+
+    isa, precision = fast.KERNEL_PATHS[path]
+    predictor = FastTimeSeries(model, threads=threads, precision=precision, isa=isa)
+    assert fast.path_name(predictor) == path  # the path asked for is the one that runs
+    return predictor
+
+
+@pytest.mark.parametrize("path", _paths())
+def test_every_kernel_path_builds_for_what_it_names(path: str) -> None:
+    from dloshape.models import fast
+
+    isa = fast.KERNEL_PATHS[path][0]
+    assert native.kernel_isa(native.load(isa)) == isa
+
+
+@pytest.mark.parametrize("path", _paths("amx", "avx512-bf16"))
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("batch", [1, 7, 32, 64])
-def test_the_amx_kernel_predicts_what_fp32_does_within_bf16s_precision(batch: int, threads: int) -> None:
+def test_the_kernels_bf16_predicts_what_fp32_does_within_bf16s_precision(batch: int, threads: int,
+                                                                         path: str) -> None:
     model = _model("pos", 5)
-    amx, exact = FastTimeSeries(model, threads=threads, precision="bf16"), EagerPredictor(model)
+    amx, exact = _forced(model, path, threads), EagerPredictor(model)
     g = torch.Generator().manual_seed(batch)
     states = model.state_mean + model.state_std * torch.randn(batch, 5, 24, 3, generator=g)
     commands = torch.randn(batch, 5, 12, generator=g) * 0.3
@@ -231,27 +265,89 @@ def test_the_amx_kernel_predicts_what_fp32_does_within_bf16s_precision(batch: in
     assert float((amx(states, commands) - exact(states, commands)).abs().max()) < 0.05 * float(changed.abs().max())
 
 
+def test_auto_takes_the_kernels_bf16_on_avx512_bf16_without_amx(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the choice alone (the path itself is tested where the CPU runs it): a kernel built for
+    # AVX512-BF16, as on an AMD Zen 4 or an AMX CPU with DLOSHAPE_AMX=0
+    from dloshape.models import fast
+
+    if native.load() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setattr(native, "kernel_isa", lambda lib=None: "avx512-bf16")
+    monkeypatch.setattr(native, "bf16_available", lambda lib=None: True)
+    assert fast.bf16_kernel() == "avx512-bf16"
+    assert fast.resolve_precision(_model("pos", 5), "auto") == "bf16-checked"
+
+
+def test_the_kernel_paths_follow_the_cpus_flags(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(native.platform, "machine", lambda: "x86_64")
+    zen4 = {"avx2", "fma", "avx512f", "avx512_bf16"}
+    monkeypatch.setattr(native, "_cpu_flags", lambda: zen4)
+    assert native.cpu_isas() == ("avx512-bf16", "avx512", "avx2")
+    assert native.default_isa() == "avx512-bf16"
+    monkeypatch.setattr(native, "_cpu_flags", lambda: zen4 | {"amx_tile", "amx_bf16"})
+    assert native.cpu_isas()[0] == native.default_isa() == "amx"
+    monkeypatch.setenv("DLOSHAPE_AMX", "0")  # the AVX512-BF16 path forced on an AMX CPU
+    assert native.default_isa() == "avx512-bf16"
+    monkeypatch.setattr(native, "_cpu_flags", lambda: {"avx2", "fma"})
+    assert native.cpu_isas() == ("avx2",)
+    assert native.unavailable("avx512-bf16") == ("this CPU cannot run the avx512-bf16 kernel path: it lacks "
+                                                 "avx512_bf16, avx512f (its paths: avx2)")
+    monkeypatch.setenv("DLOSHAPE_ISA", "avx512")
+    with pytest.raises(ConfigError, match="cannot run the avx512 kernel path: it lacks avx512f"):
+        native.default_isa()
+    monkeypatch.setenv("DLOSHAPE_ISA", "sse9")
+    with pytest.raises(ConfigError, match="unknown kernel path 'sse9'"):
+        native.default_isa()
+    with pytest.raises(ConfigError, match="unknown kernel path"):
+        native.load("sse9")
+
+
+def test_the_avx512_bf16_path_compiles_where_the_compiler_targets_it(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # Built, not run: a CPU without AVX512-BF16 cannot execute it (its tests above skip there).
+    import shutil
+    import subprocess
+    from importlib import resources
+
+    cc = native._compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    source = tmp_path / "fastlstm.c"
+    source.write_bytes(resources.files("dloshape.models").joinpath("_fastlstm.c").read_bytes())
+    flags = ["-O2", "-std=gnu11", "-mavx2", "-mfma", "-mavx512f", "-mavx512bw", "-mavx512vl", "-mavx512bf16",
+             "-ffast-math", "-fPIC", "-c"]
+    probe = subprocess.run([cc, *flags, "-x", "c", "-", "-o", str(tmp_path / "probe.o")], input="int x;",
+                           capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"{cc} cannot target AVX512-BF16")
+    built = subprocess.run([cc, *flags, "-Werror", "-Wall", str(source), "-o", str(tmp_path / "bf16.o")],
+                           capture_output=True, text=True)
+    assert built.returncode == 0, built.stderr
+    if shutil.which("objdump"):
+        code = subprocess.run(["objdump", "-d", str(tmp_path / "bf16.o")], capture_output=True, text=True).stdout
+        assert "vdpbf16ps" in code and "tdpbf16ps" not in code  # the dot products, no tiles
+
+
 def test_precision_picks_amx_then_onednn_then_refuses(monkeypatch: pytest.MonkeyPatch) -> None:
     from dloshape.models import fast, native
 
     model = _model("pos", 5)
     assert isinstance(fast.make_fast(model, precision="fp32"), FastTimeSeries)
     assert fast.make_fast(model, precision="fp32").precision == "fp32"
-    if _amx():
+    if fast.bf16_kernel() in ("amx", "avx512-bf16"):  # the kernel's own bf16
         chosen = fast.make_fast(model, precision="bf16")
         assert isinstance(chosen, FastTimeSeries) and chosen.precision == "bf16"
         # auto is bf16-checked: the bf16 predictor, and the MPC adds the fp32 check
         assert fast.resolve_precision(model, "auto") == "bf16-checked"
         assert fast.make_fast(model, precision="auto").precision == "bf16"
         assert fast.make_fast(model, precision="bf16-checked").precision == "bf16"
-    monkeypatch.setattr(native, "amx_available", lambda: False)  # a CPU with AVX512-BF16 but no AMX
+    monkeypatch.setattr(native, "bf16_available", lambda lib=None: False)  # the kernel has no bf16 here
     if bf16_supported():
         assert fast.bf16_kernel() == "onednn"
         assert isinstance(fast.make_fast(model, precision="bf16"), fast.BF16Predictor)
         # auto does not take oneDNN's bf16: it measured slower than the fp32 kernel
         assert fast.resolve_precision(model, "auto") == "fp32"
         assert fast.make_fast(model, precision="auto").precision == "fp32"
-    with pytest.raises(ConfigError, match="needs AMX-BF16"):
+    with pytest.raises(ConfigError, match="needs AVX512-BF16 or AMX-BF16"):
         FastTimeSeries(model, precision="bf16")
     monkeypatch.setattr(fast, "bf16_supported", lambda: False)  # no bfloat16 at all
     assert fast.bf16_kernel() == "none"
@@ -325,14 +421,13 @@ def test_decisions_of_the_same_predictor_and_seed_are_the_same() -> None:
     assert not np.array_equal(other["decisions"], first["decisions"])
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
-def test_the_fused_rollout_is_the_step_by_step_one(precision: str) -> None:
+@pytest.mark.parametrize("path", _paths())
+def test_the_fused_rollout_is_the_step_by_step_one(path: str) -> None:
     from dloshape.models.base import rollout
 
-    if precision == "bf16" and not _amx():
-        pytest.skip("no AMX-BF16 here")
     model = _model("pos", 5)
-    fast = FastTimeSeries(model, precision=precision)
+    fast = _forced(model, path)
+    precision = fast.precision
     g = torch.Generator().manual_seed(4)
     states = model.state_mean + model.state_std * torch.randn(32, 5, 24, 3, generator=g)
     commands = torch.randn(32, 5 - 1 + 6, 12, generator=g) * 0.3
@@ -350,17 +445,14 @@ def test_the_fused_rollout_is_the_step_by_step_one(precision: str) -> None:
         fast.rollout(states, commands[:, :8], 6)
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("path", _paths())
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("batch", [2, 7, 33])
-def test_a_population_sharing_its_history_computes_the_shared_steps_once(precision: str, threads: int,
+def test_a_population_sharing_its_history_computes_the_shared_steps_once(path: str, threads: int,
                                                                          batch: int) -> None:
-    if precision == "bf16" and not _amx():
-        pytest.skip("no AMX-BF16 here")
-    if native.load() is None:
-        pytest.skip("no C compiler")
     model = _model("pos", 5)
-    fast = FastTimeSeries(model, precision=precision, threads=threads)
+    fast = _forced(model, path, threads)
+    precision = fast.precision
     g = torch.Generator().manual_seed(5)
     states = (model.state_mean + model.state_std * torch.randn(1, 5, 24, 3, generator=g)).expand(batch, -1, -1, -1)
     past = (torch.randn(1, 4, 12, generator=g) * 0.3).expand(batch, -1, -1)
@@ -411,14 +503,13 @@ def test_a_population_rollout_checks_its_shapes_and_leaves_what_it_cannot_take()
     assert FastTimeSeries(model, backend="numba").rollout_population(history, past, np.zeros((8, 6, 12)), 6) is None
 
 
+@pytest.mark.parametrize("path", _paths("amx", "avx512-bf16"))
 @pytest.mark.parametrize("batch", [18, 32, 64])
-def test_a_shared_history_longer_than_the_tiles_stays_in_its_buffer(batch: int) -> None:
+def test_a_shared_history_longer_than_the_tiles_stays_in_its_buffer(batch: int, path: str) -> None:
     # With a shared prefix the projections store the tiles' padding rows at a stride of M rows; with
     # a long history (M = 49) a row past the buffer would land in the kernel's inputs.
-    if not _amx():
-        pytest.skip("no AMX-BF16 here")
     model = _model("pos", 49, hidden=16)
-    fast = FastTimeSeries(model, precision="bf16")
+    fast = _forced(model, path)
     g = torch.Generator().manual_seed(6)
     states = (model.state_mean + model.state_std * torch.randn(1, 49, 24, 3, generator=g)).expand(batch, -1, -1, -1)
     past = (torch.randn(1, 48, 12, generator=g) * 0.3).expand(batch, -1, -1)

@@ -334,11 +334,44 @@ void dlo_amx_pack(int K, int N, const float *w, uint16_t *out) {
         }
 }
 
-#if defined(__AMX_TILE__) && defined(__AMX_BF16__) && defined(__AVX512BF16__)
+/* Which bfloat16 path is compiled in: AMX tiles (DLO_AMX, which implies DLO_BF16: the few-row
+ * products and the gates use AVX512-BF16 and AVX-512 beside the tiles), AVX512-BF16 dot products
+ * alone (DLO_BF16 without DLO_AMX: a CPU with AVX512-BF16 and no AMX, e.g. AMD Zen 4/5, or an AMX
+ * CPU built with -mno-amx-tile), or none (the float32 path only). */
+#if defined(__AVX512BF16__) && defined(__AVX512F__)
+#define DLO_BF16 1
+#if defined(__AMX_TILE__) && defined(__AMX_BF16__)
+#define DLO_AMX 1
+#else
+#define DLO_AMX 0
+#endif
+#else
+#define DLO_BF16 0
+#define DLO_AMX 0
+#endif
+
+/* The instruction-set path this build runs (dloshape.models.native.KERNEL_ISAS names them). */
+int dlo_isa(void) {
+#if DLO_AMX
+    return 4;
+#elif DLO_BF16
+    return 3;
+#elif defined(__AVX512F__)
+    return 2;
+#elif defined(__AVX2__) && defined(__FMA__)
+    return 1;
+#else
+    return 0;
+#endif
+}
+
+#if DLO_BF16
 #include <immintrin.h>
+#endif
+
+#if DLO_AMX
 #include <sys/syscall.h>
 #include <unistd.h>
-#define DLO_AMX 1
 
 #define ARCH_GET_XCOMP_PERM 0x1022
 #define ARCH_REQ_XCOMP_PERM 0x1023
@@ -367,6 +400,11 @@ static void amx_configure(void) {
     _tile_loadconfig(&cfg);
 }
 
+#else
+int dlo_amx_init(void) { return 0; }
+#endif
+
+#if DLO_BF16
 /* a (MP, pad32(K); row stride lda halves) bfloat16 = x (M, K; row stride ldx), rounded to nearest
  * even, zero padded. */
 static void to_bf16_rows(int M, int MP, int K, const float *restrict x, long ldx, uint16_t *restrict a, long lda) {
@@ -437,6 +475,69 @@ static void bf16_dp_into(int M, int K, int N, const float *x, long ldx, const ui
     }
 }
 
+#if !DLO_AMX
+/* Many rows without the tiles (AVX512-BF16 alone): the same packed weights, four column tiles
+ * loaded once per pair of k for four rows at a time: sixteen independent VDPBF16PS chains in
+ * registers (16 accumulators, 4 weight vectors, 1 broadcast of 32). cout = cin + x @ w, only the N
+ * real columns written. */
+static void bf16_dp_rows(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w, int KTW,
+                         const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
+    const int KP = pad_to(K, 32), NT = (N + 15) / 16;
+    const long step = (long)KTW * 512;  /* one column tile to the next */
+    to_bf16_rows(M, M, K, x, ldx, a, KP);
+    for (int n0 = 0; n0 < NT; n0 += 4) {
+        const int nb = NT - n0 < 4 ? NT - n0 : 4;
+        __mmask16 mask[4];
+        const uint16_t *wt[4];
+        for (int i = 0; i < 4; i++) {
+            const int cols = i < nb ? (N - 16 * (n0 + i) < 16 ? N - 16 * (n0 + i) : 16) : 0;
+            mask[i] = (__mmask16)((1u << cols) - 1u);
+            /* a missing column tile reads the first one again (its sums are never stored): no read
+             * past the packed matrix */
+            wt[i] = w + (long)(n0 + (i < nb ? i : 0)) * step;
+        }
+        for (int r0 = 0; r0 < M; r0 += 4) {
+            const int rb = M - r0 < 4 ? M - r0 : 4;
+            const uint32_t *xr[4];
+            __m512 acc[4][4];
+            for (int r = 0; r < 4; r++) {
+                xr[r] = (const uint32_t *)(a + (long)(r0 + (r < rb ? r : 0)) * KP);  /* likewise a missing row */
+                for (int i = 0; i < 4; i++)
+                    acc[r][i] = cin && r < rb ? _mm512_maskz_loadu_ps(mask[i], cin + (long)(r0 + r) * ldcin + 16 * (n0 + i))
+                                              : _mm512_setzero_ps();
+            }
+            for (int kp = 0; kp < KP / 2; kp++) {
+                __m512bh wv[4];
+                for (int i = 0; i < 4; i++) wv[i] = (__m512bh)_mm512_loadu_si512((const void *)(wt[i] + (long)kp * 32));
+                for (int r = 0; r < 4; r++) {
+                    const __m512bh xv = (__m512bh)_mm512_set1_epi32((int)xr[r][kp]);
+                    for (int i = 0; i < 4; i++) acc[r][i] = _mm512_dpbf16_ps(acc[r][i], xv, wv[i]);
+                }
+            }
+            for (int r = 0; r < rb; r++) {
+                float *co = cout + (long)(r0 + r) * ldcout + 16 * n0;
+                for (int i = 0; i < nb; i++) _mm512_mask_storeu_ps(co + 16 * i, mask[i], acc[r][i]);
+            }
+        }
+    }
+}
+
+/* cout = cin + x (M, K; row stride ldx) @ w (K, N; packed, KTW k-tiles per column tile) without
+ * tiles: few rows as on AMX (bf16_dp_into), more four at a time (bf16_dp_rows). a: scratch. */
+static void bf16_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w, int KTW,
+                           const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
+    if (M <= DP_ROWS) bf16_dp_into(M, K, N, x, ldx, w, KTW, cin, ldcin, cout, ldcout, a);
+    else bf16_dp_rows(M, K, N, x, ldx, w, KTW, cin, ldcin, cout, ldcout, a);
+}
+
+/* out (M, N; row stride ldo) += x @ w: in place (the dot products write only the real columns). */
+static void bf16_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
+                      float *restrict out, long ldo, uint16_t *restrict a, float *restrict c) {
+    (void)c;
+    bf16_gemm_into(M, K, N, x, ldx, w, pad_to(K, 32) / 32, out, ldo, out, ldo, a);
+}
+
+#else
 /* cout = cin + a (M rows of KT k-tiles; row stride lda halves) @ w (packed by dlo_amx_pack, KTW
  * k-tiles per column tile: w may be the first k-tiles and columns of a larger packed matrix), for
  * buffers padded to 16 rows and 32 columns. The accumulator tiles start from cin (row stride ldcin
@@ -491,7 +592,7 @@ static void amx_tiles(int M, int KT, int KTW, int N, const uint16_t *restrict a,
 
 /* cout = cin + x (M, K; row stride ldx) @ w (K, N; packed, KTW k-tiles per column tile), as
  * amx_tiles; few rows go to bf16_dp_into. a: scratch for the bfloat16 rows. */
-static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w, int KTW,
+static void bf16_gemm_into(int M, int K, int N, const float *x, long ldx, const uint16_t *restrict w, int KTW,
                           const float *cin, long ldcin, float *cout, long ldcout, uint16_t *restrict a) {
     if (M <= DP_ROWS) {
         bf16_dp_into(M, K, N, x, ldx, w, KTW, cin, ldcin, cout, ldcout, a);
@@ -504,7 +605,7 @@ static void amx_gemm_into(int M, int K, int N, const float *x, long ldx, const u
 
 /* out (M, N; row stride ldo) += x @ w into an unpadded output (the head writes the caller's tensor):
  * the product goes to the padded scratch c first, then is added. a, c: scratch. */
-static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
+static void bf16_gemm(int M, int K, int N, const float *restrict x, long ldx, const uint16_t *restrict w,
                      float *restrict out, long ldo, uint16_t *restrict a, float *restrict c) {
     const int KTW = pad_to(K, 32) / 32;
     if (M <= DP_ROWS) {
@@ -512,13 +613,15 @@ static void amx_gemm(int M, int K, int N, const float *restrict x, long ldx, con
         return;
     }
     const int NP = pad_to(N, 32);
-    amx_gemm_into(M, K, N, x, ldx, w, KTW, 0, 0, c, NP, a);
+    bf16_gemm_into(M, K, N, x, ldx, w, KTW, 0, 0, c, NP, a);
     for (int r = 0; r < M; r++) {
         float *restrict o = out + (long)r * ldo;
         const float *restrict cr = c + (long)r * NP;
         for (int q = 0; q < N; q++) o[q] += cr[q];
     }
 }
+
+#endif  /* DLO_AMX: the tiles */
 
 /* tanh_r on 16 lanes, its division as a reciprocal estimate refined by one Newton step (relative
  * error ~1e-7 either way, far below bfloat16's; VDIVPS is the gates' bottleneck otherwise). */
@@ -563,10 +666,7 @@ static void gates_v(int H, int first, float *restrict z, float *restrict c, floa
         _mm512_mask_storeu_ps(y + j, m, hv);
     }
 }
-#else
-#define DLO_AMX 0
-int dlo_amx_init(void) { return 0; }
-#endif
+#endif  /* DLO_BF16 */
 
 /* Halves of bfloat16 scratch (A operand) and floats (C blocks) one lane needs for B samples. */
 static inline long amx_a_scratch(int B, int M, int H, int K0) {
@@ -591,9 +691,9 @@ typedef struct {
  * packed for the tiles (q.w non-null: wq). */
 static void matmul_acc(int M, int K, int N, const float *restrict x, long ldx, const float *restrict w32,
                        const uint16_t *wq, const bf16_t *q, float *restrict out, long ldo) {
-#if DLO_AMX
+#if DLO_BF16
     if (q->w) {
-        amx_gemm(M, K, N, x, ldx, wq, out, ldo, q->a, q->c);
+        bf16_gemm(M, K, N, x, ldx, wq, out, ldo, q->a, q->c);
         return;
     }
 #else
@@ -638,9 +738,9 @@ static void recurrence(int B, int M, int H, int dir, int P, const float *restric
         const int BS = dir == 0 && s < P ? 1 : B;  /* samples this step runs */
         const int own = t >= P;                    /* pre has this step's rows for every sample */
         const long ldp = own ? (long)M * ld : 0;
-#if DLO_AMX
+#if DLO_BF16
         if (q->w && s > 0) {  /* z = pre[:, t] + h @ W_hh on the tiles, straight from pre's rows */
-            amx_gemm_into(BS, H, 4 * H, h, H, whq, ktw, pre + (long)t * ld, ldp, z, ld, q->a);
+            bf16_gemm_into(BS, H, 4 * H, h, H, whq, ktw, pre + (long)t * ld, ldp, z, ld, q->a);
         } else
 #endif
         {
@@ -648,7 +748,7 @@ static void recurrence(int B, int M, int H, int dir, int P, const float *restric
                 memcpy(z + (long)b * ld, pre + (long)b * ldp + (long)t * ld, sizeof(float) * 4 * H);
             if (s > 0) matmul_acc(BS, H, 4 * H, h, H, whh, whq, q, z, ld);
         }
-#if DLO_AMX
+#if DLO_BF16
         if (q->w) {
             for (int b = 0; b < BS; b++)
                 gates_v(H, s == 0, z + (long)b * ld, c + (long)b * H, h + (long)b * H, y + ((long)b * M + t) * 2 * H + col);
@@ -694,7 +794,7 @@ static void recurrence_fused(int B, int M, int H, int K, int dir, int P, const f
         if (dir == 0 && P > 0 && s == P) hand_over_prefix(B, M, H, P, col, y, h, c);
         const int BS = dir == 0 && s < P ? 1 : B;
         if (t < P) {  /* a shared step: z = sample 0's projection (every row) + h @ W_hh */
-            if (s > 0) amx_gemm_into(BS, H, 4 * H, h, H, whh, lda / 32, pre0 + (long)t * ld, 0, z, ld, a);
+            if (s > 0) bf16_gemm_into(BS, H, 4 * H, h, H, whh, lda / 32, pre0 + (long)t * ld, 0, z, ld, a);
             else memcpy(z, pre0 + (long)t * ld, sizeof(float) * 4 * H);
         } else {
             to_bf16_rows(B, MP, K, x + (long)t * ldx, (long)M * ldx, a, lda);
@@ -843,7 +943,7 @@ static void run_lane(const job_t *j, int lane) {
              * below would put every product on the tiles too (so the two agree bit for bit) */
             if (q_cat && B > DP_ROWS && (P == 0 || (B - 1 > DP_ROWS && M > DP_ROWS))) {
                 const float *bk = bias + dir * 4 * H;
-                if (P > 0) amx_gemm_into(M, K, 4 * H, x, ldx, q_ih, ktw, bk, 0, pre, ld, q.a);  /* sample 0's steps */
+                if (P > 0) bf16_gemm_into(M, K, 4 * H, x, ldx, q_ih, ktw, bk, 0, pre, ld, q.a);  /* sample 0's steps */
                 recurrence_fused(B, M, H, K, dir, P, x, ldx, q_ih, bk, pre, ld, y, z, h, c, q.a);
                 continue;
             }
@@ -856,9 +956,9 @@ static void run_lane(const job_t *j, int lane) {
                 const long first = P == 0 || k == 0 ? 0 : M + P + k - 1, step = P == 0 || k == 0 ? 1 : M;
                 const float *xk = x + first * ldx, *bk = bias + dir * 4 * H;
                 float *pk = pre + first * ld;
-#if DLO_AMX
+#if DLO_BF16
                 if (pq) {
-                    amx_gemm_into(rows, K, 4 * H, xk, step * ldx, q_ih, ktw, bk, 0, pk, step * ld, q.a);
+                    bf16_gemm_into(rows, K, 4 * H, xk, step * ldx, q_ih, ktw, bk, 0, pk, step * ld, q.a);
                     continue;
                 }
 #endif
@@ -985,7 +1085,7 @@ void dlo_forward(int B, int M, int S, int A, int MC, int H, int L, int O, const 
                  const uint16_t *packed_bf16) {
     job_t j = {.B = B, .M = M, .S = S, .A = A, .MC = MC, .H = H, .L = L, .O = O, .lanes = 1, .MS = M, .LDO = O,
                .states = states, .commands = commands, .packed = packed, .out = out, .scratch = scratch,
-               .packed_bf16 = DLO_AMX ? packed_bf16 : 0, .P = 0};
+               .packed_bf16 = DLO_BF16 ? packed_bf16 : 0, .P = 0};
     pthread_mutex_lock(&call_mu);  /* one call at a time: the lanes share the pool */
     run_job(&j, threads);
     pthread_mutex_unlock(&call_mu);
@@ -1005,7 +1105,7 @@ void dlo_rollout(int B, int M, int HZ, int S, int A, int H, int L, float *traj, 
         job_t j = {.B = B, .M = M, .S = S, .A = A, .MC = M - 1 + HZ, .H = H, .L = L, .O = S, .lanes = 1,
                    .MS = M + HZ, .LDO = (M + HZ) * S, .states = traj + (long)i * S, .commands = commands + (long)i * A,
                    .packed = packed, .out = traj + (long)(M + i) * S, .scratch = scratch,
-                   .packed_bf16 = DLO_AMX ? packed_bf16 : 0, .P = P};
+                   .packed_bf16 = DLO_BF16 ? packed_bf16 : 0, .P = P};
         run_job(&j, threads);
     }
     pthread_mutex_unlock(&call_mu);

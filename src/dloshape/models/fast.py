@@ -26,8 +26,9 @@ from dloshape.models import native
 from dloshape.models.base import N_COMMANDS, DynamicsModel
 from dloshape.models.timeseries import TimeSeriesBiLSTM
 
-__all__ = ["PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor", "bf16_kernel",
-           "bf16_supported", "default_threads", "fast_available", "make_fast", "resolve_precision"]
+__all__ = ["KERNEL_PATHS", "PRECISIONS", "BF16Predictor", "EagerPredictor", "FastTimeSeries", "Predictor",
+           "bf16_kernel", "bf16_supported", "default_threads", "fast_available", "kernel_paths", "make_fast",
+           "path_name", "resolve_precision"]
 
 PRECISIONS = ("fp32", "bf16", "bf16-checked", "auto")
 
@@ -202,11 +203,46 @@ def bf16_supported() -> bool:
 
 def bf16_kernel() -> str:
     """Which bfloat16 path ``precision bf16`` takes here: ``amx`` (the native kernel on AMX tiles),
-    ``onednn`` (:class:`BF16Predictor`: PyTorch's oneDNN kernels, AVX512-BF16 where AMX is missing)
+    ``avx512-bf16`` (the native kernel's VDPBF16PS dot products, where AMX is missing or off),
+    ``onednn`` (:class:`BF16Predictor`: PyTorch's oneDNN kernels; no native kernel with bf16 here)
     or ``none``."""
-    if native.amx_available():
-        return "amx"
+    if native.load() is not None and native.bf16_available():
+        return "amx" if native.kernel_isa() == "amx" else "avx512-bf16"
     return "onednn" if bf16_supported() else "none"
+
+
+# The native kernel's paths, by the name ``dloshape bench`` reports: (instruction set it is built
+# for, precision). Each is what the kernel runs when built for that set alone: AMX tiles, AVX512-BF16
+# dot products (bfloat16 weights, float32 sums and gates), AVX-512 or AVX2 float32.
+KERNEL_PATHS: dict[str, tuple[str, str]] = {"amx": ("amx", "bf16"), "avx512-bf16": ("avx512-bf16", "bf16"),
+                                             "avx512": ("avx512", "fp32"), "avx2": ("avx2", "fp32")}
+
+
+def kernel_paths() -> dict[str, tuple[str, str]]:
+    """The native kernel's paths this CPU can run (``KERNEL_PATHS``, best first), or none without a
+    compiler. AMX needs Linux's grant of the tile state too."""
+    if native.load() is None:
+        return {}
+    runs = native.cpu_isas()
+    paths = {name: path for name, path in KERNEL_PATHS.items() if path[0] in runs}
+    if "amx" in paths and not native.bf16_available(native.load("amx")):
+        del paths["amx"]
+    return paths
+
+
+def path_name(predictor: object) -> str:
+    """The instruction-set path a predictor runs: ``amx`` or ``avx512-bf16`` (the native kernel in
+    bfloat16), ``avx512``, ``avx2`` or ``generic`` (the native kernel in float32), ``numba``,
+    ``onednn`` (:class:`BF16Predictor`) or ``eager`` (PyTorch's own forward pass)."""
+    if isinstance(predictor, BF16Predictor):
+        return "onednn"
+    if not isinstance(predictor, FastTimeSeries):
+        return "eager"
+    if predictor.backend != "native" or predictor.isa is None:
+        return predictor.backend
+    if predictor.precision == "bf16":
+        return predictor.isa
+    return "avx512" if predictor.isa in ("amx", "avx512-bf16") else predictor.isa
 
 
 class BF16Predictor:
@@ -261,13 +297,16 @@ class FastTimeSeries:
     NATIVE_MAX_BATCH = 64  # the native kernel takes the whole batch in one pass (an MPC population)
     NUMBA_MAX_BATCH = 4
 
-    def __init__(self, model: DynamicsModel, backend: str = "auto", threads: int = 1, precision: str = "fp32"):
+    def __init__(self, model: DynamicsModel, backend: str = "auto", threads: int = 1, precision: str = "fp32",
+                 isa: str | None = None):
         if not isinstance(model, TimeSeriesBiLSTM):
             raise ConfigError(f"the fast path supports the timeseries model, not {model.spec.model!r}")
         if backend not in ("auto", "native", "numba"):
             raise ConfigError(f"unknown fast-path backend {backend!r} (auto, native or numba)")
-        lib = native.load() if backend in ("auto", "native") else None
-        if backend == "native" and lib is None:
+        if isa is not None and backend == "numba":
+            raise ConfigError("a kernel instruction set (isa) is the native backend's, not numba's")
+        lib = native.load(isa) if backend in ("auto", "native") else None
+        if (backend == "native" or isa is not None) and lib is None:
             raise ConfigError("the native fast path needs a C compiler (cc, gcc or clang; see DLOSHAPE_NATIVE)")
         if lib is None and numba is None:
             raise ConfigError("the fast path needs a C compiler or numba (pip install numba)")
@@ -277,10 +316,12 @@ class FastTimeSeries:
             raise ConfigError("two fast-path threads need the native backend (a C compiler) and pthreads")
         if precision not in ("fp32", "bf16"):
             raise ConfigError(f"the fast path runs in fp32 or bf16, not {precision!r}")
-        if precision == "bf16" and (lib is None or not native.amx_available()):
-            raise ConfigError("the fast path's bf16 needs AMX-BF16 (a CPU with AMX, Linux granting the tile state) "
-                              "and a C compiler; use precision fp32")
+        if precision == "bf16" and (lib is None or not native.bf16_available(lib)):
+            raise ConfigError("the fast path's bf16 needs AVX512-BF16 or AMX-BF16 (with Linux granting the tile "
+                              f"state) and a C compiler; the kernel here is {native.kernel_isa(lib) if lib else 'none'}"
+                              "; use precision fp32")
         self.precision = precision
+        self.isa = native.kernel_isa(lib) if lib is not None else None  # the kernel's build (native.KERNEL_ISAS)
         self.share_prefix = True  # see rollout; bench mpc measures what it saves
         self._lib = lib
         self.max_batch = self.NATIVE_MAX_BATCH if lib is not None else self.NUMBA_MAX_BATCH
@@ -492,27 +533,30 @@ def _plain(t: torch.Tensor) -> torch.Tensor:
 
 def resolve_precision(model: DynamicsModel, precision: str) -> str:
     """What ``precision`` means for ``model`` here: ``auto`` is ``bf16-checked`` where the native
-    kernel runs the model on AMX tiles (bf16's speed, and an MPC that settles in fp32 the
-    comparisons bf16's error could decide otherwise: ``dloshape bench mpc`` and ``bench
-    decisions``), else ``fp32`` (oneDNN's bfloat16, the other bf16 path, measured slower than the
-    fp32 kernel on the MPC's batches)."""
+    kernel runs the model in bfloat16, on AMX tiles or AVX512-BF16 dot products (bf16's speed, and
+    an MPC that settles in fp32 the comparisons bf16's error could decide otherwise: ``dloshape
+    bench mpc`` and ``bench decisions``; the AVX512-BF16 path is not yet measured on a CPU of its
+    class), else ``fp32`` (oneDNN's bfloat16, the other bf16 path, measured slower than the fp32
+    kernel on the MPC's batches)."""
     if precision not in PRECISIONS:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision != "auto":
         return precision
-    return "bf16-checked" if isinstance(model, TimeSeriesBiLSTM) and bf16_kernel() == "amx" else "fp32"
+    native_bf16 = bf16_kernel() in ("amx", "avx512-bf16")
+    return "bf16-checked" if isinstance(model, TimeSeriesBiLSTM) and native_bf16 else "fp32"
 
 
 def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -> Predictor:
     """The fast path where one exists for ``model`` (timeseries, with a C compiler or numba), else
     the model's own forward pass (:class:`EagerPredictor`). ``threads=2`` asks for the two-core
     native kernel and falls back to one thread where it cannot run. ``precision``: ``fp32`` (exact,
-    the default), ``bf16`` (the native kernel on AMX tiles where the CPU has AMX, else
-    :class:`BF16Predictor` on oneDNN; refused where the CPU has no native bfloat16), ``bf16-checked``
-    (the same predictor: the MPC's :class:`~dloshape.control.mpc.ExactCheck` adds the fp32 one) or
-    ``auto`` (:func:`resolve_precision`: bf16-checked on AMX, else fp32)."""
+    the default), ``bf16`` (the native kernel on AMX tiles or AVX512-BF16 where the CPU has them,
+    else :class:`BF16Predictor` on oneDNN; refused where the CPU has no native bfloat16),
+    ``bf16-checked`` (the same predictor: the MPC's :class:`~dloshape.control.mpc.ExactCheck` adds
+    the fp32 one) or ``auto`` (:func:`resolve_precision`: bf16-checked where the kernel runs bf16,
+    else fp32)."""
     if resolve_precision(model, precision) in ("bf16", "bf16-checked"):
-        if bf16_kernel() == "amx" and isinstance(model, TimeSeriesBiLSTM):
+        if bf16_kernel() in ("amx", "avx512-bf16") and isinstance(model, TimeSeriesBiLSTM):
             return FastTimeSeries(model, threads=2 if threads >= 2 else 1, precision="bf16")
         return BF16Predictor(model)
     if isinstance(model, TimeSeriesBiLSTM) and (numba is not None or native.load() is not None):
