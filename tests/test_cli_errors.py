@@ -162,6 +162,7 @@ ROWS = [
     # 7. benchmarks and the scripted demo
     _row("bench-sim-steps-negative", "bench sim --steps -5", "argument --steps: must be an integer >= 1"),
     _row("bench-model-repeats-0", "bench model --repeats 0", "argument --repeats: must be an integer >= 1"),
+    _row("bench-allow-busy-without-results", "bench sim --allow-busy", "--allow-busy: only with --results"),
     _row("demo-scripted-duration-0", "demo --scripted --duration 0 --out d", "argument --duration: must be a finite"),
     # 8. the real cell's file
     _row("real-unknown-safety-key", "control --real cell_key.json --cable real_original --checkpoint tiny5.pt",

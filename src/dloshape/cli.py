@@ -507,11 +507,27 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         print(f"  {key}: {value}")
 
 
+def _refuse_busy(load: float | None, when: str) -> None:
+    """A one-line refusal to publish timings from a busy machine (``--allow-busy`` overrides it)."""
+    from dloshape.results import busy
+
+    if busy(load):
+        raise DloShapeError(f"--results: the machine is busy (load average {load:.2f} on {os.cpu_count()} cores "
+                            f"{when}): timings taken under load are not comparable; publish anyway with "
+                            "--allow-busy, which says so in the stamp")
+
+
 def _cmd_bench(args: argparse.Namespace) -> None:
     from dloshape import bench
+    from dloshape.results import conditions, load_average
 
+    if args.allow_busy and not args.results:
+        raise DloShapeError("--allow-busy: only with --results (it lets a busy machine publish)")
     if args.results:
         _check_output(args.results, "--results", folder=True)
+    before = load_average()
+    if args.results and not args.allow_busy:
+        _refuse_busy(before, "before the run")
     if args.target == "sim":
         result = bench.bench_sim(cable=args.cable, steps=args.steps or 600, seed=args.seed)
     elif args.target == "mpc":
@@ -524,6 +540,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         result = bench.bench_collect(episodes=args.episodes, workers=args.workers, cable=args.cable, seed=args.seed)
     else:  # argparse restricts the choices
         raise DloShapeError(f"unknown benchmark {args.target!r}")
+    result["conditions"] = conditions(before, load_average())  # every bench: CPU, load before and after
     if args.json:
         print(json.dumps(result))
     else:
@@ -534,8 +551,16 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
         # speed depends on the CPU's vector class: one published run per class (bench-mpc-avx2.md, ...)
         name = f"bench-{args.target}-{isa_class()}" if args.target in ("mpc", "model") else f"bench-{args.target}"
+        load = result["conditions"]
+        if not args.allow_busy:
+            _refuse_busy(load["load_average_after"], "after the run; the figures above are not published")
+        warning = ""
+        if load["busy"]:
+            warning = (f"Published from a busy machine (--allow-busy): load average {load['load_average_before']:.2f} "
+                       f"before, {load['load_average_after']:.2f} after, on {load['cores']} cores; not comparable "
+                       "with a quiet run")
         md = f"# `dloshape bench {args.target}`\n\n```json\n{json.dumps(result, indent=1)}\n```\n"
-        print(f"published: {publish(md, name, args.results)}")
+        print(f"published: {publish(md, name, args.results, warning=warning)}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -759,7 +784,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"worker processes, 1..{MAX_WORKERS} (collect; default: %(default)s)")
     p.add_argument("--seed", type=_int_in(0, SEED_MAX), default=0, help="random seed, >= 0 (default: %(default)s)")
     p.add_argument("--results", metavar="DIR", help="also publish the figures, stamped with date, machine and "
-                   "command, into DIR (e.g. docs/results)")
+                   "command, into DIR (e.g. docs/results); refused where the load average exceeds the core count "
+                   "before or after the run")
+    p.add_argument("--allow-busy", action="store_true", help="publish (--results) even from a busy machine; "
+                   "the stamp then says so")
     p.set_defaults(func=_cmd_bench)
     return parser
 

@@ -19,7 +19,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["default_results_dir", "isa_class", "machine", "package_commit", "publish", "stamp_line"]
+__all__ = ["busy", "conditions", "cpu_model", "default_results_dir", "isa_class", "load_average", "machine",
+           "package_commit", "publish", "stamp_line"]
 
 
 def default_results_dir() -> Path | None:
@@ -43,18 +44,40 @@ def isa_class() -> str:
     return platform.machine()
 
 
-def machine() -> str:
-    """The CPU model, its vector class and its core count, e.g. ``Intel(R) Xeon(R) Processor (amx), 2 cores``."""
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), e.g. ``AMD EPYC``, or the platform's processor."""
     name = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return name
+
+
+def machine() -> str:
+    """The CPU model, its vector class and its core count, e.g. ``Intel(R) Xeon(R) Processor (amx), 2 cores``."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{name} ({isa_class()}), {cores} cores"
+    return f"{cpu_model()} ({isa_class()}), {cores} cores"
+
+
+def load_average() -> float | None:
+    """The machine's one-minute load average (runnable and running tasks), or None where unknown."""
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+
+
+def busy(load: float | None) -> bool:
+    """Whether a load average says the machine is busy: more tasks than it has cores (timings then
+    measure the sharing as much as the code; a multi-threaded baseline is starved first)."""
+    return load is not None and load > (os.cpu_count() or 1)
+
+
+def conditions(load_before: float | None, load_after: float | None) -> dict[str, object]:
+    """What a benchmark ran on: CPU model, vector class, cores and the load average before and after."""
+    return {"cpu": cpu_model(), "isa_class": isa_class(), "cores": os.cpu_count() or 1,
+            "load_average_before": load_before, "load_average_after": load_after,
+            "busy": busy(load_before) or busy(load_after)}
 
 
 def package_commit() -> str:
@@ -70,18 +93,21 @@ def package_commit() -> str:
     return head + ("+dirty" if dirty else "")
 
 
-def stamp_line(command: str, when: datetime.datetime | None = None) -> str:
-    """The provenance line: date (UTC), machine, command, package commit and physics version."""
+def stamp_line(command: str, when: datetime.datetime | None = None, warning: str = "") -> str:
+    """The provenance line: date (UTC), machine, load, command, package commit and physics version,
+    and ``warning`` (e.g. that it was published from a busy machine) at its end."""
     from dloshape.sim.scene import PHYSICS_VERSION
 
     when = when or datetime.datetime.now(datetime.timezone.utc)
-    load = f", load average {os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else ""
+    now = load_average()
+    load = f", load average {now:.2f}" if now is not None else ""
     return (f"*Generated {when:%Y-%m-%d %H:%M} UTC on {machine()}{load} by `{command}` "
-            f"(package commit {package_commit()}, physics version {PHYSICS_VERSION}).*")
+            f"(package commit {package_commit()}, physics version {PHYSICS_VERSION})"
+            f"{'. ' + warning.strip().rstrip('.') if warning.strip() else ''}.*")
 
 
 def publish(markdown: str | Path, name: str, results_dir: str | Path | None, command: str | None = None,
-            note: str = "", pictures: Sequence[str | Path] = ()) -> Path | None:
+            note: str = "", pictures: Sequence[str | Path] = (), warning: str = "") -> Path | None:
     """Write ``results_dir/<name>.md``: the Markdown, with the stamp line and an optional note under its title.
 
     Args:
@@ -92,6 +118,7 @@ def publish(markdown: str | Path, name: str, results_dir: str | Path | None, com
         command: The command line that made it (default: this process's ``sys.argv``).
         note: A paragraph printed under the stamp (e.g. what else ran on the machine).
         pictures: More pictures to copy (as ``<name>-<file name>``) and show at the end.
+        warning: A sentence ending the stamp line itself (e.g. that the machine was busy).
     """
     if results_dir is None:
         return None
@@ -118,7 +145,7 @@ def publish(markdown: str | Path, name: str, results_dir: str | Path | None, com
         command = "dloshape " + shlex.join(sys.argv[1:]) if ours else shlex.join(sys.argv)
     text = text.lstrip()
     title, rest = [*text.split("\n", 1), ""][:2] if text.startswith("# ") else ("", text)
-    stamp = stamp_line(command) + "\n\n" + (note.strip() + "\n\n" if note.strip() else "")
+    stamp = stamp_line(command, warning=warning) + "\n\n" + (note.strip() + "\n\n" if note.strip() else "")
     body = (title + "\n\n" if title else "") + stamp + rest.lstrip()
     out = results_dir / f"{name}.md"
     tmp = out.with_name(out.name + ".tmp")
