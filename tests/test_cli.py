@@ -68,6 +68,15 @@ def test_bench_model_json(capsys: pytest.CaptureFixture[str]) -> None:
         assert result["speedup_2threads"] == pytest.approx(min(latency["eager"], latency["eager_2threads"])
                                                            / latency["fast_2threads"])
     assert result["max_abs_diff"] < 1e-5  # the fast path computes the same function
+    from dloshape.models.fast import kernel_paths
+
+    # every kernel path this CPU runs, timed in the same run; the default's among them by its name
+    assert set(result["paths"]) == {"eager", *kernel_paths()}
+    assert result["path"] in result["paths"] or result["backend"] == "numba"
+    for name, row in result["paths"].items():
+        if name != "eager":
+            assert row["speedup"] == pytest.approx(result["paths"]["eager"]["latency_ms"] / row["latency_ms"])
+            assert row["max_abs_diff"] < (1e-5 if kernel_paths()[name][1] == "fp32" else 0.05)
 
 
 def test_bundled_model_loads_and_matches_its_card() -> None:
@@ -103,3 +112,17 @@ def test_control_through_the_stereo_cameras_at_the_models_rate(tmp_path: Path,
                  "--perception", "stereo", "--time-limit", "0.4", "--threads", "1", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["steps"] == 2 and result["failure"] == "timeout"  # 0.4 s at 5 Hz, on perceived shapes
+
+
+@pytest.mark.slow
+def test_bench_mpc_names_its_path_and_times_every_kernel_path() -> None:
+    from dloshape.bench import bench_mpc
+    from dloshape.models.fast import kernel_paths
+
+    result = bench_mpc(steps=1)
+    assert set(result["paths"]) == {"eager", *kernel_paths()}
+    assert result["paths"]["eager"]["mpc_step_ms"] == result["batched_eager_ms"]
+    for name, row in result["paths"].items():
+        assert row["speedup"] == pytest.approx(result["batched_eager_ms"] / row["mpc_step_ms"]), name
+    # the default is one of the paths, by the name it runs under
+    assert result["path"] in kernel_paths() or result["path"] in ("numba", "onednn", "eager")

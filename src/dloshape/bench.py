@@ -106,9 +106,14 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     ``latency_ms`` / ``speedup`` compare both on ``threads`` threads (default one). Where the machine
     has two cores, batch 1 is also timed on two: ``fast_2threads`` runs the native kernel's two
     directions on two cores, and ``speedup_2threads`` divides eager's better time (one or two torch
-    threads) by it. Where the CPU has AMX, the kernel's bfloat16 path is timed too (``fast_bf16``,
-    ``speedup_bf16``; its error against fp32 is bfloat16's, ``max_abs_diff_bf16``). PyTorch's thread
-    count is restored after.
+    threads) by it. Where the kernel runs bfloat16 here (AMX or AVX512-BF16), that path is timed too
+    (``fast_bf16``, ``speedup_bf16``; its error against fp32 is bfloat16's, ``max_abs_diff_bf16``).
+
+    ``path`` names the instruction-set path the default (fp32) fast path ran and ``bf16_path`` the
+    bfloat16 one (``fast.path_name``: amx, avx512-bf16, avx512, avx2, numba, eager); ``paths`` times
+    every path of the kernel this CPU can run (``fast.kernel_paths``, each built for its instruction
+    set alone), one thread, side by side in this run against the same ``eager`` figures, with each
+    one's largest difference from the eager model. PyTorch's thread count is restored after.
     """
     _at_least("repeats", repeats, 1)
     with torch_threads(threads):
@@ -119,17 +124,22 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
     import torch
 
     from dloshape.evaluate import latency_ms
-    from dloshape.models import ModelSpec, build_model, native
+    from dloshape.models import ModelSpec, build_model
     from dloshape.models.base import N_COMMANDS
-    from dloshape.models.fast import FastTimeSeries
+    from dloshape.models.fast import FastTimeSeries, bf16_kernel, kernel_paths, path_name
 
     torch.manual_seed(0)
     model = build_model(ModelSpec("timeseries", state, history, nodes)).eval()
     fast = FastTimeSeries(model)
     two = FastTimeSeries(model, threads=2) if fast.backend == "native" and (os.cpu_count() or 1) >= 2 else None
     result: dict[str, Any] = {"model": "timeseries", "state": state, "history": history, "nodes": nodes,
-                              "threads": threads, "backend": fast.backend}
-    bf16 = FastTimeSeries(model, precision="bf16") if native.amx_available() else None
+                              "threads": threads, "backend": fast.backend, "path": path_name(fast)}
+    bf16 = FastTimeSeries(model, precision="bf16") if bf16_kernel() in ("amx", "avx512-bf16") else None
+    if bf16 is not None:
+        result["bf16_path"] = path_name(bf16)
+    forced = {name: FastTimeSeries(model, precision=precision, isa=isa)
+              for name, (isa, precision) in kernel_paths().items()}
+    paths: dict[str, dict[str, float]] = {name: {} for name in ("eager", *forced)}
     worst = worst_bf16 = 0.0
     for batch in (1, 32):
         states = torch.randn(batch, history, nodes, model.spec.dim) * 0.1
@@ -149,6 +159,14 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
         key = "" if batch == 1 else f"_batch{batch}"
         result[f"latency_ms{key}"] = {"eager": eager_ms, "fast": fast_ms}
         result[f"speedup{key}"] = eager_ms / fast_ms
+        paths["eager"][f"latency_ms{key}"] = eager_ms
+        for name, predictor in forced.items():
+            with torch.inference_mode():
+                diff = float((predictor(states, commands) - model(states, commands)).abs().max())
+            ms = latency_ms(model, repeats=repeats, fn=lambda s, u, f=predictor: quick(s, u, f=f))
+            row = paths[name]
+            row.update({f"latency_ms{key}": ms, f"speedup{key}": eager_ms / ms,
+                        "max_abs_diff": max(row.get("max_abs_diff", 0.0), diff)})
         if bf16 is not None:
             with torch.inference_mode():
                 worst_bf16 = max(worst_bf16, float((bf16(states, commands) - model(states, commands)).abs().max()))
@@ -164,6 +182,7 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
     result["max_abs_diff"] = worst
     if bf16 is not None:
         result["max_abs_diff_bf16"] = worst_bf16
+    result["paths"] = paths
     return result
 
 
@@ -191,6 +210,12 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
       (``FastTimeSeries.share_prefix``: the candidates' common history computed once, or for each
       of them); ``shared_prefix_saving_{1,2}thread`` the share of a step it saves.
 
+    - ``paths``: every path of the kernel this CPU can run (``fast.kernel_paths``: amx, avx512-bf16,
+      avx512, avx2; each built for its instruction set alone), run as the default runs its own (a
+      bfloat16 path checked by the same build's fp32 kernel), on the default's threads, beside
+      ``eager`` (``batched_eager_ms``): each one's ``mpc_step_ms`` and ``speedup``, in the same rounds.
+
+    ``path`` names the instruction-set path the default ran (``fast.path_name``).
     ``speedup`` (and ``speedup_bf16``, ``speedup_fp32``) is against ``batched_eager_ms``;
     ``max_command_diff`` compares the fp32 fast path's and the baselines' commands (the same
     decisions); ``cost_gap`` (and ``cost_gap_bf16``) the fp32-evaluated cost of the path's first
@@ -216,7 +241,9 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         FastTimeSeries,
         bf16_kernel,
         bf16_supported,
+        kernel_paths,
         make_fast,
+        path_name,
         resolve_precision,
     )
     from dloshape.sim import CABLES, DualArmCableEnv
@@ -283,6 +310,11 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
                 predictor, check = predictor_and_check(threads, share)
                 makers[f"{threads}thread{'' if share else '_unshared'}"] = (
                     lambda p=predictor, c=check: MPC(p, m, target, threshold, config, check=c), 1, 2)
+    for name, (isa, kind) in kernel_paths().items():  # every kernel path, forced, as the default runs its own
+        forced = FastTimeSeries(model, threads=fast_threads, precision=kind, isa=isa)
+        referee = ExactCheck(FastTimeSeries(model, threads=fast_threads, isa=isa)) if kind == "bf16" else None
+        makers[f"path {name}"] = (lambda p=forced, c=referee: MPC(p, m, target, threshold, config, check=c),
+                                  quiet_torch, 2)
     if bf16_supported() and not isinstance(default, BF16Predictor):
         makers["onednn"] = (lambda: MPC(BF16Predictor(model), m, target, threshold, config), default_threads, 2)
     controllers = {}
@@ -327,7 +359,10 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "solver": f"DE/rand/1/bin, P {config.de.population}, G {config.de.generations}, warm-started",
         "control_period_ms": 1000 * env.control_period,
         "fits_control_period": med["default"] <= 1000 * env.control_period,
-        "steps": steps, "threads": default_threads, "fast_threads": fast_threads}
+        "steps": steps, "threads": default_threads, "fast_threads": fast_threads, "path": path_name(default),
+        "paths": {"eager": {"mpc_step_ms": med["batched"], "speedup": 1.0},
+                  **{name.removeprefix("path "): {"mpc_step_ms": ms_, "speedup": med["batched"] / ms_}
+                     for name, ms_ in med.items() if name.startswith("path ")}}}
     if checked:
         result.update(mpc_step_ms_bf16=med["bf16"], speedup_bf16=med["batched"] / med["bf16"],
                       cost_gap_bf16=gap("bf16"))
