@@ -25,6 +25,11 @@
  * input mean (K_0) | 1 / input std (K_0) | the first layer's unfolded bias (8H), and the first
  * layer's bfloat16 weights are the unfolded ones.
  *
+ * bfloat16 without AMX (where the compiler targets AVX512-BF16 but not AMX: a Zen 4/5, or an AMX
+ * CPU built with -mno-amx-tile): the same packed weights and the same float32 parts, every product
+ * as VDPBF16PS dot products (bf16_dp_into, bf16_dp_rows), no tiles and no fused projections.
+ * dlo_isa() names the path a build runs.
+ *
  * With two threads (dlo_forward's last argument 2, after dlo_start_worker) the two directions of
  * every layer run on two cores at once (each core then keeps its half of the weights in its own L2
  * cache) and meet at a barrier after each layer; the head is split by output columns. The second
