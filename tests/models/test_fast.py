@@ -520,3 +520,59 @@ def test_a_shared_history_longer_than_the_tiles_stays_in_its_buffer(batch: int, 
     assert shared is not None and separate is not None
     change = float((separate - states[:, -1:]).abs().max())
     assert float((shared - separate).abs().max()) < 0.01 * change
+
+
+@pytest.fixture(scope="module")
+def emulated_bf16(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """The kernel's AVX512-BF16 path built on plain-C stand-ins for its intrinsics
+    (``avx512bf16_emulation.h``): its logic runs on any CPU, not its instructions."""
+    import ctypes
+    import subprocess
+    from importlib import resources
+    from pathlib import Path
+
+    cc = native._compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    out = tmp_path_factory.mktemp("emulated")
+    source = out / "fastlstm.c"
+    source.write_bytes(resources.files("dloshape.models").joinpath("_fastlstm.c").read_bytes())
+    header = Path(__file__).with_name("avx512bf16_emulation.h")
+    flags = [f for f in native.FLAGS if f != "-march=native"]  # no AVX-512 in the float32 part either
+    built = subprocess.run([cc, *flags, f'-DDLO_EMULATE_BF16="{header}"', str(source), "-o", str(out / "emu.so"),
+                            "-lm"], capture_output=True, text=True)
+    assert built.returncode == 0, built.stderr
+    lib = native.bind(ctypes.CDLL(str(out / "emu.so")))
+    assert native.kernel_isa(lib) == "avx512-bf16" and native.bf16_available(lib)
+    return lib
+
+
+@pytest.fixture
+def on_emulated_bf16(emulated_bf16, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    monkeypatch.setattr(native, "load", lambda isa=None: emulated_bf16)
+    monkeypatch.setattr(native, "cpu_isas", lambda: ("avx512-bf16", "avx512", "avx2"))
+    return emulated_bf16
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("batch", [1, 7, 32, 64])
+def test_the_avx512_bf16_path_under_emulation_predicts_what_fp32_does(on_emulated_bf16, batch: int,  # type: ignore[no-untyped-def]
+                                                                      threads: int) -> None:
+    test_the_kernels_bf16_predicts_what_fp32_does_within_bf16s_precision(batch, threads, "avx512-bf16")
+
+
+def test_the_avx512_bf16_path_under_emulation_rolls_out_as_step_by_step(on_emulated_bf16) -> None:  # type: ignore[no-untyped-def]
+    test_the_fused_rollout_is_the_step_by_step_one("avx512-bf16")
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("batch", [2, 7, 33])
+def test_the_avx512_bf16_path_under_emulation_shares_a_history(on_emulated_bf16, batch: int,  # type: ignore[no-untyped-def]
+                                                               threads: int) -> None:
+    test_a_population_sharing_its_history_computes_the_shared_steps_once("avx512-bf16", threads, batch)
+
+
+@pytest.mark.parametrize("batch", [18, 64])
+def test_the_avx512_bf16_path_under_emulation_keeps_a_long_history_in_its_buffer(on_emulated_bf16,  # type: ignore[no-untyped-def]
+                                                                                 batch: int) -> None:
+    test_a_shared_history_longer_than_the_tiles_stays_in_its_buffer(batch, "avx512-bf16")

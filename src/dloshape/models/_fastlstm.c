@@ -343,7 +343,13 @@ void dlo_amx_pack(int K, int N, const float *w, uint16_t *out) {
  * products and the gates use AVX512-BF16 and AVX-512 beside the tiles), AVX512-BF16 dot products
  * alone (DLO_BF16 without DLO_AMX: a CPU with AVX512-BF16 and no AMX, e.g. AMD Zen 4/5, or an AMX
  * CPU built with -mno-amx-tile), or none (the float32 path only). */
-#if defined(__AVX512BF16__) && defined(__AVX512F__)
+#if defined(DLO_EMULATE_BF16)
+/* a test build: the AVX512-BF16 path on plain-C stand-ins for its intrinsics (the header named by
+ * the macro: tests/models/avx512bf16_emulation.h), so its logic is tested on any CPU */
+#include DLO_EMULATE_BF16
+#define DLO_BF16 1
+#define DLO_AMX 0
+#elif defined(__AVX512BF16__) && defined(__AVX512F__)
 #define DLO_BF16 1
 #if defined(__AMX_TILE__) && defined(__AMX_BF16__)
 #define DLO_AMX 1
@@ -370,7 +376,7 @@ int dlo_isa(void) {
 #endif
 }
 
-#if DLO_BF16
+#if DLO_BF16 && !defined(DLO_EMULATE_BF16)
 #include <immintrin.h>
 #endif
 

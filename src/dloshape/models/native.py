@@ -30,7 +30,7 @@ from typing import Any
 
 from dloshape.errors import ConfigError
 
-__all__ = ["ISA_FLAGS", "KERNEL_ISAS", "SIGNATURES", "amx_available", "bf16_available", "cache_dir", "call",
+__all__ = ["ISA_FLAGS", "KERNEL_ISAS", "SIGNATURES", "amx_available", "bf16_available", "bind", "cache_dir", "call",
            "cpu_isas", "default_isa", "kernel_isa", "load", "unavailable"]
 
 log = logging.getLogger(__name__)
@@ -174,7 +174,11 @@ def _build(isa: str | None) -> ctypes.CDLL | None:
         except (OSError, subprocess.SubprocessError) as exc:
             log.warning("building the native fast path failed (%s); using Numba", exc)
             return None
-    lib = ctypes.CDLL(str(target))
+    return bind(ctypes.CDLL(str(target)))
+
+
+def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
+    """``lib`` with the kernel's signatures (``SIGNATURES``) set on its functions."""
     for name, (restype, params) in SIGNATURES.items():
         function = getattr(lib, name)
         function.argtypes = [kind for _, kind in params]
