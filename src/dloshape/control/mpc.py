@@ -282,6 +282,16 @@ class MPC:
         predict = predict or self.predict
         return self._cost(self._corrected(predict, states, past_commands, candidates))
 
+    def trajectories(self, states: np.ndarray, past_commands: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """The predicted trajectories (P, H, N_model, D) of decision vectors ``candidates (P, dim)``
+        from ``states (M, N_model, D)`` and ``past_commands (M - 1, 12)``, as :meth:`step` scores
+        them (before ``rest_speed``'s correction), as a NumPy array."""
+        s = torch.as_tensor(np.asarray(states, dtype=np.float64), dtype=self.dtype, device=self.device)[None]
+        u = torch.as_tensor(np.asarray(past_commands, dtype=np.float64).reshape(self.history - 1, N_JOINTS),
+                            dtype=self.dtype, device=self.device)[None]
+        preds = self._predict(self.predict, s, u, np.asarray(candidates, dtype=float).reshape(-1, self.dim))
+        return preds if isinstance(preds, np.ndarray) else preds.detach().cpu().numpy()
+
     def _corrected(self, predict: Predictor, states: torch.Tensor, past_commands: torch.Tensor,
                    candidates: np.ndarray) -> torch.Tensor | np.ndarray:
         """``_predict``, less the model's drift at rest where the cable is at rest (``rest_speed``)."""

@@ -158,6 +158,18 @@ class DualArmCableEnv:
     def time(self) -> float:
         return float(self.data.time - self._time0)
 
+    def save_state(self) -> tuple[mujoco.MjData, Observation | None]:
+        """A copy of the whole physics state and the last observation, for :meth:`restore_state`
+        (a what-if: try a command, observe, then put the cell back exactly as it was)."""
+        copy = mujoco.MjData(self.model)
+        mujoco.mj_copyData(copy, self.model, self.data)
+        return copy, self._last
+
+    def restore_state(self, state: tuple[mujoco.MjData, Observation | None]) -> None:
+        """Put the cell back to a :meth:`save_state` of this same cell."""
+        mujoco.mj_copyData(self.data, self.model, state[0])
+        self._last = state[1]
+
     @property
     def last_observation(self) -> Observation | None:
         return self._last
