@@ -65,7 +65,7 @@ def diagnose_target(candidate: str, cable_name: str, targets: str, target: int, 
                               f"{cable.n_nodes} nodes and the model {model.spec.nodes}")
         env, cell, first = trial_cell(cable, model_fps(model), 0)
         result = run_trial(cell, model, goal, config, start=first, target_joints=made.joint_positions)
-        history = []
+        history: list[np.ndarray] = []
         while len(history) < MAX_SETTLE_STEPS:
             obs = env.step(np.zeros(N_JOINTS))
             history.append(obs.positions)
