@@ -62,10 +62,17 @@ def test_max_command_step_narrows_the_first_command_around_the_last() -> None:
     mpc = MPC(_integrator, 2, target, 10.0, config, max_command_step=0.04)
     u = mpc.step(np.stack([start, start]), np.zeros((1, 12)))
     assert u[0] == pytest.approx(0.04, abs=1e-3) and np.abs(u).max() <= 0.04 + 1e-12
-    near = mpc.step(np.stack([start, start]), np.full((1, 12), 0.08))  # around the last applied command
-    assert near[0] == pytest.approx(0.1, abs=0.01) and (near >= 0.04 - 1e-12).all()
+    # around the last applied command (0.08); the stop after it ramps (u, then u - 0.04, ...), so the
+    # plan that moves the 0.1 x 0.1 it needs is u = 0.07 (0.07 + 0.03)
+    near = mpc.step(np.stack([start, start]), np.full((1, 12), 0.08))
+    assert near[0] == pytest.approx(0.07, abs=0.01) and (near >= 0.04 - 1e-12).all()
     with pytest.raises(ConfigError, match="max_command_step"):
         MPC(_integrator, 2, target, 10.0, config, max_command_step=-1.0)
+    # the plan is predicted as the rate limit applies it: from 0.08, a stop ramps down by 0.04 a step
+    ramp = MPC(_integrator, 2, target, 10.0, MPCConfig(horizon=4, move_steps=2), max_command_step=0.04)
+    ramp.step(np.stack([start, start]), np.full((1, 12), 0.08))
+    seq = ramp._commands(np.full((1, 12), 0.1))[0, :, 0]
+    np.testing.assert_allclose(seq, [0.1, 0.1, 0.06, 0.02])
 
 
 def test_settle_cost_terms() -> None:

@@ -189,7 +189,8 @@ class MPC:
         control_period: Seconds per step (the measured speed of ``config.rest_speed``).
         max_command_step: rad/s: the command applied now stays this close to the one applied last
             (``past_commands[-1]``; with M = 1, the MPC's own last command), per joint: the first
-            block's box is narrowed to it (``None``: only |U| <= epsilon).
+            block's box is narrowed to it, and the plan is predicted as the rate limit would apply
+            it (its stop and its block changes ramp at this rate; ``None``: only |U| <= epsilon).
     """
 
     def __init__(self, predict: Predictor, history: int, target: np.ndarray, stretch_threshold: float,
@@ -233,6 +234,7 @@ class MPC:
         if max_command_step is not None and not 0 < max_command_step < np.inf:
             raise ConfigError(f"max_command_step must be a positive number of rad/s, got {max_command_step}")
         self.max_command_step = max_command_step
+        self._last_command = np.zeros(N_JOINTS)  # the command applied before this step (with max_command_step)
         # per step: the rest weight, and each predictor's correction (H, N_model, D) (see rest_speed)
         self._rest_weight = 0.0
         self._rest: dict[int, np.ndarray] = {}
@@ -270,6 +272,11 @@ class MPC:
             return np.broadcast_to(blocks, (p, h, N_JOINTS))
         out = np.zeros((p, h, N_JOINTS), dtype=x.dtype)
         out[:, :c.moving] = blocks[:, self._block_of_step]
+        if self.max_command_step is not None:  # the plan as the rate limit applies it: stops and block changes ramp
+            step = self.max_command_step
+            out[:, 0] = np.clip(out[:, 0], self._last_command - step, self._last_command + step)
+            for k in range(1, h):
+                out[:, k] = np.clip(out[:, k], out[:, k - 1] - step, out[:, k - 1] + step)
         return out
 
     def _sequences(self, x: np.ndarray) -> torch.Tensor:
@@ -395,6 +402,7 @@ class MPC:
         if self.max_command_step is not None:  # the first block starts within the step of the last command
             last = (np.asarray(past_commands, dtype=float).reshape(m - 1, N_JOINTS)[-1] if m > 1
                     else (self._previous[:N_JOINTS] if self._previous is not None else np.zeros(N_JOINTS)))
+            self._last_command = last
             lower[:N_JOINTS] = np.clip(last - self.max_command_step, -bound, bound)
             upper[:N_JOINTS] = np.clip(last + self.max_command_step, -bound, bound)
         initial = None
