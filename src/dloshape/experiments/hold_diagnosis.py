@@ -174,6 +174,35 @@ def diagnosis_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+_PAGE = """# Why the default settles off target: the model against the cell
+
+For each target the controller runs on (tolerance 1e-4, so that no trial ends early) to where it
+settles. The arms then stop, the cable settles (at least 1.5 s, then until it moves slower than
+2 mm/s), and there, with the cell saved and restored between what-ifs, the study measures the
+settled error; the error the model predicts for the plan that keeps the arms stopped; the drift of
+the shape over that plan's 0.8 s, the cell's against the model's prediction; the largest distance of
+a joint from the target's recorded joints; and the settled shape's sensitivity to each joint (a
+command for the plan's 4 moving steps, then stopped; central differences of 0.05 epsilon), the
+model's against the cell's: relative error of the whole matrix, and the cosine per joint.
+
+"""
+
+
+def _command() -> str:
+    """This run's command line as a user types it, without the note's text."""
+    import sys
+
+    argv, out, skip = sys.argv[1:], [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--note":
+            skip = True
+        elif not a.startswith("--note="):
+            out.append(a)
+    return " ".join(["python -m dloshape.experiments.hold_diagnosis", *out])
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -194,8 +223,7 @@ if __name__ == "__main__":
     if args.results:
         from dloshape.results import publish
 
-        header = ("# Why the default settles off target: the model against the cell\n\n"
-                  + (__doc__ or "").split("\n", 2)[2] + "\n")
         page = made.with_name("page.md")
-        page.write_text(header + made.read_text())
-        print("published:", publish(page, "hold-diagnosis", args.results, note=args.note))
+        page.write_text(_PAGE + made.read_text())
+        print("published:", publish(page, "hold-diagnosis", args.results, command=_command(), note=args.note))
+
