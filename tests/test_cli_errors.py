@@ -29,6 +29,7 @@ CABLE_24 = "original"
 
 def _write_fixtures(root: Path) -> None:
     import h5py
+    import torch
 
     from dloshape.data.store import write_dataset
     from dloshape.models import ModelSpec, build_model
@@ -50,11 +51,21 @@ def _write_fixtures(root: Path) -> None:
         (root / name).write_bytes((root / "tiny.h5").read_bytes())
         with h5py.File(root / name, "a") as f:
             f.attrs["cable"] = cable_attr
+    episodes[2]["positions"][5, 3] = np.nan  # a damaged file: collection never writes NaN
+    write_dataset(root / "nan.h5", attrs, iter(episodes), 4)
+    write_dataset(root / "none.h5", {**attrs, "episodes_requested": 1}, iter([]), 0)
     (root / "empty.pt").write_bytes(b"")
+    (root / "empty.npy").write_bytes(b"")
     save_checkpoint(root / "tiny.pt", build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval(),
                     fps=20.0)
     save_checkpoint(root / "tiny5.pt", build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(),
                     fps=5.0)
+    save_checkpoint(root / "tiny10.pt", build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval(),
+                    fps=10.0)
+    diverged = build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval()
+    with torch.no_grad():
+        next(diverged.parameters()).fill_(float("nan"))
+    save_checkpoint(root / "nan.pt", diverged, fps=20.0)
     np.save(root / "strings.npy", np.full((n, 3), "abc"))
     np.save(root / "zeros7.npy", np.zeros((7, 3)))
     np.save(root / "world3.npy", np.eye(3))
@@ -203,6 +214,26 @@ ROWS = [
     _row("collect-seed-huge", "collect --seed 99999999999999999999999 --out c.h5",
          "argument --seed: must be an integer in 0..9223372036854775807"),
     _row("collect-seed-2-64", f"collect --seed {2**64} --out c.h5", "argument --seed: must be an integer in 0.."),
+    # 15. NaN is never a result: NaN data, a model with NaN weights (evaluate reported NaN, exit 0)
+    _row("evaluate-nan-data", "evaluate --data nan.h5 --checkpoint tiny.pt --json",
+         "nan.h5: episode 000002 holds NaN or inf in 'positions'"),
+    _row("evaluate-nan-weights", "evaluate --data tiny.h5 --checkpoint nan.pt --json",
+         "nan.pt: the checkpoint's weights hold NaN or inf"),
+    _row("info-nan-data", "info nan.h5 --json", "nan.h5: episode 000002 holds NaN or inf in 'positions'"),
+    _row("train-nan-data", "train --data nan.h5 --epochs 1 --out t.pt",
+         "nan.h5: episode 000002 holds NaN or inf in 'positions'"),
+    _row("control-nan-weights", "control --checkpoint nan.pt", "nan.pt: the checkpoint's weights hold NaN or inf"),
+    _row("stability-nan-weights", "stability --checkpoint nan.pt",
+         "nan.pt: the checkpoint's weights hold NaN or inf"),
+    _row("info-no-episodes", "info none.h5", "none.h5: holds no episodes"),
+    _row("info-no-episodes-json", "info none.h5 --json", "none.h5: holds no episodes"),
+    _row("train-no-episodes", "train --data none.h5 --out t.pt", "none.h5: holds no episodes"),
+    _row("control-target-empty-npy", "control --target empty.npy", "empty.npy: cannot read the target"),
+    # 16. a model paired with data of another rate (scored without a word)
+    _row("evaluate-other-fps", "evaluate --data tiny.h5 --checkpoint tiny10.pt",
+         "tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
+    _row("train-init-other-fps", "train --data tiny.h5 --init tiny10.pt --history 2 --epochs 1 --out t.pt",
+         "--init tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
 ]
 
 

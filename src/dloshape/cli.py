@@ -110,6 +110,22 @@ def _check_output(path: str | Path, option: str, folder: bool = False, lock: boo
     return path
 
 
+def _json(value: Any, indent: int | None = None) -> str:
+    """``value`` as JSON text, always valid: a NaN or infinite number becomes ``null`` (``json.dumps``
+    would print a bare ``NaN``, which no JSON reader takes)."""
+
+    def finite(v: Any) -> Any:
+        if isinstance(v, float):
+            return v if math.isfinite(v) else None
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [finite(x) for x in v]
+        return v
+
+    return json.dumps(finite(value), allow_nan=False, indent=indent)
+
+
 def _cmd_cables(args: argparse.Namespace) -> None:
     from dloshape.sim import CABLES, cable_table
 
@@ -127,7 +143,7 @@ def _cmd_cables(args: argparse.Namespace) -> None:
         table = {name: spec.to_dict() for name, spec in CABLES.items()}
         for name, (f1, zeta1, rings) in (dynamics or {}).items():
             table[name].update(f1_hz=f1, zeta1=zeta1, rings=rings)
-        print(json.dumps(table, indent=2))
+        print(_json(table, indent=2))
     else:
         print(cable_table(dynamics=dynamics))
         if dynamics is not None:
@@ -220,7 +236,7 @@ def _cmd_info(args: argparse.Namespace) -> None:
     speeds = node_speed_stats(args.file)
     bound = info.generator.get("motion", {}).get("command_bound", "?")
     if args.json:
-        print(json.dumps({**info.to_dict(), "node_speed_m_s": speeds, "command_bound": bound}))
+        print(_json({**info.to_dict(), "node_speed_m_s": speeds, "command_bound": bound}))
         return
     cable = info.cable
     if not (isinstance(cable.get("name"), str)
@@ -269,7 +285,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
     result = evaluate(args.data, args.checkpoint, args.horizons, device=args.device)
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(_json(result.to_dict()))
         return
     for h, v in result.rmse_cm.items():
         print(f"h = {h:>2}: position RMSE {v:.3f} cm")
@@ -286,7 +302,7 @@ def _cmd_model_info(args: argparse.Namespace) -> None:
     info = {"model": args.model, "state": args.state, "history": args.history, "nodes": args.nodes,
             "params": sum(p.numel() for p in model.parameters()), "flops_per_sample": count_flops(model)}
     if args.json:
-        print(json.dumps(info))
+        print(_json(info))
     else:
         print(f"{args.model} ({args.state}, m = {args.history}, n = {args.nodes}): "
               f"{info['params'] / 1e6:.3f} M params, {info['flops_per_sample'] / 1e6:.2f} M FLOPs/sample")
@@ -345,8 +361,8 @@ def _load_target(spec: str, cable: CableSpec) -> tuple[Any, Any]:
     if spec.endswith(".npy"):
         try:
             target = np.load(spec)
-        except (OSError, ValueError) as exc:
-            raise DataError(f"{spec}: cannot read the target ({exc})") from None
+        except (OSError, ValueError, EOFError) as exc:  # EOFError: an empty file
+            raise DataError(f"{spec}: cannot read the target ({first_line(exc)})") from None
         if not np.issubdtype(target.dtype, np.number) or np.issubdtype(target.dtype, np.complexfloating):
             raise ConfigError(f"{spec}: the target must hold real numbers (node positions, m), got {target.dtype} "
                               "values")
@@ -410,7 +426,7 @@ def _cmd_control(args: argparse.Namespace) -> None:
                           outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0))
     result = run.result
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(_json(result.to_dict()))
     else:
         verdict = "success" if result.success else f"failed ({result.failure})"
         print(f"{verdict}: error {100 * result.final_error_m:.2f} cm after {result.time_s:.2f} s "
@@ -433,7 +449,7 @@ def _cmd_stability(args: argparse.Namespace) -> None:
             verdict = "locally asymptotically stable" if row.stable else "not shown stable"
             print(f"target {row.target}: min |lambda|_max = {row.spectral_radius:.4f}  ({verdict})", flush=True)
     if args.json:
-        print(json.dumps({"cable": cable.name, "targets": rows}))
+        print(_json({"cable": cable.name, "targets": rows}))
 
 
 def _load_world_from_board(path: str) -> Any:
@@ -525,7 +541,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     else:  # argparse restricts the choices
         raise DloShapeError(f"unknown benchmark {args.target!r}")
     if args.json:
-        print(json.dumps(result))
+        print(_json(result))
     else:
         for key, value in result.items():
             print(f"{key}: {value}")

@@ -120,8 +120,8 @@ def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], devi
     check_horizons(horizons)  # before any loading (rollout_rmse_cm checks again for direct callers)
     check_device(device)
     info = read_info(data)
-    # Refuses data with another node count, naming the mismatch; both state types are in every file.
-    model = load_model(checkpoint, nodes=info.nodes, device=device)
+    # Refuses data of another node count or rate, naming the mismatch; both state types are in every file.
+    model = load_model(checkpoint, nodes=info.nodes, device=device, fps=info.fps)
     spec = model.spec
     tc = model.checkpoint.train_config if model.checkpoint is not None else {}
     vf = val_fraction if val_fraction is not None else tc.get("val_fraction", 0.3)

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["check_device", "one_core", "torch_threads"]
+__all__ = ["check_device", "interrupts_deferred", "one_core", "torch_threads"]
 
 
 @contextlib.contextmanager
@@ -31,6 +31,34 @@ def torch_threads(threads: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+@contextlib.contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) for the block, so that a write in it is never cut short.
+
+    A SIGINT that arrives meanwhile is passed to the handler found on entry when the block ends
+    (Python's: a ``KeyboardInterrupt`` there): a second Ctrl-C during the save of the first one's
+    checkpoint interrupts after the save, not inside it. Outside the main thread, where Python
+    delivers no signals, the block just runs.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        if callable(previous):
+            previous(signal.SIGINT, None)
+        elif previous == signal.SIG_DFL:
+            raise KeyboardInterrupt
 
 
 @contextlib.contextmanager

@@ -25,9 +25,9 @@ from dloshape.data.windows import WindowDataset
 from dloshape.errors import ConfigError, DataError
 from dloshape.locks import output_lock
 from dloshape.models.base import DynamicsModel, ModelSpec, Normalization
-from dloshape.models.checkpoint import load_checkpoint, save_checkpoint
+from dloshape.models.checkpoint import CheckpointInfo, check_pairing, checked_weights, load_checkpoint, save_checkpoint
 from dloshape.models.registry import build_model
-from dloshape.runtime import torch_threads
+from dloshape.runtime import interrupts_deferred, torch_threads
 
 __all__ = ["PRESETS", "TrainConfig", "TrainResult", "position_rmse", "train"]
 
@@ -173,7 +173,7 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     spec = dataclasses.replace(spec, nodes=train_set.nodes)
     torch.manual_seed(config.seed)
     if config.init is not None:
-        model = _initial_model(config, spec)
+        model = _initial_model(config, spec, train_set.fps)
         spec = model.spec
         if config.renormalize:
             model.set_normalization(Normalization.fit(train_set.states.numpy(), train_set.commands.numpy()))
@@ -183,8 +183,10 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     model.to(device)
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(trainable, lr=config.lr)
+    digest = f"{train_set.digest()}:{val_set.digest()}"
     meta = {"fps": train_set.fps, "cable": train_set.info.cable, "train_config": dataclasses.asdict(config),
-            "data": {"path": str(data), "episodes": train_set.info.episodes, "seed": train_set.info.seed}}
+            "data": {"path": str(data), "episodes": train_set.info.episodes, "seed": train_set.info.seed,
+                     "digest": digest}}
     start_epoch = 0
     if out.exists():
         payload = load_checkpoint(out)
@@ -192,14 +194,17 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
         loose = ("epochs", "checkpoint_every", "device", "threads")
         saved_cfg = {k: v for k, v in dict(payload.get("train_config", {})).items() if k not in loose}
         this_cfg = {k: v for k, v in dataclasses.asdict(config).items() if k not in loose}
-        same = payload["spec"] == spec.to_dict() and saved_cfg == this_cfg and payload.get("data") == meta["data"]
-        if not same:
-            raise DataError(f"{out}: exists from another training run (model, data or settings differ); "
+        if payload["spec"] != spec.to_dict() or saved_cfg != this_cfg:
+            raise DataError(f"{out}: exists from another training run (model or settings differ); "
                             "choose another --out")
+        _check_same_data(out, data, payload, meta)
+        start_epoch = int(payload["epoch"])
+        if start_epoch > config.epochs:
+            raise ConfigError(f"{out}: already trained for {start_epoch} epochs, more than --epochs {config.epochs}; "
+                              f"give --epochs {start_epoch} or more to go on, or choose another --out")
         model.load_state_dict(payload["weights"])
         if "optimizer" in payload:
             optimizer.load_state_dict(payload["optimizer"])
-        start_epoch = int(payload["epoch"])
     out.parent.mkdir(parents=True, exist_ok=True)
     metrics_path = out.with_name(out.name + ".metrics.jsonl")
     if start_epoch == 0 and metrics_path.exists():
@@ -236,15 +241,17 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
                 f.write(json.dumps(last) + "\n")
             bar.set_postfix(train=f"{last['train_loss']:.4f}", val_cm=f"{val_cm:.3f}")
             if (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
-                save_checkpoint(out, model, optimizer=optimizer.state_dict(), epoch=epoch + 1, epochs=config.epochs,
-                                **meta)
-                finished = None
+                with interrupts_deferred():  # a Ctrl-C now interrupts after the save, not inside it
+                    save_checkpoint(out, model, optimizer=optimizer.state_dict(), epoch=epoch + 1,
+                                    epochs=config.epochs, **meta)
+                    finished = None
             else:  # kept in memory, so that an interruption loses no finished epoch
                 finished = (epoch + 1, copy.deepcopy(model.state_dict()), copy.deepcopy(optimizer.state_dict()))
     except KeyboardInterrupt:
         if finished is not None:  # the weights of the epoch under way are half-updated: save the last whole one
             model.load_state_dict(finished[1])
-            save_checkpoint(out, model, optimizer=finished[2], epoch=finished[0], epochs=config.epochs, **meta)
+            with interrupts_deferred():  # a second Ctrl-C must not cancel the save of the first one's epoch
+                save_checkpoint(out, model, optimizer=finished[2], epoch=finished[0], epochs=config.epochs, **meta)
         raise
     finally:
         bar.close()
@@ -253,7 +260,35 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     return TrainResult(out, config.epochs - start_epoch, start_epoch, time.perf_counter() - started, last)
 
 
-def _initial_model(config: TrainConfig, spec: ModelSpec) -> DynamicsModel:
+def _check_same_data(out: Path, data: str | Path, payload: dict[str, Any], meta: dict[str, Any]) -> None:
+    """Refuse to resume ``out`` on a dataset other than the one it was trained on so far.
+
+    The data is identified by its content digest; a checkpoint from before digests were recorded
+    is compared by its cable, rate, episode count and seed.
+
+    Raises:
+        DataError: Naming what differs.
+    """
+    saved, now = dict(payload.get("data") or {}), meta["data"]
+    differs = []
+    if "digest" in saved and saved["digest"] != now["digest"]:
+        differs.append("content differs")
+    saved_cable = (payload.get("cable") or {}).get("name")
+    if saved_cable != meta["cable"].get("name"):
+        differs.append(f"cable {meta['cable'].get('name')}, was {saved_cable}")
+    if payload.get("fps") is not None and float(payload["fps"]) != float(meta["fps"]):
+        differs.append(f"{meta['fps']:g} fps, was {float(payload['fps']):g}")
+    for key in ("episodes", "seed"):
+        if key in saved and saved[key] != now[key]:
+            differs.append(f"{key} {now[key]}, was {saved[key]}")
+    if saved.get("path") != now["path"]:
+        differs.append(f"path {now['path']}, was {saved.get('path')}")
+    if differs:
+        raise DataError(f"{out}: was trained on another dataset than {data} ({'; '.join(differs)}); resume it on "
+                        "its own data, or choose another --out")
+
+
+def _initial_model(config: TrainConfig, spec: ModelSpec, data_fps: float) -> DynamicsModel:
     """The ``--init`` checkpoint's model, checked against ``spec`` and the data, with ``--freeze`` applied."""
     assert config.init is not None
     payload = load_checkpoint(config.init)
@@ -261,7 +296,9 @@ def _initial_model(config: TrainConfig, spec: ModelSpec) -> DynamicsModel:
         start = ModelSpec(**payload["spec"])
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{config.init}: the checkpoint's model spec is missing or invalid ({exc})") from None
-    for field in ("model", "state", "history", "nodes"):
+    check_pairing(f"--init {config.init}", start, CheckpointInfo.from_payload(config.init, payload).fps,
+                  nodes=spec.nodes, state=spec.state, data_fps=data_fps)
+    for field in ("model", "history"):
         if getattr(start, field) != getattr(spec, field):
             raise DataError(f"--init {config.init}: its {field} is {getattr(start, field)!r}, this training's is "
                             f"{getattr(spec, field)!r}; fine-tuning keeps the architecture and the data's node count")
@@ -271,7 +308,7 @@ def _initial_model(config: TrainConfig, spec: ModelSpec) -> DynamicsModel:
                             f"{getattr(spec, field)}; leave --{field} out to take the checkpoint's")
     model = build_model(start)
     try:
-        model.load_state_dict(payload["weights"])
+        model.load_state_dict(checked_weights(f"--init {config.init}", payload))
     except RuntimeError as exc:
         raise DataError(f"--init {config.init}: weights do not fit the {start.model} model ({exc})") from None
     if config.freeze == "lstm":

@@ -10,6 +10,7 @@ import pytest
 from dloshape import CABLES, ConfigError, DualArmCableEnv
 from dloshape.cli import main
 from dloshape.control.loop import METHODS, Method, TrialConfig, run_trial
+from dloshape.errors import DloShapeError
 from dloshape.experiments.targets import make_target, start_trial
 from dloshape.models import ModelSpec, load_model
 from dloshape.train import PRESETS, train
@@ -154,6 +155,6 @@ def test_the_harness_runs_the_cell_at_the_models_rate_and_keeps_what_was_asked(t
     with pytest.raises(ConfigError, match="real cell has no renderer"):
         run_shape_trial(model, CABLES["original"], target, TrialConfig(), real=real,
                         outputs=TrialOutputs(video=tmp_path / "v.mp4"))
-    with pytest.raises(ConfigError, match="trained at 5 fps"):
+    with pytest.raises(DloShapeError, match="trained at 5 fps, the real cell runs at 20 fps"):
         run_shape_trial(model, CABLES["original"], target, TrialConfig(),
                         real=dataclasses.replace(real, control_period=0.05))

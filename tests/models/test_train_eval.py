@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from dloshape import DataError
+from dloshape import DataError, DloShapeError
 from dloshape.cli import main
 from dloshape.data.windows import WindowDataset
 from dloshape.evaluate import evaluate, rollout_rmse_cm
@@ -232,3 +232,86 @@ def test_bf16_training_keeps_fp32_weights_and_learns_as_fp32_does(tiny_data: Pat
     fp32, bf16 = rows["fp32"][-1]["val_rmse_cm_h1"], rows["bf16"][-1]["val_rmse_cm_h1"]
     assert rows["bf16"][-1]["train_loss"] < rows["bf16"][0]["train_loss"]  # it learns
     assert abs(bf16 - fp32) < 0.1 * fp32  # and ends where fp32 does, within bf16's rounding
+
+
+def test_a_second_ctrl_c_does_not_cancel_the_save_of_the_first(tiny_data: Path, tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 29: two SIGINTs 20 ms apart left no checkpoint, though epoch 1's metrics row was written."""
+    import os
+    import signal
+    import time
+
+    import dloshape.train as training
+
+    spec = ModelSpec("timeseries", "pos", 2, hidden=16, layers=1)
+    cfg = dataclasses.replace(CFG, epochs=4, checkpoint_every=10)  # epoch 1 lives in memory until a Ctrl-C
+    real_eval, real_save = training._evaluate_one_step, training.save_checkpoint
+    calls = [0]
+
+    def first_ctrl_c(*args, **kw):  # type: ignore[no-untyped-def]  # during epoch 2's validation
+        calls[0] += 1
+        if calls[0] == 2:
+            raise KeyboardInterrupt
+        return real_eval(*args, **kw)
+
+    def second_ctrl_c(*args, **kw):  # type: ignore[no-untyped-def]  # while the first one's save runs
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)  # the handler runs here
+        real_save(*args, **kw)
+
+    monkeypatch.setattr(training, "_evaluate_one_step", first_ctrl_c)
+    monkeypatch.setattr(training, "save_checkpoint", second_ctrl_c)
+    out = tmp_path / "twice.pt"
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_data, spec, cfg, out, progress=False)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    info = load_model(out).checkpoint
+    assert info is not None and info.epoch == 1
+
+
+def test_resume_on_another_dataset_at_the_same_path_is_refused(tiny_data: Path, tmp_path: Path) -> None:
+    """Issue 29: re-collected at the same path for another cable, the data was trained on without a word."""
+    import shutil
+
+    from dloshape.data.collect import CollectConfig, collect
+    from dloshape.sim import CABLES
+
+    data = tmp_path / "D.h5"
+    shutil.copy(tiny_data, data)
+    spec = ModelSpec("timeseries", "pos", 2, hidden=16, layers=1)
+    out = tmp_path / "M.pt"
+    train(data, spec, dataclasses.replace(CFG, epochs=1), out, progress=False)
+    before = out.read_bytes()
+    collect(CollectConfig(cable=CABLES["heavier"], episodes=8, duration=2.0, seed=1), data, workers=1,
+            progress=False, overwrite=True)  # same path, episodes and seed; another cable
+    with pytest.raises(DataError, match=r"M.pt: was trained on another dataset than .*D.h5 \(content differs; "
+                                        r"cable heavier, was original\)"):
+        train(data, spec, CFG, out, progress=False)
+    assert out.read_bytes() == before
+
+
+def test_resume_with_fewer_epochs_than_done_is_refused(tiny_data: Path, trained: Path) -> None:
+    """Issue 29: --epochs 3 on a 6-epoch checkpoint printed "-3 epochs in 0.0 s" and exited 0."""
+    spec = ModelSpec("timeseries", "pos", 2, hidden=32, layers=1)
+    with pytest.raises(DloShapeError, match="already trained for 2 epochs, more than --epochs 1; give --epochs 2"):
+        train(tiny_data, spec, dataclasses.replace(CFG, epochs=1), trained, progress=False)
+
+
+def test_evaluate_json_is_valid_when_a_rollout_blows_up(tiny_data: Path, trained: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 29: --json printed a bare NaN (or Infinity), which is not JSON; a score that overflows is null."""
+    from dloshape.models.checkpoint import save_checkpoint
+
+    model = load_model(trained)
+    with torch.no_grad():
+        for p in model.head.parameters():
+            p.fill_(1e30)  # finite weights whose predictions overflow
+    huge = tmp_path / "huge.pt"
+    save_checkpoint(huge, model, fps=20.0)
+
+    def no_constants(name: str) -> None:
+        raise AssertionError(f"not JSON: {name}")
+
+    assert main(["evaluate", "--data", str(tiny_data), "--checkpoint", str(huge), "--horizons", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out, parse_constant=no_constants)
+    assert result["rmse_cm"] == {"1": None}

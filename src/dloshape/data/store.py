@@ -169,7 +169,11 @@ def _json_attr(path: Path, attrs: Any, name: str) -> dict[str, Any]:
 
 
 def read_info(path: str | Path) -> DatasetInfo:
-    """Validate ``path`` and summarise it."""
+    """Validate ``path`` and summarise it.
+
+    Raises:
+        DataError: A file :func:`open_dataset` refuses, corrupt attributes, or no episodes.
+    """
     path = Path(path)
     with open_dataset(path) as f:
         a = f.attrs
@@ -183,10 +187,14 @@ def read_info(path: str | Path) -> DatasetInfo:
             raise _fail(path, f"corrupt dataset attributes ({first_line(exc)})") from None
         if not (fps > 0 and np.isfinite(fps)):
             raise _fail(path, f"corrupt dataset attribute 'fps' ({fps})")
+        dropped = _json_attr(path, a, "dropped")
+        if episodes == 0:  # written before collection refused to finish with nothing
+            raise _fail(path, f"holds no episodes (every attempt was dropped: {dropped or 'no reasons recorded'}); "
+                              "collect it again with --overwrite")
         return DatasetInfo(path=str(path), format_version=int(a["format_version"]), episodes=episodes,
                            frames=episodes * frames, frames_per_episode=frames, fps=fps, nodes=nodes,
                            cable=_json_attr(path, a, "cable"), seed=seed, duration_s=frames / fps,
-                           dropped=_json_attr(path, a, "dropped"), package_version=package_version,
+                           dropped=dropped, package_version=package_version,
                            created=created, generator=_json_attr(path, a, "generator"))
 
 
@@ -196,17 +204,30 @@ def node_speed_stats(path: str | Path) -> dict[str, float]:
     The regime of a dataset: the paper ties the command bound to quasi-static (small) or dynamic
     (larger) motion, and the node speeds say which one the data shows.
     """
+    # Every field is read, not just the velocities: `dloshape info` vouches for the whole file (NaN anywhere
+    # is refused).
     speeds = np.concatenate([np.linalg.norm(episode["velocities"], axis=-1).ravel()
-                             for episode in load_episodes(path, ("velocities",))])
+                             for episode in load_episodes(path)])
     median, p95 = np.percentile(speeds, [50, 95])
     return {"median": float(median), "p95": float(p95), "max": float(speeds.max())}
 
 
 def load_episodes(path: str | Path, fields: tuple[str, ...] = EPISODE_FIELDS) -> list[dict[str, np.ndarray]]:
-    """All episodes of a validated file, as a list of dicts of arrays (in file order)."""
+    """All episodes of a validated file, as a list of dicts of arrays (in file order).
+
+    Raises:
+        DataError: An unreadable episode, or one holding NaN or inf.
+    """
     with open_dataset(path) as f:
         group = f["episodes"]
         try:
-            return [{name: group[key][name][()] for name in fields} for key in sorted(group.keys())]
+            keys = sorted(group.keys())
+            episodes = [{name: group[key][name][()] for name in fields} for key in keys]
         except (OSError, KeyError) as exc:
             raise _fail(Path(path), f"corrupt episode data ({first_line(exc)})") from None
+    for key, episode in zip(keys, episodes, strict=True):
+        for name, values in episode.items():  # collection never writes NaN: such a file is damaged or foreign
+            if not np.isfinite(values).all():
+                raise _fail(Path(path), f"episode {key} holds NaN or inf in '{name}' (a damaged or foreign file; "
+                                        "collect it again)")
+    return episodes

@@ -94,6 +94,17 @@ class WindowDataset(Dataset):
         starts = np.arange(history, frames - horizon + 1)
         self.index = np.array([(e, k) for e in range(len(chosen)) for k in starts], dtype=np.int64)
 
+    def digest(self) -> str:
+        """A digest of the windows' content (the chosen episodes' states and commands): two datasets
+        with the same digest train a model alike, whatever their paths and dates."""
+        import hashlib
+
+        h = hashlib.blake2b(digest_size=16)
+        h.update(np.asarray(self.episodes, dtype=np.int64).tobytes())
+        h.update(self.states.numpy().tobytes())
+        h.update(self.commands.numpy().tobytes())
+        return h.hexdigest()
+
     def __len__(self) -> int:
         return len(self.index)
 

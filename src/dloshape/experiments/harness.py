@@ -22,7 +22,7 @@ from dloshape.core import Cell, Observation
 from dloshape.errors import ConfigError, DloShapeError
 from dloshape.experiments.targets import start_trial
 from dloshape.models.base import DynamicsModel
-from dloshape.models.checkpoint import model_fps
+from dloshape.models.checkpoint import check_pairing, model_fps
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 from dloshape.sim.scene import SceneConfig
@@ -129,6 +129,7 @@ def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, 
 
     Raises:
         PerceptionLostError: The cameras do not see every marker at the start.
+        DataError: The real cell runs at another rate than the model was trained at.
     """
     outputs = outputs or TrialOutputs()
     _check_outputs(outputs)
@@ -136,9 +137,8 @@ def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, 
     if real is not None:
         if outputs.video is not None:
             raise ConfigError("a video films the simulated cell; the real cell has no renderer")
-        if abs(real.control_period - 1 / fps) > 1e-9:
-            raise ConfigError(f"the real cell runs at {1 / real.control_period:g} Hz but the model was trained at "
-                              f"{fps:g} fps; use a model trained at the cell's rate")
+        label = model.checkpoint.path if model.checkpoint is not None else "the model"
+        check_pairing(label, model.spec, fps, against="the real cell", data_fps=1 / real.control_period)
         from dloshape.cells.real import build_real_cell
 
         env = None

@@ -19,7 +19,8 @@ from dloshape.errors import DataError, first_line
 from dloshape.models.base import DynamicsModel, ModelSpec
 from dloshape.models.registry import build_model
 
-__all__ = ["CHECKPOINT_KIND", "CheckpointInfo", "load_checkpoint", "load_model", "model_fps", "save_checkpoint"]
+__all__ = ["CHECKPOINT_KIND", "CheckpointInfo", "check_pairing", "checked_weights", "load_checkpoint", "load_model",
+           "model_fps", "save_checkpoint"]
 
 CHECKPOINT_KIND = "dloshape-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -93,8 +94,54 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return payload
 
 
+def check_pairing(label: str, spec: ModelSpec, fps: float, *, against: str = "the data", nodes: int | None = None,
+                  state: str | None = None, data_fps: float | None = None) -> None:
+    """Refuse a model for data or a cell it does not fit: the one check of every command that pairs them.
+
+    A model predicts one step of its training rate, on its node count and state type; scored or run at
+    another rate it answers a question nobody asked, without a word.
+
+    Args:
+        label: How to name the model in the message (its checkpoint path, or ``--init PATH``).
+        spec: The model's spec.
+        fps: The model's rate (its checkpoint's fps).
+        against: How to name the other side (``the data``, ``the real cell``).
+        nodes: If given, the other side's node count.
+        state: If given, the other side's state type (``pos`` / ``pos-vel``).
+        data_fps: If given, the other side's rate, frames (or control steps) per second.
+
+    Raises:
+        DataError: Naming the first field that differs, with both values.
+    """
+    if nodes is not None and nodes != spec.nodes:
+        raise DataError(f"{label}: the model is for {spec.nodes} nodes, {against} has {nodes} "
+                        "(use interpolation to control a cable of another node count)")
+    if state is not None and state != spec.state:
+        raise DataError(f"{label}: the model is for state type {spec.state!r}, {against} is {state!r}")
+    if data_fps is not None and abs(data_fps - fps) > 1e-9 * max(fps, data_fps):
+        raise DataError(f"{label}: the model was trained at {fps:g} fps, {against} runs at {data_fps:g} fps; "
+                        "use a model trained at that rate")
+
+
+def checked_weights(path: str | Path, payload: dict[str, Any]) -> dict[str, Any]:
+    """The checkpoint's weights, refused where they are missing or hold NaN or inf (a model that
+    diverged in training: every prediction, score and plan from it would be NaN).
+
+    Raises:
+        DataError: Naming the file and the first tensor at fault.
+    """
+    weights = payload.get("weights")
+    if not isinstance(weights, dict):
+        raise DataError(f"{path}: the checkpoint has no weights")
+    bad = [k for k, v in weights.items()
+           if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise DataError(f"{path}: the checkpoint's weights hold NaN or inf (in {bad[0]}); it cannot predict anything")
+    return weights
+
+
 def load_model(path: str | Path, nodes: int | None = None, state: str | None = None,
-               device: str | torch.device = "cpu") -> DynamicsModel:
+               device: str | torch.device = "cpu", fps: float | None = None) -> DynamicsModel:
     """A model in eval mode from a checkpoint, optionally checked against the data it will see.
 
     Args:
@@ -102,23 +149,26 @@ def load_model(path: str | Path, nodes: int | None = None, state: str | None = N
         nodes: If given, the node count the caller's data has.
         state: If given, the state type (``pos`` / ``pos-vel``) the caller's data has.
         device: Where to put the model.
+        fps: If given, the frame rate of the caller's data.
+
+    Raises:
+        DataError: A broken checkpoint, weights holding NaN or inf, or a model that does not fit the
+            data (:func:`check_pairing`).
     """
     payload = load_checkpoint(path)
     try:
         spec = ModelSpec(**payload["spec"])
     except (KeyError, TypeError, ValueError) as exc:  # ConfigError is a ValueError
         raise DataError(f"{path}: the checkpoint's model spec is missing or invalid ({first_line(exc)})") from None
-    if nodes is not None and nodes != spec.nodes:
-        raise DataError(f"{path}: the checkpoint is for {spec.nodes} nodes, the data has {nodes} "
-                        "(use interpolation to control a cable of another node count)")
-    if state is not None and state != spec.state:
-        raise DataError(f"{path}: the checkpoint is for state type {spec.state!r}, the data is {state!r}")
+    info = CheckpointInfo.from_payload(path, payload)
+    check_pairing(str(path), spec, info.fps, nodes=nodes, state=state, data_fps=fps)
+    weights = checked_weights(path, payload)
     model = build_model(spec)
     try:
-        model.load_state_dict(payload["weights"])
+        model.load_state_dict(weights)
     except RuntimeError as exc:
         raise DataError(f"{path}: weights do not fit the {spec.model} model ({first_line(exc)})") from None
-    model.checkpoint = CheckpointInfo.from_payload(path, payload)
+    model.checkpoint = info
     return model.to(device).eval()
 
 
