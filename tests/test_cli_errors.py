@@ -56,6 +56,9 @@ def _write_fixtures(root: Path) -> None:
     write_dataset(root / "none.h5", {**attrs, "episodes_requested": 1}, iter([]), 0)
     (root / "empty.pt").write_bytes(b"")
     (root / "empty.npy").write_bytes(b"")
+    (root / "p.h5.parts").write_text("a file where a collection's journal folder goes\n")
+    (root / "l.h5.lock").mkdir()
+    (root / "m.pt.metrics.jsonl").mkdir()
     save_checkpoint(root / "tiny.pt", build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval(),
                     fps=20.0)
     save_checkpoint(root / "tiny5.pt", build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(),
@@ -229,6 +232,16 @@ ROWS = [
     _row("info-no-episodes-json", "info none.h5 --json", "none.h5: holds no episodes"),
     _row("train-no-episodes", "train --data none.h5 --out t.pt", "none.h5: holds no episodes"),
     _row("control-target-empty-npy", "control --target empty.npy", "empty.npy: cannot read the target"),
+    # A collection where every attempt diverges (it exited 0 with a 0-episode file and left MUJOCO_LOG.TXT
+    # here); it simulates the few steps each attempt lasts.
+    _row("collect-every-attempt-diverges",
+         "collect --mass 1e9 --episodes 1 --duration 0.5 --workers 1 --quiet --out d.h5",
+         "every attempt of all 1 episode(s) was dropped"),
+    # outputs' sidecars of the wrong kind
+    _row("collect-parts-is-a-file", "collect --episodes 1 --out p.h5", "p.h5.parts: exists and is not a folder"),
+    _row("collect-lock-is-a-folder", "collect --episodes 1 --out l.h5", "l.h5.lock: a folder where l.h5's lock file"),
+    _row("train-metrics-is-a-folder", "train --data tiny.h5 --out m.pt",
+         "m.pt.metrics.jsonl: a folder where the training's metrics file goes"),
     # 16. a model paired with data of another rate (scored without a word)
     _row("evaluate-other-fps", "evaluate --data tiny.h5 --checkpoint tiny10.pt",
          "tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),

@@ -59,3 +59,14 @@ def test_a_resumed_training_keeps_one_metrics_row_per_epoch(tmp_path: Path) -> N
     path.write_text("\n".join(rows) + '\n{"epoch": 6, "val_lo')  # epoch 6 torn by an interruption
     _keep_rows_up_to(path, 3)  # the last checkpoint holds epoch 3: epochs 4 to 6 run again
     assert [json.loads(line)["epoch"] for line in path.read_text().splitlines()] == [1, 2, 3]
+
+
+def test_a_symbolic_link_takes_its_target_s_lock_and_stays_a_link(tmp_path: Path) -> None:
+    """Issue 29: collects to link.h5 -> real.h5 and to real.h5 ran at once; the link became a file."""
+    real, link = tmp_path / "real.h5", tmp_path / "link.h5"
+    link.symlink_to(real.name)
+    config = CollectConfig(cable=CABLES["original"], episodes=1, duration=0.2)
+    with output_lock(real), pytest.raises(DataError, match="is writing it"):
+        collect(config, link, workers=1, progress=False)
+    collect(config, link, workers=1, progress=False)
+    assert link.is_symlink() and real.is_file() and not real.is_symlink()

@@ -17,13 +17,22 @@ from pathlib import Path
 
 from dloshape.errors import DataError
 
-__all__ = ["lock_path", "output_lock"]
+__all__ = ["lock_path", "output_lock", "resolved_output"]
 
 
 def lock_path(output: str | Path) -> Path:
-    """The sidecar lock file of ``output`` (a file or a folder): ``<output>.lock`` beside it."""
-    output = Path(output)
+    """The sidecar lock file of ``output`` (a file or a folder): ``<output>.lock`` beside what it
+    resolves to, so that every path to one output (``link.h5 -> real.h5``, a linked folder) takes
+    the same lock."""
+    output = Path(output).resolve()
     return output.with_name(output.name + ".lock")
+
+
+def resolved_output(output: str | Path) -> Path:
+    """The path to write ``output`` through: its target where ``output`` is a symbolic link (a
+    rename into place would replace the link with a file), else ``output`` as given."""
+    output = Path(output)
+    return output.resolve() if output.is_symlink() else output
 
 
 @contextlib.contextmanager
@@ -40,6 +49,8 @@ def output_lock(output: str | Path) -> Iterator[None]:
         return
     path = lock_path(output)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise DataError(f"{path}: a folder where {output}'s lock file goes; move it away")
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:

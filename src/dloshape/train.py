@@ -23,7 +23,7 @@ import torch
 
 from dloshape.data.windows import WindowDataset
 from dloshape.errors import ConfigError, DataError
-from dloshape.locks import output_lock
+from dloshape.locks import output_lock, resolved_output
 from dloshape.models.base import DynamicsModel, ModelSpec, Normalization
 from dloshape.models.checkpoint import CheckpointInfo, check_pairing, checked_weights, load_checkpoint, save_checkpoint
 from dloshape.models.registry import build_model
@@ -151,7 +151,7 @@ def train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: str | Pat
     Raises:
         DataError: If another process is writing ``out`` (see :mod:`dloshape.locks`).
     """
-    out = Path(out)
+    out = resolved_output(out)  # through a symbolic link, not over it
     with output_lock(out), torch_threads(config.threads):
         return _train(data, spec, config, out, progress, val_data)
 
@@ -160,6 +160,9 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
            val_data: str | Path | None) -> TrainResult:
     from tqdm import tqdm
 
+    metrics_path = out.with_name(out.name + ".metrics.jsonl")
+    if metrics_path.is_dir():
+        raise DataError(f"{metrics_path}: a folder where the training's metrics file goes; move it away")
     device = config.resolved_device()
     if config.precision == "bf16" and device.type == "cpu":
         from dloshape.models.fast import bf16_supported
@@ -206,7 +209,6 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
         if "optimizer" in payload:
             optimizer.load_state_dict(payload["optimizer"])
     out.parent.mkdir(parents=True, exist_ok=True)
-    metrics_path = out.with_name(out.name + ".metrics.jsonl")
     if start_epoch == 0 and metrics_path.exists():
         metrics_path.unlink()
     elif metrics_path.exists():

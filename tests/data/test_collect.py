@@ -177,3 +177,36 @@ def test_a_damaged_journal_entry_is_collected_again(reference: Path, tmp_path: P
         result = collect(config, out, workers=1, progress=False)
     assert (result.collected_now, result.resumed) == (3, 1)
     _same_data(reference, out)
+
+
+def test_journal_entries_of_another_seed_are_refused_without_the_manifest(tmp_path: Path) -> None:
+    """Issue 29: with manifest.json gone, a seed-6 collect resumed seed-5 entries ("10 now, 20 resumed")."""
+    from dloshape.data.collect import _Journal, run_episode
+
+    out = tmp_path / "x.h5"
+    five = _tiny(seed=5, episodes=2)
+    journal = _Journal(out, five.settings())
+    journal.save(run_episode(five, 0))
+    (journal.dir / "manifest.json").unlink()
+    with pytest.raises(DataError, match=r"x.h5.parts: ep000000.npz is from a collection with other settings"):
+        collect(_tiny(seed=6, episodes=2), out, workers=1, progress=False)
+    assert (journal.dir / "ep000000.npz").exists() and not out.exists()  # nothing lost, nothing mixed
+    result = collect(_tiny(seed=6, episodes=2), out, workers=1, progress=False, overwrite=True)
+    assert (result.collected_now, result.resumed) == (2, 0) and read_info(out).seed == 6
+    own = _Journal(tmp_path / "y.h5", five.settings())
+    own.save(run_episode(five, 0))
+    (own.dir / "manifest.json").unlink()
+    resumed = collect(five, tmp_path / "y.h5", workers=1, progress=False)
+    assert (resumed.collected_now, resumed.resumed) == (1, 1)  # its own entries still resume, by their stamp
+
+
+def test_a_collection_where_every_attempt_diverges_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 29: --mass 1e9 exited 0 with a 0-episode file and left MuJoCo's MUJOCO_LOG.TXT in the folder."""
+    import dataclasses
+
+    monkeypatch.chdir(tmp_path)
+    cable = dataclasses.replace(CABLES["original"], name="heavy", source="custom", mass=1e9)
+    config = CollectConfig(cable=cable, episodes=1, duration=0.5, seed=0)
+    with pytest.raises(DataError, match=r"every attempt of all 1 episode\(s\) was dropped \(.*diverged"):
+        collect(config, tmp_path / "d.h5", workers=1, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no file, no journal, no MuJoCo log

@@ -33,7 +33,7 @@ from dloshape.core import N_JOINTS, Observation
 from dloshape.data.collect import CollectConfig, CollectResult, EpisodeRecord, finish_dataset, open_journal
 from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.errors import ConfigError
-from dloshape.locks import output_lock
+from dloshape.locks import output_lock, resolved_output
 from dloshape.robots.safety import SafetyStop
 
 __all__ = ["HOME_TOLERANCE", "collect_real"]
@@ -83,7 +83,7 @@ def collect_real(config: CollectConfig, cell_config: Any, out: str | Path, *, dr
     if abs(config.fps - rate) > 1e-9:
         raise ConfigError(f"the real cell runs at {rate:g} Hz (control_period {cell_config.control_period:g} s); "
                           f"collect at --fps {rate:g}, not {config.fps:g}")
-    out = Path(out)
+    out = resolved_output(out)  # through a symbolic link, not over it
     with output_lock(out):
         return _collect_real(config, cell_config, out, dry_run, settle, home_timeout, progress, overwrite)
 

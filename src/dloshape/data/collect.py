@@ -17,6 +17,7 @@ import math
 import os
 import shutil
 import time
+import zipfile
 from collections.abc import Iterator
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -27,9 +28,9 @@ import numpy as np
 
 from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.data.store import EPISODE_FIELDS, read_info, write_dataset
-from dloshape.errors import ConfigError, DataError, SimulationDivergedError
+from dloshape.errors import ConfigError, DataError, SimulationDivergedError, first_line
 from dloshape.jobs import check_backend, run_jobs
-from dloshape.locks import output_lock
+from dloshape.locks import output_lock, resolved_output
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 
@@ -193,28 +194,81 @@ def _record(env: DualArmCableEnv, rng: np.random.Generator, config: CollectConfi
 # --------------------------------------------------------------------------------------------
 # The journal of finished episodes
 
+def settings_stamp(settings: dict[str, Any]) -> str:
+    """A short digest of a collection's settings, stamped on each journal entry."""
+    import hashlib
+
+    return hashlib.blake2b(json.dumps(settings, sort_keys=True).encode(), digest_size=12).hexdigest()
+
+
 class _Journal:
+    """The finished episodes of an unfinished collection, one file each in ``<out>.parts/``.
+
+    Each entry carries the stamp of its collection's settings (:func:`settings_stamp`), checked on
+    resume beside the folder's ``manifest.json``: without the manifest, entries of another seed were
+    taken as this collection's. An entry without a stamp (written before stamps) is taken only where
+    the manifest vouches for it.
+    """
+
     def __init__(self, out: Path, settings: dict[str, Any], discard_other: bool = False):
         self.dir = out.with_name(out.name + ".parts")
         self.settings = settings
+        self.stamp = settings_stamp(settings)
+        if self.dir.exists() and not self.dir.is_dir():
+            raise DataError(f"{self.dir}: exists and is not a folder (an unfinished collection keeps its episodes "
+                            "there); move it away")
         manifest = self.dir / "manifest.json"
-        if discard_other and manifest.exists() and json.loads(manifest.read_text()) != settings:
+        saved = self._manifest(manifest)
+        foreign = self._foreign_entry(vouched=saved == settings) if self.dir.exists() else None
+        if discard_other and ((saved is not None and saved != settings) or foreign is not None):
             shutil.rmtree(self.dir)  # --overwrite: an unfinished run with other settings goes too
-        if self.dir.exists() and manifest.exists():
-            saved = json.loads(manifest.read_text())
-            if saved != settings:
-                diff = sorted(k for k in set(saved) | set(settings) if saved.get(k) != settings.get(k))
-                raise DataError(f"{self.dir}: an unfinished collection with other settings ({', '.join(diff)}) is "
-                                "there; run the same command as before to resume it, or delete the folder")
-        else:
+            saved, foreign = None, None
+        if saved is not None and saved != settings:
+            diff = sorted(k for k in set(saved) | set(settings) if saved.get(k) != settings.get(k))
+            raise DataError(f"{self.dir}: an unfinished collection with other settings ({', '.join(diff)}) is "
+                            "there; run the same command as before to resume it, or delete the folder")
+        if foreign is not None:
+            raise DataError(f"{self.dir}: {foreign.name} is from a collection with other settings (or one that does "
+                            "not say which); run the same command as before to resume it, or pass --overwrite")
+        if saved is None:
             self.dir.mkdir(parents=True, exist_ok=True)
             _atomic_write(manifest, json.dumps(settings, indent=1).encode())
+
+    def _manifest(self, manifest: Path) -> dict[str, Any] | None:
+        if not manifest.exists():
+            return None
+        try:
+            saved = json.loads(manifest.read_text())
+        except (OSError, ValueError) as exc:
+            raise DataError(f"{manifest}: unreadable ({first_line(exc)}); delete the folder to start again") from None
+        return saved if isinstance(saved, dict) else {}
+
+    def _foreign_entry(self, vouched: bool) -> Path | None:
+        """The first entry of another collection (its stamp differs, or it has none and ``vouched``
+        is false), or ``None``. A damaged entry is left to :meth:`drop_damaged`."""
+        for path in sorted(self.dir.glob("ep[0-9][0-9][0-9][0-9][0-9][0-9].*")):
+            if path.name[8:] == ".npz":  # not ep000001.tmp.npz, an entry being written
+                try:
+                    with np.load(path) as z:
+                        stamp = str(z["settings"]) if "settings" in z.files else None
+                except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+                    continue
+            elif path.name[8:] == ".dropped.json":
+                try:
+                    record = json.loads(path.read_text())
+                except (OSError, ValueError):
+                    continue
+                stamp = record.get("settings") if isinstance(record, dict) else None
+            else:
+                continue
+            if stamp != self.stamp and not (stamp is None and vouched):
+                return path
+        return None
 
     def drop_damaged(self, episodes: int) -> int:
         """Remove journal entries that cannot be read back (a file cut short outside our atomic writes),
         with a one-line warning each, so that they are collected again; returns how many."""
         import warnings
-        import zipfile
 
         dropped = 0
         for index in range(episodes):
@@ -245,12 +299,14 @@ class _Journal:
     def save(self, result: EpisodeRecord) -> None:
         index = result.index
         if result.arrays is None:
-            _atomic_write(self._dropped(index), json.dumps(result.dropped).encode())
+            record = {"settings": self.stamp, "dropped": result.dropped}
+            _atomic_write(self._dropped(index), json.dumps(record).encode())
             return
         arrays = {name: np.asarray(result.arrays[name], dtype=np.float64 if name == "time" else np.float32)
                   for name in EPISODE_FIELDS}
         arrays["meta"] = np.array([index, result.attempt, result.seed_entropy], dtype=np.int64)
         arrays["dropped"] = np.array(json.dumps(result.dropped))
+        arrays["settings"] = np.array(self.stamp)
         tmp = self._episode(index).with_suffix(".tmp.npz")
         np.savez(tmp, **arrays)  # type: ignore[arg-type]
         os.replace(tmp, self._episode(index))
@@ -259,7 +315,8 @@ class _Journal:
         counts: dict[str, int] = {}
         for index in range(episodes):
             if self._dropped(index).exists():
-                reasons = json.loads(self._dropped(index).read_text())
+                record = json.loads(self._dropped(index).read_text())
+                reasons = record["dropped"] if isinstance(record, dict) else record  # a list before stamps
                 counts["episode_failed_all_attempts"] = counts.get("episode_failed_all_attempts", 0) + 1
             else:
                 with np.load(self._episode(index)) as z:
@@ -308,11 +365,13 @@ def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: s
 
     Raises:
         DataError: If another process is writing ``out`` (see :mod:`dloshape.locks`).
+        DataError: If every attempt of every episode was dropped (nothing is written), or the journal in
+            ``<out>.parts`` belongs to a collection with other settings.
     """
     check_backend(backend, address)  # an unreachable Ray cluster is refused here, not after minutes
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
-    out = Path(out)
+    out = resolved_output(out)  # through a symbolic link, not over it
     with output_lock(out):  # from the first check to the last write: no other writer, no racy --overwrite
         return _collect(config, out, workers, backend, address, progress, overwrite)
 
@@ -369,6 +428,11 @@ def finish_dataset(out: Path, journal: _Journal, config: CollectConfig, settings
 
     dropped = journal.dropped_counts(config.episodes)
     n_saved = journal.n_saved(config.episodes)
+    if n_saved == 0:  # nothing to keep: a file of no episodes would only fail later, in train or info
+        shutil.rmtree(journal.dir)
+        reasons = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items()) if k != "episode_failed_all_attempts")
+        raise DataError(f"every attempt of all {config.episodes} episode(s) was dropped ({reasons or 'no reason'}); "
+                        f"the cable {config.cable.name!r} cannot be simulated with these settings: nothing written")
     attrs = {"cable": config.cable.to_dict(), "fps": config.fps, "seed": config.seed, "generator": settings,
              "package_version": __version__, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
              "nodes": config.cable.n_nodes, "frames_per_episode": config.frames, "dropped": dropped,

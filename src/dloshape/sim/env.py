@@ -16,6 +16,7 @@ from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS, Observatio
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.sim.cable import CABLES, CableSpec
 from dloshape.sim.kinematics import rot_y, sag_shape, solve_ik
+from dloshape.sim.mujoco_log import mujoco_warnings_kept
 from dloshape.sim.scene import CellIndex, SceneConfig, build_scene
 
 # Observation, Status, N_JOINTS and DEFAULT_COMMAND_BOUND live in dloshape.core (shared by every
@@ -198,8 +199,9 @@ class DualArmCableEnv:
         physical = m.dof_damping[idx.cable_dof].copy()
         m.dof_damping[idx.cable_dof] = physical * cfg.settle_damping
         try:
-            for _ in range(round(cfg.settle_time / cfg.control_period)):
-                mujoco.mj_step(m, d, nstep=self.substeps)
+            with mujoco_warnings_kept():  # not into MUJOCO_LOG.TXT in the user's folder
+                for _ in range(round(cfg.settle_time / cfg.control_period)):
+                    mujoco.mj_step(m, d, nstep=self.substeps)
         finally:
             m.dof_damping[idx.cable_dof] = physical
         self._check_finite()
@@ -305,20 +307,21 @@ class DualArmCableEnv:
         end = float(d.time) + self.config.control_period
         fine_per_coarse = max(1, round(coarse / scene.taut_timestep))
         sites = list(self.index.grip_sites)
-        try:
-            while float(d.time) < end - 0.5 * coarse:
-                grips = d.site_xpos[sites]
-                if float(np.linalg.norm(grips[1] - grips[0])) >= self.grip_distance_limit:
-                    return
-                chunk = min(self._chunk, round((end - float(d.time)) / coarse))
-                if float(np.abs(d.qvel[self.index.cable_dof]).max()) >= scene.taut_joint_speed:
-                    m.opt.timestep = coarse / fine_per_coarse
-                    mujoco.mj_step(m, d, nstep=chunk * fine_per_coarse)
-                    m.opt.timestep = coarse
-                else:
-                    mujoco.mj_step(m, d, nstep=chunk)
-        finally:
-            m.opt.timestep = coarse
+        with mujoco_warnings_kept():  # not into MUJOCO_LOG.TXT in the user's folder
+            try:
+                while float(d.time) < end - 0.5 * coarse:
+                    grips = d.site_xpos[sites]
+                    if float(np.linalg.norm(grips[1] - grips[0])) >= self.grip_distance_limit:
+                        return
+                    chunk = min(self._chunk, round((end - float(d.time)) / coarse))
+                    if float(np.abs(d.qvel[self.index.cable_dof]).max()) >= scene.taut_joint_speed:
+                        m.opt.timestep = coarse / fine_per_coarse
+                        mujoco.mj_step(m, d, nstep=chunk * fine_per_coarse)
+                        m.opt.timestep = coarse
+                    else:
+                        mujoco.mj_step(m, d, nstep=chunk)
+            finally:
+                m.opt.timestep = coarse
 
     # ----------------------------------------------------------------------------------------
     def cable_vertices(self) -> np.ndarray:
