@@ -198,6 +198,12 @@ ROWS = [
          env={"MUJOCO_GL": "nonsense"}),
     _row("control-video-bad-mujoco-gl", "control --video v.mp4", "MUJOCO_GL='nonsense' is not an OpenGL",
          env={"MUJOCO_GL": "nonsense"}),
+    _row("control-video-empty-mujoco-gl", "control --video v.mp4", "MUJOCO_GL='' renders through GLFW, which needs a "
+         "display", env={"MUJOCO_GL": "", "DISPLAY": ""}),
+    _row("control-video-glfw-mujoco-gl", "control --video v.mp4", "MUJOCO_GL='glfw' renders through GLFW",
+         env={"MUJOCO_GL": "glfw", "DISPLAY": ""}),
+    _row("demo-mujoco-gl-off", "demo --scripted --duration 0.5 --out d", "MUJOCO_GL='off' turns MuJoCo's rendering off",
+         env={"MUJOCO_GL": "off"}),
     # 11. unbounded sizes and counts
     _row("control-horizon-huge", "control --horizon 100000", "argument --horizon: must be an integer in 1..100"),
     _row("model-info-nodes-huge", "model-info --nodes 1000000", "argument --nodes: must be an integer in 2..1000"),

@@ -200,8 +200,12 @@ def _cmd_collect(args: argparse.Namespace) -> None:
 
 
 def _print_collected(result: Any) -> None:
-    if result.collected_now == 0 and result.resumed == result.episodes:
+    if not result.written:
         print(f"{result.path}: already complete ({result.episodes} episodes); nothing to do")
+        return
+    if result.collected_now == 0:  # a run interrupted in its final write: the file is rebuilt from its journal
+        print(f"{result.path}: {result.episodes} episodes written from the journal of the interrupted run "
+              f"({result.resumed} resumed, none collected now); dropped attempts: {result.dropped or 'none'}")
         return
     rate = result.collected_now / result.seconds if result.seconds > 0 else float("nan")
     print(f"{result.path}: {result.episodes} episodes ({result.collected_now} now, {result.resumed} resumed) "

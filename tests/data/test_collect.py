@@ -210,3 +210,22 @@ def test_a_collection_where_every_attempt_diverges_is_refused(tmp_path: Path, mo
     with pytest.raises(DataError, match=r"every attempt of all 1 episode\(s\) was dropped \(.*diverged"):
         collect(config, tmp_path / "d.h5", workers=1, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no file, no journal, no MuJoCo log
+
+
+def test_a_resume_that_only_rebuilds_the_file_says_so(reference: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 29: after a kill during the final write, the resume rebuilt the file and said "nothing to do"."""
+    from dloshape.data.collect import _Journal, run_episode
+
+    config = _tiny(episodes=1)
+    out = tmp_path / "cut.h5"
+    journal = _Journal(out, config.settings())
+    journal.save(run_episode(config, 0))  # every episode journalled; the final file was never renamed into place
+    args = ["collect", "--episodes", "1", "--duration", "1", "--seed", "3", "--workers", "1", "--quiet", "--out",
+            str(out)]
+    assert main(args) == 0
+    first = capsys.readouterr().out
+    assert "written from the journal of the interrupted run (1 resumed, none collected now)" in first, first
+    assert "nothing to do" not in first and read_info(out).episodes == 1
+    assert main(args) == 0
+    assert "already complete (1 episodes); nothing to do" in capsys.readouterr().out

@@ -111,6 +111,7 @@ class CollectResult:
     dropped: dict[str, int]
     seconds: float
     complete: bool = True
+    written: bool = True  # False: the file was already complete and nothing was done
 
 
 # --------------------------------------------------------------------------------------------
@@ -413,7 +414,7 @@ def open_journal(out: Path, settings: dict[str, Any], episodes: int,
     if out.exists() and not overwrite:
         info = read_info(out)  # a foreign or broken file is reported, never replaced silently
         if info.generator == settings:
-            return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0)
+            return CollectResult(out, info.episodes, 0, info.episodes, info.dropped, 0.0, written=False)
         raise DataError(f"{out}: exists with other settings; choose another --out or pass --overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
     journal = _Journal(out, settings, discard_other=overwrite)

@@ -7,6 +7,8 @@ sets ``MUJOCO_GL=egl`` when the variable is unset and there is no display.
 
 from __future__ import annotations
 
+import os
+import platform
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -32,6 +34,16 @@ def check_gl_backend() -> None:
         package = {"osmesa": "libosmesa6", "egl": "libegl1", "glx": "libgl1"}.get(BAD_MUJOCO_GL.lower(), "its library")
         raise ConfigError(f"MUJOCO_GL={BAD_MUJOCO_GL}: {BAD_MUJOCO_GL_REASON}, so nothing can be rendered; install "
                           f"{package}, or unset MUJOCO_GL (EGL is the default)")
+    # Values MuJoCo takes for no rendering, or for GLFW (a window system's), for which Mesa is no advice.
+    gl = os.environ.get("MUJOCO_GL")
+    name = (gl or "").lower().strip()
+    if gl is not None and name in ("disable", "disabled", "off", "false", "0"):
+        raise ConfigError(f"MUJOCO_GL={gl!r} turns MuJoCo's rendering off; unset it (EGL is the default) or set "
+                          "MUJOCO_GL=egl or osmesa")
+    if (gl is not None and name in ("", "enable", "enabled", "on", "true", "1", "glfw") and platform.system() == "Linux"
+            and not os.environ.get("DISPLAY")):
+        raise ConfigError(f"MUJOCO_GL={gl!r} renders through GLFW, which needs a display, and DISPLAY is not set; "
+                          "unset MUJOCO_GL (EGL is the default) or set MUJOCO_GL=egl or osmesa")
 
 
 def check_video_path(path: str | Path) -> Path:
