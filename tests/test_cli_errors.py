@@ -248,6 +248,15 @@ ROWS = [
     _row("collect-lock-is-a-folder", "collect --episodes 1 --out l.h5", "l.h5.lock: a folder where l.h5's lock file"),
     _row("train-metrics-is-a-folder", "train --data tiny.h5 --out m.pt",
          "m.pt.metrics.jsonl: a folder where the training's metrics file goes"),
+    # cables too small or light for MuJoCo's numerical limits (MuJoCo's compiler errors, as tracebacks)
+    _row("collect-cable-tiny", "collect --length 0.000001 --diameter 0.0000001 --episodes 1 --out c.h5",
+         "cannot be simulated: fromto points too close in geom"),
+    _row("control-cable-tiny", "control --length 0.000001 --diameter 0.0000001",
+         "cannot be simulated: fromto points too close in geom"),
+    _row("stability-cable-tiny", "stability --length 0.000001 --diameter 0.0000001",
+         "cannot be simulated: fromto points too close in geom"),
+    _row("collect-cable-weightless", "collect --mass 1e-12 --episodes 1 --out c.h5",
+         "(length 0.5 m, diameter 0.0435 m, mass 1e-12 kg, 12 segments) cannot be simulated: mass and inertia"),
     # 16. a model paired with data of another rate (scored without a word)
     _row("evaluate-other-fps", "evaluate --data tiny.h5 --checkpoint tiny10.pt",
          "tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),

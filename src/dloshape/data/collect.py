@@ -33,6 +33,7 @@ from dloshape.jobs import check_backend, run_jobs
 from dloshape.locks import output_lock, resolved_output
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
+from dloshape.sim.scene import build_scene
 
 __all__ = ["MIN_FRAMES", "CollectConfig", "CollectResult", "collect", "run_episode"]
 
@@ -381,6 +382,7 @@ def _collect(config: CollectConfig, out: Path, workers: int, backend: str, addre
              overwrite: bool) -> CollectResult:
     from tqdm import tqdm
 
+    build_scene(config.cable, config.env_config().scene)  # a cable MuJoCo cannot build is refused here, not in a worker
     settings = config.settings()
     start = time.perf_counter()
     opened = open_journal(out, settings, config.episodes, overwrite)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from dloshape.errors import ConfigError
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.robots import RB5_850E, UR5E, ArmSpec, arm_xml
 
@@ -250,8 +251,19 @@ class CellIndex:
 
 
 def build_scene(cable: CableSpec, config: SceneConfig | None = None) -> tuple[mujoco.MjModel, CellIndex]:
-    """Compile the cell for ``cable`` and return the model with its :class:`CellIndex`."""
-    model = mujoco.MjModel.from_xml_string(build_xml(cable, config))
+    """Compile the cell for ``cable`` and return the model with its :class:`CellIndex`.
+
+    Raises:
+        ConfigError: A cable MuJoCo cannot simulate (segments too short or too light for its
+            numerical limits), naming the cable's size and MuJoCo's reason.
+    """
+    try:
+        model = mujoco.MjModel.from_xml_string(build_xml(cable, config))
+    except ValueError as exc:  # MuJoCo's compiler: "Error: ...\nElement name 'cable/B1', ..."
+        reason = "; ".join(line.strip().removeprefix("Error: ") for line in str(exc).splitlines()[:2] if line.strip())
+        raise ConfigError(f"the cable {cable.name!r} (length {cable.length:g} m, diameter {cable.diameter:g} m, mass "
+                          f"{cable.mass:g} kg, {cable.segments} segments) cannot be simulated: {reason}; give it "
+                          "a larger size or mass") from None
 
     def jid(name: str) -> int:
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
