@@ -257,6 +257,9 @@ ROWS = [
          "cannot be simulated: fromto points too close in geom"),
     _row("collect-cable-weightless", "collect --mass 1e-12 --episodes 1 --out c.h5",
          "(length 0.5 m, diameter 0.0435 m, mass 1e-12 kg, 12 segments) cannot be simulated: mass and inertia"),
+    # memory that cannot exist, estimated before any work (an episode of 10^6 s: 2 * 10^7 frames)
+    _row("collect-duration-huge", "collect --duration 1000000 --episodes 1 --workers 8 --out c.h5",
+         "an episode of 1e+06 s (20000000 frames) on each of 8 worker(s) would need about"),
     # 16. a model paired with data of another rate (scored without a word)
     _row("evaluate-other-fps", "evaluate --data tiny.h5 --checkpoint tiny10.pt",
          "tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
@@ -369,3 +372,25 @@ def test_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141, err
     assert "Traceback" not in err and "BrokenPipeError" not in err
+
+
+def test_a_model_too_large_for_the_memory_is_refused_before_it_is_built(tmp_path: Path) -> None:
+    """Issue 29: ``model-info --hidden 4096 --layers 32 --history 100`` under a memory cap was killed or a
+    MemoryError; its size is estimated first (on PyTorch's meta device) and refused in one line."""
+    resource = pytest.importorskip("resource")
+    cap = 6 * 2**30  # room for Python and PyTorch, not for 47 GiB of weights
+
+    def capped() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+    args = [sys.executable, "-m", "dloshape.cli", "model-info", "--hidden", "4096", "--layers", "32", "--history",
+            "100"]
+    result = subprocess.run(args, cwd=tmp_path, env=_env({}), capture_output=True, text=True, timeout=120,
+                            preexec_fn=capped)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    expected = "dloshape: error: the timeseries model (12680 M parameters) would need about 47.2 GiB"
+    assert lines[0].startswith(expected), lines[0]
+    small = subprocess.run(args[:4], cwd=tmp_path, env=_env({}), capture_output=True, text=True, timeout=120,
+                           preexec_fn=capped)
+    assert small.returncode == 0, small.stderr  # the cap leaves room for an ordinary model

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["check_device", "interrupts_deferred", "one_core", "torch_threads"]
+__all__ = ["available_memory", "check_device", "check_memory", "interrupts_deferred", "one_core", "torch_threads"]
 
 
 @contextlib.contextmanager
@@ -98,3 +98,46 @@ def check_device(device: str | torch.device) -> torch.device:
     elif d.type != "cpu":
         raise ConfigError(f"unsupported device {str(device)!r}; use cpu, cuda or cuda:N")
     return d
+
+
+def available_memory() -> int | None:
+    """Bytes this process may still allocate: the least of the memory the system has available
+    (``MemAvailable``), the address-space and data limits (``ulimit -v``, ``-d``) and the cgroup's
+    limit; ``None`` where none of them can be read."""
+    bounds: list[int] = []
+    with contextlib.suppress(OSError, ValueError), open("/proc/meminfo") as f:
+        for line in f:
+            if line.startswith("MemAvailable:"):
+                bounds.append(int(line.split()[1]) * 1024)
+    with contextlib.suppress(ImportError, OSError, ValueError):
+        import resource
+
+        for limit in (resource.RLIMIT_AS, resource.RLIMIT_DATA):
+            soft = resource.getrlimit(limit)[0]
+            if soft != resource.RLIM_INFINITY:
+                bounds.append(int(soft))
+    with contextlib.suppress(OSError, ValueError):
+        with open("/sys/fs/cgroup/memory.max") as f:
+            text = f.read().strip()
+        if text != "max":
+            bounds.append(int(text))
+    return min(bounds) if bounds else None
+
+
+def check_memory(needed: float, what: str, advice: str) -> None:
+    """Refuse, before allocating, a job that needs more memory than :func:`available_memory`.
+
+    Args:
+        needed: Bytes the job would hold at once (an estimate).
+        what: What needs it, for the message (``"the timeseries model's weights"``).
+        advice: What to change, for the message.
+
+    Raises:
+        ConfigError: Naming both sizes.
+    """
+    from dloshape.errors import ConfigError
+
+    available = available_memory()
+    if available is not None and needed > available:
+        raise ConfigError(f"{what} would need about {needed / 2**30:.1f} GiB of memory, more than the "
+                          f"{available / 2**30:.1f} GiB available; {advice}")

@@ -31,6 +31,7 @@ from dloshape.data.store import EPISODE_FIELDS, read_info, write_dataset
 from dloshape.errors import ConfigError, DataError, SimulationDivergedError, first_line
 from dloshape.jobs import check_backend, run_jobs
 from dloshape.locks import output_lock, resolved_output
+from dloshape.runtime import check_memory
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 from dloshape.sim.scene import build_scene
@@ -373,6 +374,10 @@ def collect(config: CollectConfig, out: str | Path, workers: int = 2, backend: s
     check_backend(backend, address)  # an unreachable Ray cluster is refused here, not after minutes
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
+    # An episode is held whole in float64 by its worker, then once more on its way to the journal.
+    episode_bytes = config.frames * (6 * config.cable.n_nodes + 3 * 12 + 1) * 8
+    check_memory(2 * episode_bytes * workers, f"an episode of {config.duration:g} s ({config.frames} frames) on each "
+                 f"of {workers} worker(s)", "shorten --duration or use fewer --workers")
     out = resolved_output(out)  # through a symbolic link, not over it
     with output_lock(out):  # from the first check to the last write: no other writer, no racy --overwrite
         return _collect(config, out, workers, backend, address, progress, overwrite)
