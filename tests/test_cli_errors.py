@@ -394,3 +394,11 @@ def test_a_model_too_large_for_the_memory_is_refused_before_it_is_built(tmp_path
     small = subprocess.run(args[:4], cwd=tmp_path, env=_env({}), capture_output=True, text=True, timeout=120,
                            preexec_fn=capped)
     assert small.returncode == 0, small.stderr  # the cap leaves room for an ordinary model
+
+
+def test_a_path_the_terminal_cannot_encode_is_escaped(fixtures: Path, tmp_path: Path) -> None:
+    """Issue 29: ``PYTHONIOENCODING=ascii dloshape info`` on a non-ASCII path ended in UnicodeEncodeError."""
+    (tmp_path / "données.h5").symlink_to(fixtures / "tiny.h5")
+    result = _run(["info", "données.h5"], tmp_path, {"PYTHONIOENCODING": "ascii"})
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
+    assert result.stdout.startswith("donn\\xe9es.h5: dloshape dataset"), result.stdout

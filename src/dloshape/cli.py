@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import io
 import json
 import math
 import os
@@ -794,7 +796,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if value == "":
             print(f"dloshape: error: argument --{name.replace('_', '-')}: must not be empty", file=sys.stderr)
             return 2
-    with warnings.catch_warnings():  # restored on return: main() may run inside another program
+    # A path or name the terminal's encoding cannot show is escaped, not a UnicodeEncodeError
+    # (PYTHONIOENCODING=ascii); the streams' own setting is restored on return.
+    streams = [(s, s.errors) for s in (sys.stdout, sys.stderr) if isinstance(s, io.TextIOWrapper)]
+    with warnings.catch_warnings(), contextlib.ExitStack() as restore:  # main() may run inside another program
+        for stream, errors in streams:
+            stream.reconfigure(errors="backslashreplace")
+            restore.callback(stream.reconfigure, errors=errors)
         # A warning is one line too: "dloshape: warning: ...".
         warnings.showwarning = lambda message, *_a, **_k: print(f"dloshape: warning: {message}", file=sys.stderr)
         try:
