@@ -17,7 +17,10 @@ episode in progress and keeps the journal, and the same command resumes. The dat
 HDF5 format as the simulator's.
 
 ``dry_run=True`` (``--dry-run``) runs all of it with the simulator standing in for the robots and
-the cameras (:func:`dloshape.cells.standin.dry_run_cell`); that is what the tests run.
+the cameras (:func:`dloshape.cells.standin.dry_run_cell`); that is what the tests run. Like the real
+cell, the stand-in is not reset between episodes (each starts from the cable state the one before
+left), so an interrupted and resumed dry run differs from an uninterrupted one after the
+interruption (docs/real_world.md).
 """
 
 from __future__ import annotations
