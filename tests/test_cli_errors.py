@@ -29,6 +29,7 @@ CABLE_24 = "original"
 
 def _write_fixtures(root: Path) -> None:
     import h5py
+    import torch
 
     from dloshape.data.store import write_dataset
     from dloshape.models import ModelSpec, build_model
@@ -50,11 +51,24 @@ def _write_fixtures(root: Path) -> None:
         (root / name).write_bytes((root / "tiny.h5").read_bytes())
         with h5py.File(root / name, "a") as f:
             f.attrs["cable"] = cable_attr
+    episodes[2]["positions"][5, 3] = np.nan  # a damaged file: collection never writes NaN
+    write_dataset(root / "nan.h5", attrs, iter(episodes), 4)
+    write_dataset(root / "none.h5", {**attrs, "episodes_requested": 1}, iter([]), 0)
     (root / "empty.pt").write_bytes(b"")
+    (root / "empty.npy").write_bytes(b"")
+    (root / "p.h5.parts").write_text("a file where a collection's journal folder goes\n")
+    (root / "l.h5.lock").mkdir()
+    (root / "m.pt.metrics.jsonl").mkdir()
     save_checkpoint(root / "tiny.pt", build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval(),
                     fps=20.0)
     save_checkpoint(root / "tiny5.pt", build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(),
                     fps=5.0)
+    save_checkpoint(root / "tiny10.pt", build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval(),
+                    fps=10.0)
+    diverged = build_model(ModelSpec("timeseries", "pos", 2, n, hidden=8, layers=1)).eval()
+    with torch.no_grad():
+        next(diverged.parameters()).fill_(float("nan"))
+    save_checkpoint(root / "nan.pt", diverged, fps=20.0)
     np.save(root / "strings.npy", np.full((n, 3), "abc"))
     np.save(root / "zeros7.npy", np.zeros((7, 3)))
     np.save(root / "world3.npy", np.eye(3))
@@ -185,6 +199,12 @@ ROWS = [
          env={"MUJOCO_GL": "nonsense"}),
     _row("control-video-bad-mujoco-gl", "control --video v.mp4", "MUJOCO_GL='nonsense' is not an OpenGL",
          env={"MUJOCO_GL": "nonsense"}),
+    _row("control-video-empty-mujoco-gl", "control --video v.mp4", "MUJOCO_GL='' renders through GLFW, which needs a "
+         "display", env={"MUJOCO_GL": "", "DISPLAY": ""}),
+    _row("control-video-glfw-mujoco-gl", "control --video v.mp4", "MUJOCO_GL='glfw' renders through GLFW",
+         env={"MUJOCO_GL": "glfw", "DISPLAY": ""}),
+    _row("demo-mujoco-gl-off", "demo --scripted --duration 0.5 --out d", "MUJOCO_GL='off' turns MuJoCo's rendering off",
+         env={"MUJOCO_GL": "off"}),
     # 11. unbounded sizes and counts
     _row("control-horizon-huge", "control --horizon 100000", "argument --horizon: must be an integer in 1..100"),
     _row("model-info-nodes-huge", "model-info --nodes 1000000", "argument --nodes: must be an integer in 2..1000"),
@@ -204,6 +224,48 @@ ROWS = [
     _row("collect-seed-huge", "collect --seed 99999999999999999999999 --out c.h5",
          "argument --seed: must be an integer in 0..9223372036854775807"),
     _row("collect-seed-2-64", f"collect --seed {2**64} --out c.h5", "argument --seed: must be an integer in 0.."),
+    # 15. NaN is never a result: NaN data, a model with NaN weights (evaluate reported NaN, exit 0)
+    _row("evaluate-nan-data", "evaluate --data nan.h5 --checkpoint tiny.pt --json",
+         "nan.h5: episode 000002 holds NaN or inf in 'positions'"),
+    _row("evaluate-nan-weights", "evaluate --data tiny.h5 --checkpoint nan.pt --json",
+         "nan.pt: the checkpoint's weights hold NaN or inf"),
+    _row("info-nan-data", "info nan.h5 --json", "nan.h5: episode 000002 holds NaN or inf in 'positions'"),
+    _row("train-nan-data", "train --data nan.h5 --epochs 1 --out t.pt",
+         "nan.h5: episode 000002 holds NaN or inf in 'positions'"),
+    _row("control-nan-weights", "control --checkpoint nan.pt", "nan.pt: the checkpoint's weights hold NaN or inf"),
+    _row("stability-nan-weights", "stability --checkpoint nan.pt",
+         "nan.pt: the checkpoint's weights hold NaN or inf"),
+    _row("info-no-episodes", "info none.h5", "none.h5: holds no episodes"),
+    _row("info-no-episodes-json", "info none.h5 --json", "none.h5: holds no episodes"),
+    _row("train-no-episodes", "train --data none.h5 --out t.pt", "none.h5: holds no episodes"),
+    _row("control-target-empty-npy", "control --target empty.npy", "empty.npy: cannot read the target"),
+    # A collection where every attempt diverges (it exited 0 with a 0-episode file and left MUJOCO_LOG.TXT
+    # here); it simulates the few steps each attempt lasts.
+    _row("collect-every-attempt-diverges",
+         "collect --mass 1e9 --episodes 1 --duration 0.5 --workers 1 --quiet --out d.h5",
+         "every attempt of all 1 episode(s) was dropped"),
+    # outputs' sidecars of the wrong kind
+    _row("collect-parts-is-a-file", "collect --episodes 1 --out p.h5", "p.h5.parts: exists and is not a folder"),
+    _row("collect-lock-is-a-folder", "collect --episodes 1 --out l.h5", "l.h5.lock: a folder where l.h5's lock file"),
+    _row("train-metrics-is-a-folder", "train --data tiny.h5 --out m.pt",
+         "m.pt.metrics.jsonl: a folder where the training's metrics file goes"),
+    # cables too small or light for MuJoCo's numerical limits (MuJoCo's compiler errors, as tracebacks)
+    _row("collect-cable-tiny", "collect --length 0.000001 --diameter 0.0000001 --episodes 1 --out c.h5",
+         "cannot be simulated: fromto points too close in geom"),
+    _row("control-cable-tiny", "control --length 0.000001 --diameter 0.0000001",
+         "cannot be simulated: fromto points too close in geom"),
+    _row("stability-cable-tiny", "stability --length 0.000001 --diameter 0.0000001",
+         "cannot be simulated: fromto points too close in geom"),
+    _row("collect-cable-weightless", "collect --mass 1e-12 --episodes 1 --out c.h5",
+         "(length 0.5 m, diameter 0.0435 m, mass 1e-12 kg, 12 segments) cannot be simulated: mass and inertia"),
+    # memory that cannot exist, estimated before any work (an episode of 10^6 s: 2 * 10^7 frames)
+    _row("collect-duration-huge", "collect --duration 1000000 --episodes 1 --workers 8 --out c.h5",
+         "an episode of 1e+06 s (20000000 frames) on each of 8 worker(s) would need about"),
+    # 16. a model paired with data of another rate (scored without a word)
+    _row("evaluate-other-fps", "evaluate --data tiny.h5 --checkpoint tiny10.pt",
+         "tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
+    _row("train-init-other-fps", "train --data tiny.h5 --init tiny10.pt --history 2 --epochs 1 --out t.pt",
+         "--init tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
 ]
 
 
@@ -311,3 +373,33 @@ def test_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141, err
     assert "Traceback" not in err and "BrokenPipeError" not in err
+
+
+def test_a_model_too_large_for_the_memory_is_refused_before_it_is_built(tmp_path: Path) -> None:
+    """Issue 29: ``model-info --hidden 4096 --layers 32 --history 100`` under a memory cap was killed or a
+    MemoryError; its size is estimated first (on PyTorch's meta device) and refused in one line."""
+    resource = pytest.importorskip("resource")
+    cap = 6 * 2**30  # room for Python and PyTorch, not for 47 GiB of weights
+
+    def capped() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+    args = [sys.executable, "-m", "dloshape.cli", "model-info", "--hidden", "4096", "--layers", "32", "--history",
+            "100"]
+    result = subprocess.run(args, cwd=tmp_path, env=_env({}), capture_output=True, text=True, timeout=120,
+                            preexec_fn=capped)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    expected = "dloshape: error: the timeseries model (12680 M parameters) would need about 47.2 GiB"
+    assert lines[0].startswith(expected), lines[0]
+    small = subprocess.run(args[:4], cwd=tmp_path, env=_env({}), capture_output=True, text=True, timeout=120,
+                           preexec_fn=capped)
+    assert small.returncode == 0, small.stderr  # the cap leaves room for an ordinary model
+
+
+def test_a_path_the_terminal_cannot_encode_is_escaped(fixtures: Path, tmp_path: Path) -> None:
+    """Issue 29: ``PYTHONIOENCODING=ascii dloshape info`` on a non-ASCII path ended in UnicodeEncodeError."""
+    (tmp_path / "données.h5").symlink_to(fixtures / "tiny.h5")
+    result = _run(["info", "données.h5"], tmp_path, {"PYTHONIOENCODING": "ascii"})
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
+    assert result.stdout.startswith("donn\\xe9es.h5: dloshape dataset"), result.stdout

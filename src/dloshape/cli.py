@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import io
 import json
 import math
 import os
@@ -110,6 +112,22 @@ def _check_output(path: str | Path, option: str, folder: bool = False, lock: boo
     return path
 
 
+def _json(value: Any, indent: int | None = None) -> str:
+    """``value`` as JSON text, always valid: a NaN or infinite number becomes ``null`` (``json.dumps``
+    would print a bare ``NaN``, which no JSON reader takes)."""
+
+    def finite(v: Any) -> Any:
+        if isinstance(v, float):
+            return v if math.isfinite(v) else None
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [finite(x) for x in v]
+        return v
+
+    return json.dumps(finite(value), allow_nan=False, indent=indent)
+
+
 def _cmd_cables(args: argparse.Namespace) -> None:
     from dloshape.sim import CABLES, cable_table
 
@@ -127,7 +145,7 @@ def _cmd_cables(args: argparse.Namespace) -> None:
         table = {name: spec.to_dict() for name, spec in CABLES.items()}
         for name, (f1, zeta1, rings) in (dynamics or {}).items():
             table[name].update(f1_hz=f1, zeta1=zeta1, rings=rings)
-        print(json.dumps(table, indent=2))
+        print(_json(table, indent=2))
     else:
         print(cable_table(dynamics=dynamics))
         if dynamics is not None:
@@ -184,8 +202,12 @@ def _cmd_collect(args: argparse.Namespace) -> None:
 
 
 def _print_collected(result: Any) -> None:
-    if result.collected_now == 0 and result.resumed == result.episodes:
+    if not result.written:
         print(f"{result.path}: already complete ({result.episodes} episodes); nothing to do")
+        return
+    if result.collected_now == 0:  # a run interrupted in its final write: the file is rebuilt from its journal
+        print(f"{result.path}: {result.episodes} episodes written from the journal of the interrupted run "
+              f"({result.resumed} resumed, none collected now); dropped attempts: {result.dropped or 'none'}")
         return
     rate = result.collected_now / result.seconds if result.seconds > 0 else float("nan")
     print(f"{result.path}: {result.episodes} episodes ({result.collected_now} now, {result.resumed} resumed) "
@@ -220,7 +242,7 @@ def _cmd_info(args: argparse.Namespace) -> None:
     speeds = node_speed_stats(args.file)
     bound = info.generator.get("motion", {}).get("command_bound", "?")
     if args.json:
-        print(json.dumps({**info.to_dict(), "node_speed_m_s": speeds, "command_bound": bound}))
+        print(_json({**info.to_dict(), "node_speed_m_s": speeds, "command_bound": bound}))
         return
     cable = info.cable
     if not (isinstance(cable.get("name"), str)
@@ -269,7 +291,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
     result = evaluate(args.data, args.checkpoint, args.horizons, device=args.device)
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(_json(result.to_dict()))
         return
     for h, v in result.rmse_cm.items():
         print(f"h = {h:>2}: position RMSE {v:.3f} cm")
@@ -286,7 +308,7 @@ def _cmd_model_info(args: argparse.Namespace) -> None:
     info = {"model": args.model, "state": args.state, "history": args.history, "nodes": args.nodes,
             "params": sum(p.numel() for p in model.parameters()), "flops_per_sample": count_flops(model)}
     if args.json:
-        print(json.dumps(info))
+        print(_json(info))
     else:
         print(f"{args.model} ({args.state}, m = {args.history}, n = {args.nodes}): "
               f"{info['params'] / 1e6:.3f} M params, {info['flops_per_sample'] / 1e6:.2f} M FLOPs/sample")
@@ -345,8 +367,8 @@ def _load_target(spec: str, cable: CableSpec) -> tuple[Any, Any]:
     if spec.endswith(".npy"):
         try:
             target = np.load(spec)
-        except (OSError, ValueError) as exc:
-            raise DataError(f"{spec}: cannot read the target ({exc})") from None
+        except (OSError, ValueError, EOFError) as exc:  # EOFError: an empty file
+            raise DataError(f"{spec}: cannot read the target ({first_line(exc)})") from None
         if not np.issubdtype(target.dtype, np.number) or np.issubdtype(target.dtype, np.complexfloating):
             raise ConfigError(f"{spec}: the target must hold real numbers (node positions, m), got {target.dtype} "
                               "values")
@@ -410,7 +432,7 @@ def _cmd_control(args: argparse.Namespace) -> None:
                           outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0))
     result = run.result
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(_json(result.to_dict()))
     else:
         verdict = "success" if result.success else f"failed ({result.failure})"
         print(f"{verdict}: error {100 * result.final_error_m:.2f} cm after {result.time_s:.2f} s "
@@ -433,7 +455,7 @@ def _cmd_stability(args: argparse.Namespace) -> None:
             verdict = "locally asymptotically stable" if row.stable else "not shown stable"
             print(f"target {row.target}: min |lambda|_max = {row.spectral_radius:.4f}  ({verdict})", flush=True)
     if args.json:
-        print(json.dumps({"cable": cable.name, "targets": rows}))
+        print(_json({"cable": cable.name, "targets": rows}))
 
 
 def _load_world_from_board(path: str) -> Any:
@@ -542,7 +564,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         raise DloShapeError(f"unknown benchmark {args.target!r}")
     result["conditions"] = conditions(before, load_average())  # every bench: CPU, load before and after
     if args.json:
-        print(json.dumps(result))
+        print(_json(result))
     else:
         for key, value in result.items():
             print(f"{key}: {value}")
@@ -802,7 +824,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if value == "":
             print(f"dloshape: error: argument --{name.replace('_', '-')}: must not be empty", file=sys.stderr)
             return 2
-    with warnings.catch_warnings():  # restored on return: main() may run inside another program
+    # A path or name the terminal's encoding cannot show is escaped, not a UnicodeEncodeError
+    # (PYTHONIOENCODING=ascii); the streams' own setting is restored on return.
+    streams = [(s, s.errors) for s in (sys.stdout, sys.stderr) if isinstance(s, io.TextIOWrapper)]
+    with warnings.catch_warnings(), contextlib.ExitStack() as restore:  # main() may run inside another program
+        for stream, errors in streams:
+            stream.reconfigure(errors="backslashreplace")
+            restore.callback(stream.reconfigure, errors=errors)
         # A warning is one line too: "dloshape: warning: ...".
         warnings.showwarning = lambda message, *_a, **_k: print(f"dloshape: warning: {message}", file=sys.stderr)
         try:

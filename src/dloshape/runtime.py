@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["check_device", "one_core", "torch_threads"]
+__all__ = ["available_memory", "check_device", "check_memory", "interrupts_deferred", "one_core", "torch_threads"]
 
 
 @contextlib.contextmanager
@@ -31,6 +31,34 @@ def torch_threads(threads: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+@contextlib.contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) for the block, so that a write in it is never cut short.
+
+    A SIGINT that arrives meanwhile is passed to the handler found on entry when the block ends
+    (Python's: a ``KeyboardInterrupt`` there): a second Ctrl-C during the save of the first one's
+    checkpoint interrupts after the save, not inside it. Outside the main thread, where Python
+    delivers no signals, the block just runs.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        if callable(previous):
+            previous(signal.SIGINT, None)
+        elif previous == signal.SIG_DFL:
+            raise KeyboardInterrupt
 
 
 @contextlib.contextmanager
@@ -70,3 +98,46 @@ def check_device(device: str | torch.device) -> torch.device:
     elif d.type != "cpu":
         raise ConfigError(f"unsupported device {str(device)!r}; use cpu, cuda or cuda:N")
     return d
+
+
+def available_memory() -> int | None:
+    """Bytes this process may still allocate: the least of the memory the system has available
+    (``MemAvailable``), the address-space and data limits (``ulimit -v``, ``-d``) and the cgroup's
+    limit; ``None`` where none of them can be read."""
+    bounds: list[int] = []
+    with contextlib.suppress(OSError, ValueError), open("/proc/meminfo") as f:
+        for line in f:
+            if line.startswith("MemAvailable:"):
+                bounds.append(int(line.split()[1]) * 1024)
+    with contextlib.suppress(ImportError, OSError, ValueError):
+        import resource
+
+        for limit in (resource.RLIMIT_AS, resource.RLIMIT_DATA):
+            soft = resource.getrlimit(limit)[0]
+            if soft != resource.RLIM_INFINITY:
+                bounds.append(int(soft))
+    with contextlib.suppress(OSError, ValueError):
+        with open("/sys/fs/cgroup/memory.max") as f:
+            text = f.read().strip()
+        if text != "max":
+            bounds.append(int(text))
+    return min(bounds) if bounds else None
+
+
+def check_memory(needed: float, what: str, advice: str) -> None:
+    """Refuse, before allocating, a job that needs more memory than :func:`available_memory`.
+
+    Args:
+        needed: Bytes the job would hold at once (an estimate).
+        what: What needs it, for the message (``"the timeseries model's weights"``).
+        advice: What to change, for the message.
+
+    Raises:
+        ConfigError: Naming both sizes.
+    """
+    from dloshape.errors import ConfigError
+
+    available = available_memory()
+    if available is not None and needed > available:
+        raise ConfigError(f"{what} would need about {needed / 2**30:.1f} GiB of memory, more than the "
+                          f"{available / 2**30:.1f} GiB available; {advice}")

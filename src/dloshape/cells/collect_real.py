@@ -17,7 +17,10 @@ episode in progress and keeps the journal, and the same command resumes. The dat
 HDF5 format as the simulator's.
 
 ``dry_run=True`` (``--dry-run``) runs all of it with the simulator standing in for the robots and
-the cameras (:func:`dloshape.cells.standin.dry_run_cell`); that is what the tests run.
+the cameras (:func:`dloshape.cells.standin.dry_run_cell`); that is what the tests run. Like the real
+cell, the stand-in is not reset between episodes (each starts from the cable state the one before
+left), so an interrupted and resumed dry run differs from an uninterrupted one after the
+interruption (docs/real_world.md).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from dloshape.core import N_JOINTS, Observation
 from dloshape.data.collect import CollectConfig, CollectResult, EpisodeRecord, finish_dataset, open_journal
 from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.errors import ConfigError
-from dloshape.locks import output_lock
+from dloshape.locks import output_lock, resolved_output
 from dloshape.robots.safety import SafetyStop
 
 __all__ = ["HOME_TOLERANCE", "collect_real"]
@@ -83,7 +86,7 @@ def collect_real(config: CollectConfig, cell_config: Any, out: str | Path, *, dr
     if abs(config.fps - rate) > 1e-9:
         raise ConfigError(f"the real cell runs at {rate:g} Hz (control_period {cell_config.control_period:g} s); "
                           f"collect at --fps {rate:g}, not {config.fps:g}")
-    out = Path(out)
+    out = resolved_output(out)  # through a symbolic link, not over it
     with output_lock(out):
         return _collect_real(config, cell_config, out, dry_run, settle, home_timeout, progress, overwrite)
 
