@@ -246,7 +246,8 @@ def _cmd_train(args: argparse.Namespace) -> None:
     out = _check_output(args.out, "--out")
     config = PRESETS[args.preset]
     overrides = {k: getattr(args, k) for k in ("epochs", "batch_size", "lr", "seed", "device", "checkpoint_every",
-                                               "init", "freeze", "precision") if getattr(args, k) is not None}
+                                               "init", "freeze", "precision", "rollout_loss", "patience")
+                 if getattr(args, k) is not None}
     if args.init:
         from dloshape.models import load_checkpoint
 
@@ -257,24 +258,49 @@ def _cmd_train(args: argparse.Namespace) -> None:
     spec = ModelSpec(model=args.model, state=args.state, history=args.history, hidden=args.hidden, layers=args.layers)
     result = train(args.data, spec, config, out, progress=not args.quiet)
     if result.epochs_run == 0:
-        print(f"{result.checkpoint}: already trained for {config.epochs} epochs; nothing to do")
+        why = "stopped early before" if result.stopped_early else f"already trained for {config.epochs} epochs"
+        print(f"{result.checkpoint}: {why}; nothing to do")
     else:
         print(f"{result.checkpoint}: {result.epochs_run} epochs in {result.seconds:.1f} s"
               + (f" (resumed at epoch {result.resumed_from})" if result.resumed_from else "")
+              + (" (stopped early: no improvement)" if result.stopped_early else "")
               + f"; last: {json.dumps(result.final)}")
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
-    from dloshape.evaluate import evaluate
+    from dloshape.evaluate import EvalResult, evaluate, evaluate_baselines, split_of
 
-    result = evaluate(args.data, args.checkpoint, args.horizons, device=args.device)
+    if args.checkpoint is None and not args.baselines:
+        raise ConfigError("evaluate needs --checkpoint, --baselines or both")
+    result = None if args.checkpoint is None else evaluate(args.data, args.checkpoint, args.horizons,
+                                                           device=args.device)
+    baselines: dict[str, EvalResult] = {}
+    if args.baselines:
+        split = {}
+        if args.checkpoint is not None:  # the checkpoint's own split and state type, so the rows compare
+            from dloshape.models import load_model
+
+            model = load_model(args.checkpoint)
+            vf, ss = split_of(model)
+            split = {"val_fraction": vf, "split_seed": ss, "state": model.spec.state}
+        baselines = evaluate_baselines(args.data, args.horizons, device=args.device, **split)  # type: ignore[arg-type]
     if args.json:
-        print(json.dumps(result.to_dict()))
+        if not args.baselines:
+            print(json.dumps(result.to_dict()))  # type: ignore[union-attr]
+        else:
+            print(json.dumps({"checkpoint": None if result is None else result.to_dict(),
+                              "baselines": {k: v.to_dict() for k, v in baselines.items()}}))
         return
-    for h, v in result.rmse_cm.items():
-        print(f"h = {h:>2}: position RMSE {v:.3f} cm")
-    print(f"latency {result.latency_ms:.3f} ms ({result.device}, batch 1); params {result.params / 1e6:.3f} M; "
-          f"FLOPs/sample {result.flops_per_sample / 1e6:.2f} M; {result.windows} windows")
+    if result is not None:
+        for h, v in result.rmse_cm.items():
+            print(f"h = {h:>2}: position RMSE {v:.3f} cm")
+        print(f"latency {result.latency_ms:.3f} ms ({result.device}, batch 1); params {result.params / 1e6:.3f} M; "
+              f"FLOPs/sample {result.flops_per_sample / 1e6:.2f} M; {result.windows} windows")
+    if baselines:
+        print("baselines (fitted on the training episodes, scored on the same validation episodes), RMSE [cm]:")
+        print(f"  {'predictor':<18} " + " ".join(f"h={h:<5}" for h in args.horizons))
+        for name, r in baselines.items():
+            print(f"  {name:<18} " + " ".join(f"{r.rmse_cm[h]:<7.3f}" for h in args.horizons))
 
 
 def _cmd_model_info(args: argparse.Namespace) -> None:
@@ -618,6 +644,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="override the device (default: auto)")
     p.add_argument("--precision", choices=["fp32", "bf16"], help="bf16: train under bfloat16 autocast (AMX / "
                    "AVX512-BF16 GEMMs; weights and optimizer stay fp32; default: fp32)")
+    p.add_argument("--rollout-loss", type=_int_in(1, 1000), metavar="H",
+                   help="take the loss over an H-step recursive rollout, the model's own predictions fed back "
+                   "(1..1000; default: 1, the one-step loss); each window costs H passes")
+    p.add_argument("--patience", type=_int_in(1), help="stop once the validation RMSE at h = 1 has not improved by "
+                   "1 %% on its best for this many epochs in a row (>= 1; default: run every epoch)")
     p.add_argument("--init", metavar="CKPT", help="fine-tune: start from this checkpoint (same model, state, "
                    "history and node count; its sizes are taken)")
     p.add_argument("--freeze", choices=["lstm"], help="with --init: keep its LSTM layers fixed, train the head")
@@ -627,9 +658,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("evaluate", help="rollout RMSE, latency, params and FLOPs of a checkpoint")
+    p = sub.add_parser("evaluate", help="rollout RMSE, latency, params and FLOPs of a checkpoint (and baselines)")
     p.add_argument("--data", required=True, help="dataset file (its validation episodes are used)")
-    p.add_argument("--checkpoint", required=True, help="checkpoint from `dloshape train`")
+    p.add_argument("--checkpoint", help="checkpoint from `dloshape train` (required unless --baselines)")
+    p.add_argument("--baselines", action="store_true", help="also score persistence, constant velocity and the "
+                   "ridge model (m = 1, 3, 5, 7), fitted on the training episodes of the checkpoint's split")
     p.add_argument("--horizons", type=_int_in(1, 1000), nargs="+", default=[1, 2, 5, 10],
                    help="rollout horizons, 1..1000 steps (default: 1 2 5 10)")
     p.add_argument("--device", default="cpu", help="device for latency and rollouts: cpu, cuda or cuda:N "

@@ -9,6 +9,10 @@ recorded commands drive it — and
 where p_i is node i's position (the Euclidean error of each node, squared, averaged, rooted). For
 Type 1 states only the position part enters. Latency is the median time of one forward pass at
 batch 1 on the chosen device after warm-up.
+
+Baselines (:mod:`dloshape.models.baselines`: persistence, constant velocity, the ridge model) are
+predictors behind the same interface: :func:`evaluate_baselines` fits them on the training episodes
+of the same split and scores them with the same function, on the same validation episodes.
 """
 
 from __future__ import annotations
@@ -28,7 +32,11 @@ from dloshape.models.checkpoint import load_model
 from dloshape.models.flops import count_flops
 from dloshape.runtime import check_device
 
-__all__ = ["EvalResult", "check_device", "evaluate", "latency_ms", "rollout_rmse_cm"]
+__all__ = ["BASELINE_HISTORIES", "EvalResult", "check_device", "evaluate", "evaluate_baselines", "latency_ms",
+           "rollout_rmse_cm", "score"]
+
+# The ridge model's histories in ``--baselines``: those of the Type 2 rows of Table I.
+BASELINE_HISTORIES = (1, 3, 5, 7)
 
 
 @dataclass
@@ -122,12 +130,80 @@ def evaluate(data: str | Path, checkpoint: str | Path, horizons: list[int], devi
     info = read_info(data)
     # Refuses data with another node count, naming the mismatch; both state types are in every file.
     model = load_model(checkpoint, nodes=info.nodes, device=device)
-    spec = model.spec
+    vf, ss = split_of(model)
+    return score(model, data, horizons, device, split, val_fraction if val_fraction is not None else vf,
+                 split_seed if split_seed is not None else ss, timing)
+
+
+def split_of(model: DynamicsModel) -> tuple[float, int]:
+    """The (val_fraction, split_seed) a checkpoint was trained with (the defaults when it does not say)."""
     tc = model.checkpoint.train_config if model.checkpoint is not None else {}
-    vf = val_fraction if val_fraction is not None else tc.get("val_fraction", 0.3)
-    ss = split_seed if split_seed is not None else tc.get("split_seed", 0)
-    windows = WindowDataset(data, spec.history, spec.state, max(horizons), split, vf, ss)
+    return float(tc.get("val_fraction", 0.3)), int(tc.get("split_seed", 0))
+
+
+def score(model: DynamicsModel, data: str | Path, horizons: list[int], device: str = "cpu", split: str = "val",
+          val_fraction: float = 0.3, split_seed: int = 0, timing: bool = True) -> EvalResult:
+    """Rollout RMSE (and latency, parameters, FLOPs) of a ready model on one split of ``data``.
+
+    The one scoring path of trained checkpoints and fitted baselines alike.
+    """
+    spec = model.spec
+    windows = WindowDataset(data, spec.history, spec.state, max(horizons), split, val_fraction, split_seed)
+    model.to(device)
     rmse = rollout_rmse_cm(model, windows, horizons, device=device)
     params = sum(p.numel() for p in model.parameters())
     return EvalResult(rmse_cm=rmse, latency_ms=latency_ms(model, device) if timing else float("nan"), params=params,
                       flops_per_sample=count_flops(model), windows=len(windows), device=str(device))
+
+
+def baseline_names(histories: tuple[int, ...] = BASELINE_HISTORIES) -> list[tuple[str, int | None]]:
+    """(baseline, history) pairs of ``--baselines``: persistence, constant velocity, ridge at each history."""
+    return [("persistence", None), ("constant-velocity", None), *(("ridge", m) for m in histories)]
+
+
+def baseline_row_name(baseline: str, history: int | None) -> str:
+    """``persistence``, ``constant-velocity``, ``ridge_m5``: a baseline's row name."""
+    return baseline if history is None else f"{baseline}_m{history}"
+
+
+def evaluate_baselines(data: str | Path, horizons: list[int], device: str = "cpu", state: str = "pos",
+                       histories: tuple[int, ...] = BASELINE_HISTORIES, val_fraction: float = 0.3,
+                       split_seed: int = 0, timing: bool = True,
+                       which: list[tuple[str, int | None]] | None = None) -> dict[str, EvalResult]:
+    """Fit every baseline on the training episodes of ``data`` and score it on the validation ones.
+
+    Args:
+        data: Dataset file.
+        horizons: Rollout horizons (steps).
+        device: Where the rollouts run.
+        state: ``pos`` (Type 2) or ``pos-vel`` (Type 1): what the predictors see (positions are scored).
+        histories: The ridge model's histories m.
+        val_fraction: Share of validation episodes (a checkpoint's own, to score beside it).
+        split_seed: Seed of the episode split.
+        timing: Measure the batch-1 latency.
+        which: (baseline, history) pairs instead of :func:`baseline_names` of ``histories``.
+
+    Returns:
+        Row name (``persistence``, ``constant-velocity``, ``ridge_m<m>``) -> its result.
+    """
+    from dloshape.data.store import read_info
+    from dloshape.models.base import Normalization
+    from dloshape.models.baselines import baseline_spec, fit_baseline
+
+    check_horizons(horizons)
+    check_device(device)
+    nodes = read_info(data).nodes
+    results: dict[str, EvalResult] = {}
+    norm: Normalization | None = None
+    for name, history in which if which is not None else baseline_names(histories):
+        spec = baseline_spec(name, state, history, nodes)
+        batches = None
+        if name == "ridge":
+            train_set = WindowDataset(data, spec.history, state, 1, "train", val_fraction, split_seed)
+            if norm is None:  # the statistics of the training episodes, as a model's (the same for every m)
+                norm = Normalization.fit(train_set.states.numpy(), train_set.commands.numpy())
+            batches = train_set.batches(8192, shuffle=False)
+        model = fit_baseline(spec, batches, norm)
+        results[baseline_row_name(name, history)] = score(model, data, horizons, device, "val", val_fraction,
+                                                          split_seed, timing)
+    return results

@@ -1,8 +1,12 @@
 """One training loop for every model (``dloshape train``).
 
 Loss: RMSE between the predicted and the true normalised change of state, one step ahead (the
-paper's RMSE loss; normalisation keeps positions and velocities on one scale). Adam, fixed learning
-rate, no dropout, no early stopping, no augmentation; 7:3 split by episode with a fixed seed.
+paper's RMSE loss; normalisation keeps positions and velocities on one scale). With
+``rollout_loss = H > 1`` the loss is instead taken over an H-step recursive rollout, the model's own
+predictions fed back (see :func:`rollout_loss`). Adam, fixed learning rate, no dropout, no
+augmentation; 7:3 split by episode with a fixed seed. Early stopping (``patience``) is off unless
+asked for: training then stops once the validation RMSE at h = 1 has not improved on its best by
+more than ``min_delta`` (relative) for ``patience`` epochs in a row; the last weights are kept.
 Every epoch appends a row to ``<out>.metrics.jsonl``; a checkpoint with the optimizer state is
 written atomically every ``checkpoint_every`` epochs and at the end, and training resumes from it.
 """
@@ -29,7 +33,7 @@ from dloshape.models.checkpoint import load_checkpoint, save_checkpoint
 from dloshape.models.registry import build_model
 from dloshape.runtime import torch_threads
 
-__all__ = ["PRESETS", "TrainConfig", "TrainResult", "position_rmse", "train"]
+__all__ = ["PRESETS", "TrainConfig", "TrainResult", "one_step_loss", "position_rmse", "rollout_loss", "train"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +60,11 @@ class TrainConfig:
         precision: ``fp32``, or ``bf16``: the forward and backward passes under bfloat16 autocast
             (oneDNN's AMX / AVX512-BF16 GEMMs on CPUs that have them), weights, optimizer and the
             loss in float32.
+        rollout_loss: H, the steps of the recursive rollout the loss is taken over (1: the one-step
+            loss). Each window then costs H forward and backward passes.
+        patience: Stop after this many epochs in a row without an improvement of the validation
+            RMSE at h = 1 (``None``: run every epoch).
+        min_delta: The relative decrease of that RMSE below its best that counts as an improvement.
     """
 
     epochs: int = 1000
@@ -71,8 +80,17 @@ class TrainConfig:
     freeze: str | None = None
     renormalize: bool = False
     precision: str = "fp32"
+    rollout_loss: int = 1
+    patience: int | None = None
+    min_delta: float = 0.01
 
     def __post_init__(self) -> None:
+        for name, value, highest in (("rollout_loss", self.rollout_loss, 1000), ("patience", self.patience, 10**6)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                      or not 1 <= value <= highest):
+                raise ConfigError(f"{name} must be an integer in 1..{highest}, got {value!r}")
+        if not (0 <= self.min_delta < 1):
+            raise ConfigError(f"min_delta must be in [0, 1), got {self.min_delta}")
         if self.precision not in ("fp32", "bf16"):
             raise ConfigError(f"precision must be fp32 or bf16, got {self.precision!r}")
         if self.freeze not in (None, "lstm"):
@@ -110,6 +128,32 @@ class TrainResult:
     resumed_from: int
     seconds: float
     final: dict[str, float]
+    stopped_early: bool = False
+
+
+def one_step_loss(model: DynamicsModel, states: torch.Tensor, commands: torch.Tensor,
+                  targets: torch.Tensor) -> torch.Tensor:
+    """RMSE of the normalised change of state one step ahead: ``states (B, M, N, D)``,
+    ``commands (B, >=M, A)``, ``targets (B, >=1, N, D)``."""
+    pred = model.normalized_delta(states, commands)
+    return (pred.float() - model.target_delta(states, targets[:, 0])).pow(2).mean().sqrt()
+
+
+def rollout_loss(model: DynamicsModel, states: torch.Tensor, commands: torch.Tensor, targets: torch.Tensor,
+                 horizon: int) -> torch.Tensor:
+    """RMSE over an H-step recursive rollout, each state's error on the scale of one step's change.
+
+    ``commands (B, M + H - 1, A)``, ``targets (B, >=H, N, D)``; the rollout feeds the model's own
+    predictions back (gradients flow through them: backpropagation through the rollout), and
+
+        loss = sqrt( mean over windows, steps i = 1..H, nodes and coordinates of ((X^_i - X_i) / sigma)^2 )
+
+    with sigma the training set's standard deviation of one step's change (``delta_std``). At H = 1
+    this is :func:`one_step_loss`: X^_1 - X_1 is sigma times the error of the normalised change.
+    """
+    pred = model.rollout(states, commands, horizon)  # (B, H, N, D)
+    err = (pred.float() - targets[:, :horizon]) / model.delta_std
+    return err.pow(2).mean().sqrt()
 
 
 def position_rmse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -167,7 +211,8 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
         if not bf16_supported():  # oneDNN has no bfloat16 LSTM here: it fails at the first batch otherwise
             raise ConfigError("precision bf16 needs a CPU with native bfloat16 (AVX512-BF16 or AMX), which this one "
                               "lacks: use precision fp32")
-    train_set = WindowDataset(data, spec.history, spec.state, 1, "train", config.val_fraction, config.split_seed)
+    train_set = WindowDataset(data, spec.history, spec.state, config.rollout_loss, "train", config.val_fraction,
+                              config.split_seed)
     val_set = WindowDataset(val_data or data, spec.history, spec.state, 1, "val" if val_data is None else "all",
                             config.val_fraction, config.split_seed)
     spec = dataclasses.replace(spec, nodes=train_set.nodes)
@@ -190,7 +235,9 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
         payload = load_checkpoint(out)
         # Same model, data and schedule; only the number of epochs (and where/how often it saves) may grow.
         loose = ("epochs", "checkpoint_every", "device", "threads")
-        saved_cfg = {k: v for k, v in dict(payload.get("train_config", {})).items() if k not in loose}
+        # A setting the checkpoint predates was run at its default (rollout_loss, patience, ...).
+        saved = {**dataclasses.asdict(TrainConfig()), **dict(payload.get("train_config", {}))}
+        saved_cfg = {k: v for k, v in saved.items() if k not in loose}
         this_cfg = {k: v for k, v in dataclasses.asdict(config).items() if k not in loose}
         same = payload["spec"] == spec.to_dict() and saved_cfg == this_cfg and payload.get("data") == meta["data"]
         if not same:
@@ -200,6 +247,9 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
         if "optimizer" in payload:
             optimizer.load_state_dict(payload["optimizer"])
         start_epoch = int(payload["epoch"])
+        if payload.get("stopped_early"):  # the stopping rule ended this run: nothing more to train
+            return TrainResult(out, 0, start_epoch, 0.0, _last_metrics(out.with_name(out.name + ".metrics.jsonl")),
+                               stopped_early=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     metrics_path = out.with_name(out.name + ".metrics.jsonl")
     if start_epoch == 0 and metrics_path.exists():
@@ -209,6 +259,7 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
     model.train()
     started = time.perf_counter()
     last: dict[str, float] = {}
+    stopper = _Stopper(config.patience, config.min_delta, _rows(metrics_path))
     bar = tqdm(range(start_epoch, config.epochs), initial=start_epoch, total=config.epochs, unit="epoch",
                desc=f"train {spec.model} {spec.state} m={spec.history}", disable=not progress)
     finished: tuple[int, dict[str, Any], dict[str, Any]] | None = None  # the last finished epoch, not yet saved
@@ -220,8 +271,10 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
             for batch in loader:
                 s, u, y = (batch[k].to(device) for k in ("states", "commands", "targets"))
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bf16"):
-                    pred = model.normalized_delta(s, u)
-                loss = (pred.float() - model.target_delta(s, y[:, 0])).pow(2).mean().sqrt()  # RMSE loss, fp32
+                    if config.rollout_loss == 1:
+                        loss = one_step_loss(model, s, u, y)  # RMSE loss, fp32
+                    else:
+                        loss = rollout_loss(model, s, u, y, config.rollout_loss)
                 if not torch.isfinite(loss):
                     raise DataError(f"training diverged at epoch {epoch + 1} (loss is {float(loss)}); lower --lr")
                 optimizer.zero_grad(set_to_none=True)
@@ -235,10 +288,14 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
             with metrics_path.open("a") as f:
                 f.write(json.dumps(last) + "\n")
             bar.set_postfix(train=f"{last['train_loss']:.4f}", val_cm=f"{val_cm:.3f}")
-            if (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
+            stop = stopper.update(val_cm)
+            if stop or (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
                 save_checkpoint(out, model, optimizer=optimizer.state_dict(), epoch=epoch + 1, epochs=config.epochs,
-                                **meta)
+                                stopped_early=stop, **meta)
                 finished = None
+                if stop:
+                    return TrainResult(out, epoch + 1 - start_epoch, start_epoch, time.perf_counter() - started,
+                                       last, stopped_early=True)
             else:  # kept in memory, so that an interruption loses no finished epoch
                 finished = (epoch + 1, copy.deepcopy(model.state_dict()), copy.deepcopy(optimizer.state_dict()))
     except KeyboardInterrupt:
@@ -281,6 +338,31 @@ def _initial_model(config: TrainConfig, spec: ModelSpec) -> DynamicsModel:
         for p in lstm.parameters():
             p.requires_grad_(False)
     return model
+
+
+class _Stopper:
+    """The early-stopping rule: ``update(val)`` is True once ``patience`` epochs in a row have not
+    brought ``val`` below ``(1 - min_delta)`` times its best so far; ``rows``: the epochs already run."""
+
+    def __init__(self, patience: int | None, min_delta: float, rows: list[dict[str, Any]]):
+        self.patience, self.min_delta = patience, min_delta
+        self.best, self.waited = math.inf, 0
+        for row in rows:
+            self.update(float(row["val_rmse_cm_h1"]))
+
+    def update(self, val: float) -> bool:
+        if val < (1 - self.min_delta) * self.best:
+            self.best, self.waited = val, 0
+        else:
+            self.waited += 1
+        return self.patience is not None and self.waited >= self.patience
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    """The metrics rows of ``path`` (none when it is missing)."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def _keep_rows_up_to(path: Path, epoch: int) -> None:

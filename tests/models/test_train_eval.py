@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from dloshape import DataError
+from dloshape import ConfigError, DataError
 from dloshape.cli import main
 from dloshape.data.windows import WindowDataset
 from dloshape.evaluate import evaluate, rollout_rmse_cm
@@ -232,3 +232,70 @@ def test_bf16_training_keeps_fp32_weights_and_learns_as_fp32_does(tiny_data: Pat
     fp32, bf16 = rows["fp32"][-1]["val_rmse_cm_h1"], rows["bf16"][-1]["val_rmse_cm_h1"]
     assert rows["bf16"][-1]["train_loss"] < rows["bf16"][0]["train_loss"]  # it learns
     assert abs(bf16 - fp32) < 0.1 * fp32  # and ends where fp32 does, within bf16's rounding
+
+
+def test_rollout_loss_at_h1_is_the_one_step_loss(tiny_data: Path) -> None:
+    from dloshape.models.base import Normalization
+    from dloshape.train import one_step_loss, rollout_loss
+
+    data = WindowDataset(tiny_data, 2, "pos", 3, "train")
+    model = build_model(ModelSpec("timeseries", "pos", 2, 24, hidden=16, layers=1))
+    model.set_normalization(Normalization.fit(data.states.numpy(), data.commands.numpy()))
+    batch = next(iter(data.batches(32, shuffle=False)))
+    s, u, y = batch["states"], batch["commands"], batch["targets"]
+    torch.testing.assert_close(rollout_loss(model, s, u, y, 1), one_step_loss(model, s, u, y), rtol=1e-5, atol=1e-6)
+    # At H = 3 the loss sees steps 2 and 3, through the model's own predictions: it differs.
+    assert not torch.allclose(rollout_loss(model, s, u, y, 3), one_step_loss(model, s, u, y))
+
+
+def test_rollout_loss_gradients_flow_through_the_fed_back_predictions(tiny_data: Path) -> None:
+    from dloshape.models.base import Normalization
+    from dloshape.train import rollout_loss
+
+    data = WindowDataset(tiny_data, 1, "pos", 4, "train")
+    model = build_model(ModelSpec("timeseries", "pos", 1, 24, hidden=16, layers=1))
+    model.set_normalization(Normalization.fit(data.states.numpy(), data.commands.numpy()))
+    batch = next(iter(data.batches(16, shuffle=False)))
+    s, u, y = batch["states"], batch["commands"], batch["targets"]
+    # Only the last step's error: with m = 1, its gradient with respect to the head reaches it only
+    # through the three predictions fed back before it, so it differs from a loss on detached inputs.
+    pred = model.rollout(s, u, 4)
+    grad_fed = torch.autograd.grad((pred[:, -1] - y[:, 3]).pow(2).mean(), model.head.weight)[0]
+    with torch.no_grad():
+        fed = model.rollout(s, u, 3)[:, -1:]
+    grad_cut = torch.autograd.grad((model(fed, u[:, 3:4]) - y[:, 3]).pow(2).mean(), model.head.weight)[0]
+    assert grad_fed.abs().sum() > 0 and not torch.allclose(grad_fed, grad_cut)
+    loss = rollout_loss(model, s, u, y, 4)
+    loss.backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters() if p.requires_grad)
+
+
+def test_rollout_training_is_recorded_and_learns(tiny_data: Path, tmp_path: Path) -> None:
+    spec = ModelSpec("timeseries", "pos", 2, hidden=32, layers=1)
+    out = tmp_path / "ro.pt"
+    result = train(tiny_data, spec, dataclasses.replace(CFG, epochs=4, rollout_loss=3), out, progress=False)
+    info = load_model(out).checkpoint
+    assert info is not None and info.train_config["rollout_loss"] == 3 and result.epochs_run == 4
+    rows = [json.loads(x) for x in (tmp_path / "ro.pt.metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["train_loss"] < rows[0]["train_loss"]
+    # The same run with another rollout length is another training run, not a resume.
+    with pytest.raises(DataError, match="another training run"):
+        train(tiny_data, spec, dataclasses.replace(CFG, epochs=5, rollout_loss=2), out, progress=False)
+
+
+def test_early_stopping_stops_and_a_rerun_does_not_train_on(tiny_data: Path, tmp_path: Path) -> None:
+    from dloshape.train import TrainConfig, _Stopper
+
+    stopper = _Stopper(2, 0.01, [])
+    assert [stopper.update(v) for v in (1.0, 0.9, 0.895, 0.95, 0.5, 0.6, 0.6)] == [False, False, False, True,
+                                                                                   False, False, True]
+    spec = ModelSpec("timeseries", "pos", 2, hidden=8, layers=1)
+    # min_delta 0.99: no epoch after the first can count as an improvement, so it stops at epoch 1 + patience.
+    cfg = dataclasses.replace(CFG, epochs=10, patience=2, min_delta=0.99)
+    out = tmp_path / "es.pt"
+    result = train(tiny_data, spec, cfg, out, progress=False)
+    assert result.stopped_early and result.epochs_run == 3 and load_model(out).checkpoint.epoch == 3  # type: ignore[union-attr]
+    again = train(tiny_data, spec, cfg, out, progress=False)
+    assert again.epochs_run == 0 and again.stopped_early
+    with pytest.raises(ConfigError, match="patience"):
+        TrainConfig(patience=0)

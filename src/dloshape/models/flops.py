@@ -8,6 +8,8 @@ activations) is not counted, as in the paper's figures (1.7 M for Type 2, m = 1)
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
@@ -31,7 +33,7 @@ def lstm_flops(lstm: nn.LSTM, batch: int, steps: int) -> int:
 def count_flops(model: DynamicsModel) -> int:
     """FLOPs of one forward pass for a single sample."""
     spec = model.spec
-    device = next(model.parameters()).device
+    device = next(itertools.chain(model.parameters(), model.buffers())).device  # a baseline may have no weights
     states = torch.zeros(1, spec.history, spec.nodes, spec.dim, device=device)
     commands = torch.zeros(1, spec.history, N_COMMANDS, device=device)
     lstm_total = 0
