@@ -137,6 +137,17 @@ ROWS = [
     _row("demo-scripted-duration-negative", "demo --scripted --duration -1 --out d", "argument --duration"),
     _row("demo-scripted-too-short", "demo --scripted --duration 0.1 --out d", "duration must be a finite number of "
          "seconds >= 0.2"),
+    _row("train-rollout-loss-too-long", "train --data tiny.h5 --history 5 --rollout-loss 10 --out t.pt",
+         "history + horizon (15) exceeds the 12 frames of an episode"),
+    _row("train-rollout-loss-0", "train --data tiny.h5 --rollout-loss 0 --out t.pt",
+         "argument --rollout-loss: must be an integer in 1..1000"),
+    _row("train-rollout-loss-text", "train --data tiny.h5 --rollout-loss many --out t.pt",
+         "argument --rollout-loss: must be an integer in 1..1000, got 'many'"),
+    _row("train-patience-0", "train --data tiny.h5 --patience 0 --out t.pt",
+         "argument --patience: must be an integer >= 1"),
+    _row("evaluate-nothing-to-evaluate", "evaluate --data tiny.h5", "evaluate needs --checkpoint, --baselines or both"),
+    _row("evaluate-baselines-missing-data", "evaluate --data nope.h5 --baselines", "nope.h5"),
+    _row("reproduce-standard-table3", "reproduce table3 --preset standard --out r", "preset must be one of"),
     # 4. seeds and devices
     _row("collect-seed-negative", "collect --seed -1 --out c.h5", "argument --seed: must be an integer in 0.."),
     _row("control-seed-negative", "control --seed -1", "argument --seed: must be an integer in 0.."),

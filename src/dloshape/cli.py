@@ -750,10 +750,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "loop; interpolation: index vs arc-length on the n = 28 and n = 12 cables; online: how much "
                    "online learning changes the predictions within a trial, at several learning rates; finetune: "
                    "a model of another hose fine-tuned on 160 episodes against one trained from scratch on them)")
-    from dloshape.experiments.presets import TABLE3_PRESETS, TABLE4_PRESETS
+    from dloshape.experiments.presets import TABLE1_PRESETS, TABLE2_PRESETS, TABLE3_PRESETS, TABLE4_PRESETS
 
-    p.add_argument("--preset", choices=list(dict.fromkeys([*TABLE3_PRESETS, *TABLE4_PRESETS])),
-                   default="quick", help="size and protocol (default: %(default)s). table3: paper: targets from the "
+    p.add_argument("--preset", choices=list(dict.fromkeys([*TABLE1_PRESETS, *TABLE2_PRESETS, *TABLE3_PRESETS,
+                                                           *TABLE4_PRESETS])),
+                   default="quick", help="size and protocol (default: %(default)s). table1: standard: 1000 episodes, "
+                   "Type 2 at m = 1, 3, 5, 7 with 3 seeds each under one early-stopping rule, beside the baselines. "
+                   "table3: paper: targets from the "
                    "held-out frames of data/<cable>.h5, home starts; near: the paper's sizes on generated targets; "
                    "hard: targets further away; peer: Yu et al.'s e = 1.8 cm held 1 s, every controller (MPC in bf16), "
                    "on the original cable (peer-shorter: on the shorter one; peer-h10: its MPC row with H = 10; "

@@ -22,6 +22,7 @@ __all__ = [
     "PAPER_TABLE2",
     "PAPER_TABLE3",
     "PAPER_TABLE4",
+    "TABLE1_BASELINES",
     "TABLE1_PRESETS",
     "TABLE2_PRESETS",
     "TABLE3_PRESETS",
@@ -40,15 +41,22 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Row:
-    """One model of Table I."""
+    """One model of Table I; ``seed``: its initial weights and shuffling (a row per seed gives the spread)."""
 
     model: str
     state: str
     history: int
+    seed: int = 0
 
     @property
     def name(self) -> str:
-        return f"{self.model}_{self.state}_m{self.history}"
+        base = f"{self.model}_{self.state}_m{self.history}"
+        return base if self.seed == 0 else f"{base}_s{self.seed}"
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        """(model, state, m): the paper's row, which the seeds of one model share."""
+        return self.model, self.state, self.history
 
 
 class PaperModel(NamedTuple):
@@ -102,9 +110,21 @@ PAPER_TABLE2 = {4: 0.789, 6: 0.708, 8: 0.593, 12: 0.597, 24: 0.570}
 _ALL_ROWS = tuple(Row(*key) for key in PAPER_TABLE1)
 
 
+# The baselines of Table I, as (name, history m; None: its own least): persistence, constant velocity,
+# and the ridge model at the Type 2 rows' m (dloshape.models.baselines). Fitted on the training
+# episodes and scored on the validation episodes of the same file, as the models are.
+TABLE1_BASELINES: tuple[tuple[str, int | None], ...] = (
+    ("persistence", None), ("constant-velocity", None), ("ridge", 1), ("ridge", 3), ("ridge", 5), ("ridge", 7))
+
+
 @dataclass(frozen=True)
 class Table1Preset:
-    """How to reproduce Table I: data size, which rows, and training epochs per model family."""
+    """How to reproduce Table I: data size, which rows, and training epochs per model family.
+
+    ``patience``: the early-stopping rule of every row (``TrainConfig.patience``: stop once the
+    validation RMSE at h = 1 has not improved by 1 % on its best for that many epochs in a row; the
+    epochs are then a cap); ``None``: every row runs its epochs. ``baselines``: the baseline rows.
+    """
 
     episodes: int
     rows: tuple[Row, ...]
@@ -112,6 +132,8 @@ class Table1Preset:
     epochs_chain: int
     training: str  # the train preset ("quick" or "paper") the epochs override
     horizons: tuple[int, ...] = (1, 2, 5, 10)
+    patience: int | None = None
+    baselines: tuple[tuple[str, int | None], ...] = TABLE1_BASELINES
 
 
 @dataclass(frozen=True)
@@ -125,6 +147,7 @@ class Table2Preset:
 
 
 _QUICK_ROWS = tuple(r for r in _ALL_ROWS if r.model != "timeseries" or r.history in (1, 3, 5, 7))
+_STANDARD_ROWS = tuple(Row("timeseries", "pos", m, seed) for m in (1, 3, 5, 7) for seed in (0, 1, 2))
 
 TABLE1_PRESETS = {
     # Fits a 2-core CPU in about half an hour: 100 episodes, 8 rows of the time-series model,
@@ -133,6 +156,13 @@ TABLE1_PRESETS = {
     # The paper's protocol: 1000 episodes, every row, 1000 epochs (about a week on a 2-core CPU).
     "paper": Table1Preset(episodes=1000, rows=_ALL_ROWS, epochs_timeseries=1000, epochs_chain=1000,
                           training="paper"),
+    # Issue 30: the paper's data size, the Type 2 rows at m = 1, 3, 5, 7 with 3 seeds each, every row
+    # under one stopping rule (patience 3 epochs at 1 %, at most 30 epochs of the bundled model's
+    # schedule, Adam 1e-3, batch 256), beside the baselines. Estimated, not yet measured: at most
+    # 12 x 30 epochs x about 35 s (an epoch of 1000 episodes on 2 Xeon cores, the model card's) plus
+    # 6 min of collection, 3.6 h on 2 cores.
+    "standard": Table1Preset(episodes=1000, rows=_STANDARD_ROWS, epochs_timeseries=30, epochs_chain=30,
+                             training="quick", patience=3),
 }
 TABLE2_PRESETS = {
     "quick": Table2Preset(episodes=60, nodes=(4, 6, 8, 12, 24), epochs=8, training="quick"),
