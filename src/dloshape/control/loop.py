@@ -24,6 +24,7 @@ from dloshape.control.controllers import (
     StepInput,
 )
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
+from dloshape.control.judge import TrialJudge
 from dloshape.control.mpc import HOLD_MPC, MPC, ExactCheck, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
 from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, OracleConfig
@@ -178,10 +179,6 @@ class TrialResult:
                 "mean_error_m": self.mean_error_m, "settled_steps": self.settled_steps}
 
 
-def _error(positions: np.ndarray, target: np.ndarray) -> float:
-    return float(np.sqrt(((positions - target) ** 2).sum(-1).mean()))
-
-
 def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: TrialConfig,
               start: Observation | None = None,
               on_step: Callable[[int, Observation, float], None] | None = None,
@@ -262,22 +259,19 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         controller = OracleController(JointServo(target_joints, config.oracle))
     if config.settle is not None:
         controller = SettleGate(controller, target, config.settle)
-    errors = [_error(obs.positions, target)]
+    judge = TrialJudge(target, config.tolerance, round(config.hold / env.control_period),
+                       round(config.time_limit / env.control_period), obs)
+    errors = [judge.error]
     shapes = [obs.positions.copy()]
     solve_ms: list[float] = []
-    max_steps = round(config.time_limit / env.control_period)
-    hold_steps = round(config.hold / env.control_period)
-    below = 1 if errors[-1] < config.tolerance else 0  # consecutive observations below e
-    success = below > hold_steps
-    failure: str | None = None
-    steps = 0
     with contextlib.ExitStack() as stack:
         stack.callback(env.stop)  # however the trial ends, the arms come to rest
         if predictor.threads == 2:
             # The fast path's two threads take both cores; PyTorch's own pool (the small tensor work
             # around each call) would spin on the same cores and make every step slower.
             stack.enter_context(torch_threads(1))
-        while not success and steps < max_steps:
+        while not judge.done:
+            steps = judge.steps
             t = max(steps - config.latency, 0)  # the newest observation the controller has: K steps old
             ti = t + m - 1
             past = np.stack(commands[ti - m + 1:ti]) if m > 1 else np.zeros((0, N_JOINTS))
@@ -287,7 +281,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             try:
                 obs = env.step(u)
             except SimulationDivergedError:
-                failure = "diverged"
+                judge.diverged()
                 break
             steps += 1
             seen.append(measured(obs))
@@ -297,20 +291,14 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                 newest = arrived + m - 1
                 window = slice(newest - m, newest)
                 controller.learn(np.stack(states[window]), np.stack(commands[window]), states[newest])
-            errors.append(_error(obs.positions, target))
+            errors.append(judge.observe(obs))
             shapes.append(obs.positions.copy())
             if on_step is not None:
                 on_step(steps, obs, errors[-1])
-            if obs.status.failure is not None:
-                failure = obs.status.failure
-                break
-            below = below + 1 if errors[-1] < config.tolerance else 0
-            success = below > hold_steps
-    if not success and failure is None:
-        failure = "timeout"
     first = next((k for k, e in enumerate(errors) if e < config.tolerance), None)
-    return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],
-                       time_s=steps * env.control_period, steps=steps,
+    success = judge.success
+    return TrialResult(success=success, failure=judge.outcome, final_error_m=errors[-1],
+                       time_s=judge.steps * env.control_period, steps=judge.steps,
                        mpc_step_ms_mean=float(np.mean(solve_ms)) if solve_ms else 0.0, errors=errors, shapes=shapes,
                        online_restorations=learner.restorations if learner else 0,
                        time_to_threshold_s=None if first is None else first * env.control_period,
