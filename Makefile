@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@bash scripts/ensure-gl.sh
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt -e ".[render,dev,ray,perception]"
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[render,dev,ray,perception,gym,rerun,ros]"
 	@touch $(STAMP)
 
 install: $(STAMP)

@@ -30,6 +30,16 @@ def __getattr__(name: str) -> Any:
         return getattr(dloshape.sim, name)
     raise AttributeError(f"module 'dloshape' has no attribute {name!r}")
 
+
+def _register_gymnasium() -> None:
+    # An entry-point string only: registering loads neither the environment nor MuJoCo.
+    from dloshape.registration import register_envs
+
+    register_envs()
+
+
+_register_gymnasium()
+
 try:
     __version__ = version("dloshape")
 except PackageNotFoundError:  # running from a source tree without installing
