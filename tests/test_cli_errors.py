@@ -203,6 +203,20 @@ ROWS = [
     _row("collect-seed-huge", "collect --seed 99999999999999999999999 --out c.h5",
          "argument --seed: must be an integer in 0..9223372036854775807"),
     _row("collect-seed-2-64", f"collect --seed {2**64} --out c.h5", "argument --seed: must be an integer in 0.."),
+    # ROS 2 bags (issue 28): the dataset, the episodes and the outputs are checked before a bag is written
+    _row("export-missing-data", "export nothing.h5 --rosbag bags", "nothing.h5: no such file"),
+    _row("export-episode-out-of-range", "export tiny.h5 --rosbag bags --episodes 9",
+         "--episodes 9: tiny.h5 has episodes 0..3"),
+    _row("export-rosbag-is-a-file", "export tiny.h5 --rosbag file.txt",
+         "--rosbag file.txt: exists and is not a folder"),
+    _row("export-episode-negative", "export tiny.h5 --rosbag bags --episodes -1",
+         "argument --episodes: must be an integer >= 0"),
+    _row("import-not-a-bag", "import tiny.h5 --out b.h5", "tiny.h5: not a ROS 2 bag"),
+    _row("import-missing-bag", "import nothere --out b.h5", "nothere: no such bag"),
+    _row("import-out-not-h5", "import ro --out b.txt", "--out b.txt: a dataset file ends in .h5"),
+    _row("import-out-exists", "import ro --out tiny.h5", "--out tiny.h5: exists; pass --overwrite"),
+    _row("import-fps-0", "import ro --fps 0 --out b.h5", "argument --fps: must be a finite number > 0"),
+    _row("import-unknown-cable", "import ro --cable nonesuch --out b.h5", "unknown cable 'nonesuch'"),
 ]
 
 

@@ -417,6 +417,43 @@ def _cmd_control(args: argparse.Namespace) -> None:
               f"({result.steps} steps, MPC step {result.mpc_step_ms_mean:.0f} ms)")
 
 
+def _cmd_export(args: argparse.Namespace) -> None:
+    from dloshape.data.rosbag import export_rosbag
+    from dloshape.data.store import read_info
+
+    out = _check_output(args.rosbag, "--rosbag", folder=True)
+    info = read_info(args.file)  # the dataset is checked before anything is written
+    for k in args.episodes or []:
+        if k >= info.episodes:
+            raise ConfigError(f"--episodes {k}: {args.file} has episodes 0..{info.episodes - 1}")
+    bags = export_rosbag(args.file, out, args.episodes)
+    print(f"wrote {len(bags)} ROS 2 bag{'s' * (len(bags) != 1)} to {out}/ (one per episode, {info.fps:g} Hz)")
+
+
+def _cmd_import(args: argparse.Namespace) -> None:
+    from dloshape.data.rosbag import BagTopics, import_rosbag
+
+    if Path(args.out).suffix.lower() not in (".h5", ".hdf5"):
+        raise ConfigError(f"--out {args.out}: a dataset file ends in .h5")
+    out = _check_output(args.out, "--out")
+    if out.exists() and not args.overwrite:
+        raise ConfigError(f"--out {out}: exists; pass --overwrite to replace it")
+    cable = None
+    if args.cable is not None:
+        from dloshape.experiments.presets import cable_named
+
+        cable = cable_named(args.cable)
+    joints, nodes, commands = args.topics
+    summary = import_rosbag(args.bags, out, BagTopics(joints=joints, nodes=nodes, commands=commands), cable=cable,
+                            fps=args.fps)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        trimmed = f", {summary['trimmed_frames']} frames trimmed to the shortest" if summary["trimmed_frames"] else ""
+        print(f"wrote {out}: {summary['episodes']} episodes of {summary['frames_per_episode']} frames at "
+              f"{summary['fps']:g} fps, {summary['nodes']} nodes{trimmed}")
+
+
 def _cmd_stability(args: argparse.Namespace) -> None:
     import dataclasses
 
@@ -604,6 +641,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="dataset file (.h5)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("export", help="write a dataset's episodes as ROS 2 bags, one per episode (rosbags)")
+    p.add_argument("file", help="dataset file (.h5)")
+    p.add_argument("--rosbag", required=True, metavar="OUT", help="folder the bags go in (OUT/episode_<K>/)")
+    p.add_argument("--episodes", type=_int_in(0), nargs="+", metavar="K",
+                   help="episodes to export, >= 0 (default: all)")
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("import", help="turn ROS 2 bags (one episode each) into a dataset")
+    p.add_argument("bags", nargs="+", metavar="BAG", help="bag folders, or folders of them")
+    p.add_argument("--topics", nargs=3, metavar=("JOINTS", "NODES", "COMMANDS"),
+                   default=["/joint_states", "/cable/nodes", "/velocity_controller/commands"],
+                   help="sensor_msgs/JointState, sensor_msgs/PointCloud2 and std_msgs/Float64MultiArray topics "
+                   "(default: %(default)s)")
+    p.add_argument("--cable", help="the cable in the bags (default: the one an exported bag names)")
+    p.add_argument("--fps", type=_positive(), default=None, help="the rate the node clouds keep, > 0 (default: the "
+                   "exported bag's, else measured)")
+    p.add_argument("--out", required=True, help="dataset file to write (.h5)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_import)
 
     p = sub.add_parser("train", help="train a dynamics model on a dataset (resumable)")
     p.add_argument("--data", required=True, help="dataset file from `dloshape collect`")
