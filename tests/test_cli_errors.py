@@ -217,6 +217,15 @@ ROWS = [
     _row("import-out-exists", "import ro --out tiny.h5", "--out tiny.h5: exists; pass --overwrite"),
     _row("import-fps-0", "import ro --fps 0 --out b.h5", "argument --fps: must be a finite number > 0"),
     _row("import-unknown-cable", "import ro --cable nonesuch --out b.h5", "unknown cable 'nonesuch'"),
+    # Rerun recordings (issue 28): the name, the folder and the episode are checked before any work
+    _row("control-rerun-not-rrd", "control --rerun trial.mp4",
+         "--rerun trial.mp4: a Rerun recording's name ends in .rrd"),
+    _row("control-rerun-under-file", "control --rerun file.txt/t.rrd", "--rerun file.txt/t.rrd: file.txt is a file"),
+    _row("view-without-output", "view tiny.h5", "view needs --rerun FILE.rrd or --rerun-spawn"),
+    _row("view-episode-out-of-range", "view tiny.h5 --episode 4 --rerun e.rrd",
+         "--episode 4: tiny.h5 has episodes 0..3"),
+    _row("view-missing-data", "view nothing.h5 --rerun e.rrd", "nothing.h5: no such file"),
+    _row("view-episode-negative", "view tiny.h5 --episode -1 --rerun e.rrd", "argument --episode: must be an integer"),
 ]
 
 

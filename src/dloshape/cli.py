@@ -151,6 +151,12 @@ def _cable_from_args(args: argparse.Namespace) -> CableSpec:
     return spec
 
 
+def _add_rerun_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rerun", metavar="FILE.rrd", help="record it for the Rerun viewer: the nodes, the target, the "
+                   "grippers, the error, the commands and the events over time")
+    p.add_argument("--rerun-spawn", action="store_true", help="also stream it to a live Rerun viewer (needs a display)")
+
+
 def _add_cable_args(p: argparse.ArgumentParser) -> None:
     from dloshape.models.base import LIMITS
 
@@ -385,6 +391,7 @@ def _cmd_control(args: argparse.Namespace) -> None:
         video = _check_output(_named("--video", check_video_path, args.video), "--video")
     if args.plot:
         plot = _check_output(_named("--plot", check_plot_path, args.plot), "--plot")
+    rerun = _rerun_output(args)
     real = None
     if args.real:
         from dloshape.cells.real import load_real_config
@@ -407,7 +414,8 @@ def _cmd_control(args: argparse.Namespace) -> None:
                          device=args.device)
     run = run_shape_trial(model, cable, target, config, start=args.seed, perception=args.perception == "stereo",
                           real=real, target_joints=target_joints,
-                          outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0))
+                          outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0,
+                                               rerun=rerun, rerun_spawn=args.rerun_spawn))
     result = run.result
     if args.json:
         print(json.dumps(result.to_dict()))
@@ -452,6 +460,45 @@ def _cmd_import(args: argparse.Namespace) -> None:
         trimmed = f", {summary['trimmed_frames']} frames trimmed to the shortest" if summary["trimmed_frames"] else ""
         print(f"wrote {out}: {summary['episodes']} episodes of {summary['frames_per_episode']} frames at "
               f"{summary['fps']:g} fps, {summary['nodes']} nodes{trimmed}")
+
+
+def _rerun_output(args: argparse.Namespace) -> Path | None:
+    """``--rerun FILE.rrd`` checked (name, writable, rerun-sdk installed) before any work; ``None`` if not given."""
+    from dloshape.experiments.rerun_recording import check_rerun, check_rrd_path
+
+    path = None
+    if args.rerun:
+        path = _check_output(_named("--rerun", check_rrd_path, args.rerun), "--rerun")
+    if path is not None or args.rerun_spawn:
+        check_rerun(path)
+    return path
+
+
+def _cmd_view(args: argparse.Namespace) -> None:
+    from dloshape.data.store import load_episodes, read_info
+    from dloshape.experiments.rerun_recording import RerunRecorder
+    from dloshape.sim.cable import CableSpec
+    from dloshape.sim.env import DualArmCableEnv
+
+    if not (args.rerun or args.rerun_spawn):
+        raise ConfigError("view needs --rerun FILE.rrd or --rerun-spawn")
+    rerun = _rerun_output(args)
+    info = read_info(args.file)
+    if args.episode >= info.episodes:
+        raise ConfigError(f"--episode {args.episode}: {args.file} has episodes 0..{info.episodes - 1}")
+    try:
+        cable = CableSpec.from_dict(info.cable)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise DloShapeError(f"{info.path}: corrupt dataset attribute 'cable' ({exc})") from None
+    episode = load_episodes(args.file)[args.episode]
+    grippers = DualArmCableEnv(cable).grip_positions_at(episode["joint_positions"])
+    with RerunRecorder(f"{Path(args.file).name} episode {args.episode}", rerun, spawn=args.rerun_spawn) as recorder:
+        for t, (positions, time_s) in enumerate(zip(episode["positions"], episode["time"], strict=True)):
+            recorder.frame(t, float(time_s), positions, grippers=grippers[t], command=episode["commands"][t])
+        recorder.event(f"episode {args.episode}: {len(episode['time'])} frames at {info.fps:g} fps")
+    if rerun is not None:
+        print(f"wrote {rerun}: episode {args.episode} of {args.file} ({len(episode['time'])} frames); open it with "
+              f"`rerun {rerun}`")
 
 
 def _cmd_stability(args: argparse.Namespace) -> None:
@@ -649,6 +696,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes to export, >= 0 (default: all)")
     p.set_defaults(func=_cmd_export)
 
+    p = sub.add_parser("view", help="record a dataset episode for the Rerun viewer")
+    p.add_argument("file", help="dataset file (.h5)")
+    p.add_argument("--episode", type=_int_in(0), default=0, help="episode, in file order, >= 0 (default: %(default)s)")
+    _add_rerun_args(p)
+    p.set_defaults(func=_cmd_view)
+
     p = sub.add_parser("import", help="turn ROS 2 bags (one episode each) into a dataset")
     p.add_argument("bags", nargs="+", metavar="BAG", help="bag folders, or folders of them")
     p.add_argument("--topics", nargs=3, metavar=("JOINTS", "NODES", "COMMANDS"),
@@ -731,6 +784,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--video", help="write a video of the trial (.mp4 or .gif)")
     p.add_argument("--plot", help="write a Fig. 5-style picture of the trial (.png, or .pdf, .svg, ...)")
+    _add_rerun_args(p)
     p.add_argument("--real", metavar="CONFIG", help="drive the real arms: a real-cell JSON file (docs/real_world.md)")
     p.add_argument("--perception", choices=["none", "stereo"], default="none",
                    help="stereo: observe the cable through the two virtual cameras and its markers instead of "

@@ -46,12 +46,17 @@ class TrialOutputs:
         plot: A Fig. 5-style picture (shapes over the trial and the error against time), ``None``: none.
         video_size: Width and height of the video, pixels.
         progress_every: Seconds of trial time between progress lines (``None``: no progress lines).
+        rerun: A Rerun recording of the trial (.rrd: the nodes, the target, the grippers, the error,
+            the commands and the events over time; :mod:`dloshape.experiments.rerun_recording`).
+        rerun_spawn: Also stream the trial to a live Rerun viewer.
     """
 
     video: Path | None = None
     plot: Path | None = None
     video_size: tuple[int, int] = (480, 360)
     progress_every: float | None = None
+    rerun: Path | None = None
+    rerun_spawn: bool = False
 
 
 @dataclass
@@ -64,6 +69,7 @@ class TrialRun:
     wall_s: float
     video: Path | None = None
     plot: Path | None = None
+    rerun: Path | None = None
 
     def summary(self) -> dict[str, Any]:
         out = self.result.to_dict()
@@ -73,6 +79,8 @@ class TrialRun:
             out["plot"] = str(self.plot)
         if self.video is not None:
             out["video"] = str(self.video)
+        if self.rerun is not None:
+            out["rerun"] = str(self.rerun)
         return out
 
 
@@ -106,6 +114,10 @@ def _check_outputs(outputs: TrialOutputs) -> None:
 
         check_video_path(outputs.video)
         check_gl_backend()
+    if outputs.rerun is not None or outputs.rerun_spawn:
+        from dloshape.experiments.rerun_recording import check_rerun
+
+        check_rerun(outputs.rerun)
 
 
 def run_shape_trial(model: DynamicsModel, cable: CableSpec, target: np.ndarray, config: TrialConfig, *,
@@ -170,8 +182,20 @@ def _run_on(cell: Cell, env: DualArmCableEnv | None, first: Observation, model: 
         renderer = CellRenderer(env.model, *outputs.video_size)
         frames.append(renderer.render(env.data))
     every = None if outputs.progress_every is None else max(1, round(outputs.progress_every / cell.control_period))
+    recorder = None
+    if outputs.rerun is not None or outputs.rerun_spawn:
+        from dloshape.experiments.rerun_recording import RerunRecorder
 
-    def on_step(k: int, _obs: Observation, error: float) -> None:
+        recorder = RerunRecorder(f"{cable.name} {config.method}", outputs.rerun, spawn=outputs.rerun_spawn)
+        recorder.target(np.asarray(target, dtype=float), config.tolerance)
+        recorder.frame(0, 0.0, first.positions, grippers=None if env is None else env.grip_positions(),
+                       error=float(np.sqrt(((first.positions - np.asarray(target, dtype=float)) ** 2).sum(-1).mean())))
+
+    def on_step(k: int, obs: Observation, error: float) -> None:
+        if recorder is not None:  # the command applied during [k - 1, k) is logged at step k - 1, as in a dataset
+            recorder.command(k - 1, (k - 1) * cell.control_period, obs.command)
+            recorder.frame(k, k * cell.control_period, obs.positions,
+                           grippers=None if env is None else env.grip_positions(), error=error, status=obs.status)
         if renderer is not None and env is not None:
             frames.append(renderer.render(env.data))
         if every is not None and k % every == 0:
@@ -181,12 +205,20 @@ def _run_on(cell: Cell, env: DualArmCableEnv | None, first: Observation, model: 
         error = float(np.sqrt(((first.positions - np.asarray(target, dtype=float)) ** 2).sum(-1).mean()))
         log(f"  t = {0.0:6.2f} s   error {100 * error:6.2f} cm (start)")
     wall = time.perf_counter()
+    finished = False
     try:
         result = run_trial(cell, model, target, config, start=first, on_step=on_step, target_joints=target_joints)
+        finished = True
+        if recorder is not None:
+            verdict = "success" if result.success else f"failed ({result.failure})"
+            recorder.event(f"{verdict}: error {100 * result.final_error_m:.2f} cm after {result.time_s:.2f} s",
+                           level="INFO" if result.success else "ERROR")
     finally:
         if renderer is not None:
             renderer.close()
-    run = TrialRun(result, cable, cell.control_period, time.perf_counter() - wall)
+        if recorder is not None:
+            recorder.close(keep=finished)  # a trial refused or broken off leaves no recording
+    run = TrialRun(result, cable, cell.control_period, time.perf_counter() - wall, rerun=outputs.rerun)
     if outputs.video is not None:
         from dloshape.sim.render import write_video
 

@@ -362,6 +362,19 @@ class DualArmCableEnv:
         """(2, 3) positions of the left and right gripper points (where the cable ends are held)."""
         return self.data.site_xpos[list(self.index.grip_sites)].copy()
 
+    def grip_positions_at(self, joints: np.ndarray) -> np.ndarray:
+        """(T, 2, 3) gripper points of the arms at (T, 12) joint angles (forward kinematics on a scratch
+        copy of the state: the cell itself does not move)."""
+        joints = np.asarray(joints, dtype=float).reshape(-1, N_JOINTS)
+        data = mujoco.MjData(self.model)
+        sites = list(self.index.grip_sites)
+        out = np.empty((len(joints), 2, 3))
+        for t, q in enumerate(joints):
+            data.qpos[self.index.arm_qpos] = q
+            mujoco.mj_kinematics(self.model, data)
+            out[t] = data.site_xpos[sites]
+        return out
+
     def _observe(self, command: np.ndarray, status: Status) -> Observation:
         d, idx = self.data, self.index
         w = self._node_weights
