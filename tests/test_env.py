@@ -306,3 +306,12 @@ def test_taut_timestep_must_divide_the_timestep() -> None:
         EnvConfig(scene=SceneConfig(taut_timestep=0.0003))
     with pytest.raises(ConfigError, match="taut_timestep"):
         EnvConfig(scene=SceneConfig(taut_timestep=0.0))
+
+
+def test_grip_positions_at_joints_is_forward_kinematics_without_moving_the_cell(env: DualArmCableEnv) -> None:
+    now = env.joint_positions()
+    moved = now + 0.2
+    track = env.grip_positions_at(np.stack([now, moved]))
+    np.testing.assert_allclose(track[0], env.grip_positions(), atol=1e-9)
+    assert np.linalg.norm(track[1] - track[0], axis=-1).min() > 0.01
+    np.testing.assert_array_equal(env.joint_positions(), now)

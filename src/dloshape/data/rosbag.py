@@ -1,7 +1,8 @@
 """ROS 2 bags in and out of the dataset format (optional extra ``dloshape[ros]``: ``rosbags``, no ROS needed).
 
-One bag (a rosbag2 directory, SQLite3 storage) holds one episode. Topics, in ROS conventions (SI
-units, the ``world`` frame, header stamps at the dataset's rate, bag time = header stamp):
+One bag (a rosbag2 directory with MCAP storage: ROS 2's default since Iron, a plugin on Humble, and
+what Foxglove opens natively) holds one episode; import reads MCAP and SQLite3 bags alike. Topics,
+in ROS conventions (SI units, the ``world`` frame, header stamps at the dataset's rate, bag time = header stamp):
 
 - ``/joint_states`` (``sensor_msgs/msg/JointState``): both arms' 12 joints, named ``left/<joint>`` and
   ``right/<joint>`` as in the simulated cell, positions (rad) and velocities (rad/s).
@@ -76,7 +77,7 @@ def export_rosbag(data: str | Path, out: str | Path, episodes: list[int] | None 
     Returns:
         The bag directories written.
     """
-    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2 import StoragePlugin, Writer
 
     store = _typestore()
     info = read_info(data)
@@ -108,7 +109,7 @@ def export_rosbag(data: str | Path, out: str | Path, episodes: list[int] | None 
             # written under a staging folder with its own name (its storage file is named after it), moved when complete
             partial = staging / path.name
             stamps = np.round(np.asarray(episode["time"], dtype=float) * 1e9).astype(np.int64)
-            with Writer(partial, version=8) as writer:
+            with Writer(partial, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
                 c_meta = writer.add_connection(topics.dataset, "std_msgs/msg/String", typestore=store)
                 c_joints = writer.add_connection(topics.joints, "sensor_msgs/msg/JointState", typestore=store)
                 c_nodes = writer.add_connection(topics.nodes, "sensor_msgs/msg/PointCloud2", typestore=store)
