@@ -49,7 +49,8 @@ def test_export_then_import_gives_the_same_episodes(tiny_data: Path, tmp_path: P
     for k, episode in zip((1, 3), back, strict=True):
         for name, values in episode.items():
             np.testing.assert_allclose(values, original[k][name], rtol=0, atol=1e-9, err_msg=name)
-    assert read_info(out).cable == info.cable
+    back_info = read_info(out)
+    assert back_info.cable == info.cable and back_info.generator["motion"] == info.generator["motion"]
 
 
 def _real_bag(path: Path, stamps_s: np.ndarray, n_nodes: int, names: list[str] | None = None,

@@ -324,8 +324,9 @@ def import_rosbag(bags: list[str | Path], out: str | Path, topics: BagTopics = B
 
     first = metas[0] or {}
     attrs = {"cable": cable.to_dict(), "fps": rate, "seed": int(first.get("seed", 0)),
-             "generator": {"source": "rosbag", "bags": [str(p) for p in paths], **({"exported_from": first["path"]}
-                                                                                   if "path" in first else {})},
+             # an exported bag keeps its dataset's generator (its motion and command bound), with where it went
+             "generator": {**first.get("generator", {}), "source": "rosbag", "bags": [str(p) for p in paths],
+                           **({"exported_from": first["path"]} if "path" in first else {})},
              "package_version": __version__, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
              "nodes": cable.n_nodes, "frames_per_episode": frames, "dropped": {}, "episodes_requested": len(episodes)}
     rows = ({**{k: v[:frames] for k, v in e.items()}, "index": i, "seed_entropy": 0, "attempt": 0}
