@@ -6,6 +6,9 @@ Quick use::
     env = DualArmCableEnv(CABLES["original"], seed=0)
     obs = env.reset()
     obs = env.step(u)  # u: (12,) joint velocities, left arm (UR5e) then right arm (RB5-850E)
+
+With Gymnasium installed, ``import dloshape`` also registers ``dloshape/CableShape-v0``
+(:mod:`dloshape.envs`) for ``gymnasium.make``, without loading MuJoCo.
 """
 
 from __future__ import annotations

@@ -142,7 +142,8 @@ def test_time_limit_truncates_and_a_failure_terminates(target: np.ndarray) -> No
 
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"reward_type": "shaped"}, "reward_type"), ({"tolerance": 0}, "tolerance"), ({"hold": 80.0}, "hold"),
-    ({"target": np.zeros((3, 3))}, "shape"), ({"target": "nearest"}, "target"), ({"start": "far"}, "start"),
+    ({"target": np.zeros((3, 3))}, "shape"), ({"target": "nearest"}, "target"), ({"target": -1}, "target"),
+    ({"start": "far"}, "start"), ({"start": -2}, "start"),
     ({"render_mode": "human"}, "render_mode"), ({"command_bound": -1}, "command_bound")])
 def test_bad_arguments_are_one_line_errors(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match) as err:

@@ -88,14 +88,15 @@ class CableShapeEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             raise ConfigError(f"command_bound must be a positive finite speed in rad/s, got {command_bound}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not (isinstance(start, int) or start in (None, "random")) or isinstance(start, bool):
-            raise ConfigError(f"start must be None, 'random' or a start index, got {start!r}")
+        if not ((isinstance(start, int) and start >= 0) or start in (None, "random")) or isinstance(start, bool):
+            raise ConfigError(f"start must be None, 'random' or a start index >= 0, got {start!r}")
         self.cell = DualArmCableEnv(cable, config=env_config)
         self.cable = self.cell.cable
         n = self.cell.n_nodes
         self._fixed_target = None if isinstance(target, (str, int)) else self._check_target(target)
-        if (isinstance(target, str) and target != "random") or isinstance(target, bool):
-            raise ConfigError(f"target must be 'random', a target index or an ({n}, 3) array, got {target!r}")
+        if (isinstance(target, str) and target != "random") or isinstance(target, bool) \
+                or (isinstance(target, int) and target < 0):
+            raise ConfigError(f"target must be 'random', a target index >= 0 or an ({n}, 3) array, got {target!r}")
         self.target_source = target
         self.start = start
         self.tolerance = float(tolerance)

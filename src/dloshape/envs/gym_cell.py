@@ -21,6 +21,10 @@ __all__ = ["GymCell"]
 class GymCell:
     """The :class:`~dloshape.core.Cell` whose ``step`` is ``env.step``.
 
+    The environment judges its episode by the same rules as ``run_trial``; give both the same
+    tolerance, hold and time limit, so that the episode ends where the trial does (a step after the
+    episode ended is refused).
+
     Args:
         env: A ``dloshape/CableShape-v0`` environment (``gymnasium.make`` output, wrappers allowed).
     """
