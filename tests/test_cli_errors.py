@@ -277,6 +277,29 @@ ROWS = [
          "tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
     _row("train-init-other-fps", "train --data tiny.h5 --init tiny10.pt --history 2 --epochs 1 --out t.pt",
          "--init tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
+    # ROS 2 bags (issue 28): the dataset, the episodes and the outputs are checked before a bag is written
+    _row("export-missing-data", "export nothing.h5 --rosbag bags", "nothing.h5: no such file"),
+    _row("export-episode-out-of-range", "export tiny.h5 --rosbag bags --episodes 9",
+         "--episodes 9: tiny.h5 has episodes 0..3"),
+    _row("export-rosbag-is-a-file", "export tiny.h5 --rosbag file.txt",
+         "--rosbag file.txt: exists and is not a folder"),
+    _row("export-episode-negative", "export tiny.h5 --rosbag bags --episodes -1",
+         "argument --episodes: must be an integer >= 0"),
+    _row("import-not-a-bag", "import tiny.h5 --out b.h5", "tiny.h5: not a ROS 2 bag"),
+    _row("import-missing-bag", "import nothere --out b.h5", "nothere: no such bag"),
+    _row("import-out-not-h5", "import ro --out b.txt", "--out b.txt: a dataset file ends in .h5"),
+    _row("import-out-exists", "import ro --out tiny.h5", "--out tiny.h5: exists; pass --overwrite"),
+    _row("import-fps-0", "import ro --fps 0 --out b.h5", "argument --fps: must be a finite number > 0"),
+    _row("import-unknown-cable", "import ro --cable nonesuch --out b.h5", "unknown cable 'nonesuch'"),
+    # Rerun recordings (issue 28): the name, the folder and the episode are checked before any work
+    _row("control-rerun-not-rrd", "control --rerun trial.mp4",
+         "--rerun trial.mp4: a Rerun recording's name ends in .rrd"),
+    _row("control-rerun-under-file", "control --rerun file.txt/t.rrd", "--rerun file.txt/t.rrd: file.txt is a file"),
+    _row("view-without-output", "view tiny.h5", "view needs --rerun FILE.rrd or --rerun-spawn"),
+    _row("view-episode-out-of-range", "view tiny.h5 --episode 4 --rerun e.rrd",
+         "--episode 4: tiny.h5 has episodes 0..3"),
+    _row("view-missing-data", "view nothing.h5 --rerun e.rrd", "nothing.h5: no such file"),
+    _row("view-episode-negative", "view tiny.h5 --episode -1 --rerun e.rrd", "argument --episode: must be an integer"),
 ]
 
 

@@ -6,6 +6,9 @@ Quick use::
     env = DualArmCableEnv(CABLES["original"], seed=0)
     obs = env.reset()
     obs = env.step(u)  # u: (12,) joint velocities, left arm (UR5e) then right arm (RB5-850E)
+
+With Gymnasium installed, ``import dloshape`` also registers ``dloshape/CableShape-v0``
+(:mod:`dloshape.envs`) for ``gymnasium.make``, without loading MuJoCo.
 """
 
 from __future__ import annotations
@@ -29,6 +32,16 @@ def __getattr__(name: str) -> Any:
 
         return getattr(dloshape.sim, name)
     raise AttributeError(f"module 'dloshape' has no attribute {name!r}")
+
+
+def _register_gymnasium() -> None:
+    # An entry-point string only: registering loads neither the environment nor MuJoCo.
+    from dloshape.registration import register_envs
+
+    register_envs()
+
+
+_register_gymnasium()
 
 try:
     __version__ = version("dloshape")

@@ -27,6 +27,7 @@ from dloshape.control.controllers import (
     StepInput,
 )
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
+from dloshape.control.judge import TrialJudge
 from dloshape.control.mpc import HOLD_MPC, MPC, ExactCheck, MPCConfig
 from dloshape.control.online import OnlineConfig, OnlineLearner
 from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo, OracleConfig
@@ -198,10 +199,6 @@ class TrialResult:
                 "max_command_step": self.max_command_step, "rms_command_step": self.rms_command_step}
 
 
-def _error(positions: np.ndarray, target: np.ndarray) -> float:
-    return float(np.sqrt(((positions - target) ** 2).sum(-1).mean()))
-
-
 def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: TrialConfig,
               start: Observation | None = None,
               on_step: Callable[[int, Observation, float], None] | None = None,
@@ -287,23 +284,20 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         controller = SettleGate(controller, target, config.settle)
     if config.max_command_step is not None:
         controller = RateLimit(controller, config.max_command_step)
-    errors = [_error(obs.positions, target)]
+    judge = TrialJudge(target, config.tolerance, round(config.hold / env.control_period),
+                       round(config.time_limit / env.control_period), obs)
+    errors = [judge.error]
     shapes = [obs.positions.copy()]
     solve_ms: list[float] = []
     applied: list[np.ndarray] = []  # the commands the cell applied (after its clipping)
-    max_steps = round(config.time_limit / env.control_period)
-    hold_steps = round(config.hold / env.control_period)
-    below = 1 if errors[-1] < config.tolerance else 0  # consecutive observations below e
-    success = below > hold_steps
-    failure: str | None = None
-    steps = 0
     with contextlib.ExitStack() as stack:
         stack.callback(env.stop)  # however the trial ends, the arms come to rest
         if predictor.threads == 2:
             # The fast path's two threads take both cores; PyTorch's own pool (the small tensor work
             # around each call) would spin on the same cores and make every step slower.
             stack.enter_context(torch_threads(1))
-        while not success and steps < max_steps:
+        while not judge.done:
+            steps = judge.steps
             t = max(steps - config.latency, 0)  # the newest observation the controller has: K steps old
             ti = t + m - 1
             past = np.stack(commands[ti - m + 1:ti]) if m > 1 else np.zeros((0, N_JOINTS))
@@ -313,7 +307,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
             try:
                 obs = env.step(u)
             except SimulationDivergedError:
-                failure = "diverged"
+                judge.diverged()
                 break
             steps += 1
             applied.append(obs.command)
@@ -324,21 +318,15 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
                 newest = arrived + m - 1
                 window = slice(newest - m, newest)
                 controller.learn(np.stack(states[window]), np.stack(commands[window]), states[newest])
-            errors.append(_error(obs.positions, target))
+            errors.append(judge.observe(obs))
             shapes.append(obs.positions.copy())
             if on_step is not None:
                 on_step(steps, obs, errors[-1])
-            if obs.status.failure is not None:
-                failure = obs.status.failure
-                break
-            below = below + 1 if errors[-1] < config.tolerance else 0
-            success = below > hold_steps
-    if not success and failure is None:
-        failure = "timeout"
     first = next((k for k, e in enumerate(errors) if e < config.tolerance), None)
     changes = np.diff(np.stack([np.zeros(N_JOINTS), *applied]), axis=0) if applied else np.zeros((1, N_JOINTS))
-    return TrialResult(success=success, failure=None if success else failure, final_error_m=errors[-1],
-                       time_s=steps * env.control_period, steps=steps,
+    success = judge.success
+    return TrialResult(success=success, failure=judge.outcome, final_error_m=errors[-1],
+                       time_s=judge.steps * env.control_period, steps=judge.steps,
                        mpc_step_ms_mean=float(np.mean(solve_ms)) if solve_ms else 0.0, errors=errors, shapes=shapes,
                        online_restorations=learner.restorations if learner else 0,
                        time_to_threshold_s=None if first is None else first * env.control_period,
