@@ -26,6 +26,9 @@ def test_the_study_table_counts_each_candidate_on_each_target_set(tmp_path: Path
     assert lines.index(next(x for x in lines if "| shorter |" in x)) > lines.index(
         next(x for x in lines if "| original | rigid |" in x))  # the original cable first
     assert "move-stop+settle |" not in md  # no rows: no line
+    assert all(line.endswith("| none |") for line in lines[2:])  # failures other than a timeout: none here
+    over = dict(_row("paper", 2, False), failure="overextended")
+    assert "| 1 overextended |" in study_markdown([over], list(CANDIDATES))
     picture = plot_errors(rows, list(CANDIDATES), tmp_path / "e.png")
     assert picture is not None and picture.stat().st_size > 1000
 

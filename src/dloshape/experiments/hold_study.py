@@ -233,12 +233,18 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
     return path
 
 
+def _failures(rows: list[dict[str, Any]]) -> str:
+    """The failures that are not a timeout (overextension, contact, ...), counted by kind."""
+    kinds = [r["failure"] for r in rows if r.get("failure") not in (None, "timeout")]
+    return ", ".join(f"{kinds.count(k)} {k}" for k in sorted(set(kinds))) or "none"
+
+
 def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:
     from dloshape.experiments.campaign import wilson_interval
 
     lines = ["| cable | targets | candidate | success [95 % CI] | time to hold [s], median / p90 | "
-             "final error [cm], median | compute per step [ms] | command step [rad/s], max / RMS |",
-             "|---|---|---|---|---|---|---|---|"]
+             "final error [cm], median | compute per step [ms] | command step [rad/s], max / RMS | "
+             "failures other than timeout |", "|---|---|---|---|---|---|---|---|---|"]
     for cable, kind in sorted({(r["cable"], r["targets"]) for r in rows}, key=lambda g: (g[0] != "original", g)):
         for name in candidates:
             mine = [r for r in rows if r["candidate"] == name and r["targets"] == kind and r["cable"] == cable]
@@ -254,7 +260,7 @@ def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:
                      f"{np.sqrt(np.mean([r['rms_command_step'] ** 2 for r in smooth])):.3f}") if smooth else "—"
             lines.append(f"| {cable} | {kind} | {name} | {rate} | {held} | "
                          f"{100 * np.median([r['final_error_m'] for r in mine]):.2f} | "
-                         f"{np.mean([r['mpc_step_ms_mean'] for r in mine]):.0f} | {steps} |")
+                         f"{np.mean([r['mpc_step_ms_mean'] for r in mine]):.0f} | {steps} | {_failures(mine)} |")
     return "\n".join(lines) + "\n"
 
 
