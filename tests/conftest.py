@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -25,3 +26,17 @@ def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     collect(CollectConfig(cable=CABLES["original"], episodes=8, duration=2.0, seed=1), path, workers=1,
             progress=False)
     return path
+
+
+@pytest.fixture
+def ctrl_c() -> Iterator[None]:
+    """Ctrl-C as in a terminal: Python's own SIGINT handler for the test, whatever this process
+    inherited (a job started in the background of a non-interactive shell ignores SIGINT, and
+    Python then leaves it ignored), and the inherited one back afterwards."""
+    import signal
+
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, inherited)

@@ -58,6 +58,7 @@ def test_bad_settings_are_one_line() -> None:
         run_jobs(square, [1], print, backend="slurm")
 
 
+@pytest.mark.usefixtures("ctrl_c")
 def test_an_interruption_stops_the_running_workers_at_once(tmp_path: Path) -> None:
     files = [str(tmp_path / f"w{i}") for i in range(2)]
     started = time.monotonic()

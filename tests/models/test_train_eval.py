@@ -234,6 +234,7 @@ def test_bf16_training_keeps_fp32_weights_and_learns_as_fp32_does(tiny_data: Pat
     assert abs(bf16 - fp32) < 0.1 * fp32  # and ends where fp32 does, within bf16's rounding
 
 
+@pytest.mark.usefixtures("ctrl_c")
 def test_a_second_ctrl_c_does_not_cancel_the_save_of_the_first(tiny_data: Path, tmp_path: Path,
                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     """Issue 29: two SIGINTs 20 ms apart left no checkpoint, though epoch 1's metrics row was written."""
