@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 
 from dloshape.errors import ConfigError, DataError
 
-__all__ = ["BACKENDS", "Journal", "check_backend", "run_jobs"]
+__all__ = ["BACKENDS", "Journal", "check_backend", "run_jobs", "run_journaled"]
 
 RAY_CONNECT_TIMEOUT = 5.0  # seconds to reach a Ray cluster's address before giving up
 
@@ -214,3 +214,22 @@ class Journal:
             raise ConfigError("a journal record needs a 'key'")
         with self.path.open("a") as f:
             f.write(json.dumps(record) + "\n")
+
+
+def run_journaled(fn: Callable[[T], dict[str, Any]], tasks: list[T], journal: Journal,
+                  done: dict[str, dict[str, Any]], *, workers: int = 1, desc: str = "jobs", unit: str = "job") -> None:
+    """Run ``tasks`` (those not yet in the journal: the caller filters) with a progress bar, appending
+    each result (a record with a ``key``) to ``journal`` and to ``done`` as soon as it exists."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), unit=unit, desc=desc)
+
+    def keep(row: dict[str, Any]) -> None:
+        journal.append(row)
+        done[row["key"]] = row
+        bar.update(1)
+
+    try:
+        run_jobs(fn, tasks, keep, workers=workers, in_flight=1)
+    finally:
+        bar.close()

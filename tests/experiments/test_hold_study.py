@@ -5,8 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from dloshape.experiments.hold_study import CANDIDATES, plot_errors, study_markdown
+from dloshape.errors import ConfigError
+from dloshape.experiments.hold_study import (
+    CANDIDATES,
+    StudyTrial,
+    _labels,
+    model_name,
+    plot_errors,
+    row_label,
+    study_markdown,
+)
 
 
 def _row(candidate: str, target: int, success: bool, cable: str = "original", kind: str = "peer") -> dict:
@@ -51,3 +61,28 @@ def test_rigid_targets_are_the_home_shape_moved_rigidly() -> None:
     rot = u @ np.diag([1.0, 1.0, d]) @ vt
     residual = np.sqrt((((a @ rot) - b) ** 2).sum(-1).mean())
     assert residual < 0.01, residual
+
+
+def test_another_model_gets_its_own_rows_and_keys(tmp_path: Path) -> None:
+    from dloshape.pretrained import default_checkpoint
+
+    ckpt = tmp_path / "rollout8.pt"
+    ckpt.write_bytes(b"x")
+    assert model_name(None) == (str(default_checkpoint()), "bundled")
+    assert model_name(ckpt) == (str(ckpt), "rollout8") and model_name(ckpt, "r8")[1] == "r8"
+    with pytest.raises(ConfigError, match="needs --checkpoint"):
+        model_name(None, "r8")
+    with pytest.raises(ConfigError, match="not found"):
+        model_name(tmp_path / "missing.pt")
+    with pytest.raises(ConfigError, match="bundled model's"):
+        model_name(ckpt, "bundled")
+    config = CANDIDATES["paper"]
+    bundled = StudyTrial("paper", "original", "peer", 3, 0, str(default_checkpoint()))
+    other = StudyTrial("paper", "original", "peer", 3, 0, str(ckpt), "r8")
+    assert "|m:" not in bundled.key(config)  # the journal's old keys stay valid
+    assert other.key(config) == bundled.key(config) + "|m:r8"
+    rows = [_row("paper", 0, True), dict(_row("paper", 0, False), model="r8"), dict(_row("oracle", 0, True))]
+    assert [row_label(r) for r in rows] == ["paper", "paper @ r8", "oracle"]
+    assert _labels(rows) == ["paper", "paper @ r8", "oracle"]
+    md = study_markdown(rows, _labels(rows))
+    assert "| original | peer | paper | 1/1 [" in md and "| original | peer | paper @ r8 | 0/1 [" in md

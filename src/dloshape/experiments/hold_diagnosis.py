@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.jobs import Journal, run_jobs
+from dloshape.experiments.hold_study import BUNDLED, model_name, row_label
+from dloshape.jobs import Journal, run_journaled
 
 __all__ = ["diagnose_target", "run_hold_diagnosis"]
 
@@ -37,7 +38,7 @@ EXTRA_SETTLE = 20  # steps the cell settles after each what-if plan before its s
 
 
 def diagnose_target(candidate: str, cable_name: str, targets: str, target: int, time_limit: float,
-                    checkpoint: str) -> dict[str, Any]:
+                    checkpoint: str, model_label: str = BUNDLED) -> dict[str, Any]:
     """Run ``candidate`` on one target of the hold study and measure the model against the cell
     where it settled (see the module's docstring)."""
     from dloshape.control.cost import shape_rmse
@@ -100,7 +101,8 @@ def diagnose_target(candidate: str, cable_name: str, targets: str, target: int, 
         j_model = ((predicted[:N_JOINTS] - predicted[N_JOINTS:]).reshape(N_JOINTS, -1) / (2 * delta)).T
         j_cell = np.stack([(cell_settled(p) - cell_settled(-p)).ravel() / (2 * delta) for p in probes[:N_JOINTS]], 1)
     cosine = (j_model * j_cell).sum(0) / (np.linalg.norm(j_model, axis=0) * np.linalg.norm(j_cell, axis=0))
-    return {"key": f"{candidate}|{cable_name}|{targets}|t{target}|T{time_limit:g}", "candidate": candidate,
+    return {"key": _key(candidate, cable_name, targets, target, time_limit, model_label),
+            "candidate": candidate, "model": model_label,
             "cable": cable_name, "targets": targets, "target": target, "trial_min_error_m": float(min(result.errors)),
             "settle_s": len(history) * env.control_period,
             "settled_error_m": float(shape_rmse(now, goal)),
@@ -111,43 +113,35 @@ def diagnose_target(candidate: str, cable_name: str, targets: str, target: int, 
             "cosine_min": float(cosine.min()), "cosine_median": float(np.median(cosine))}
 
 
-def _run(job: tuple[str, str, str, int, float, str]) -> dict[str, Any]:
+def _key(candidate: str, cable: str, targets: str, target: int, time_limit: float, model: str) -> str:
+    suffix = "" if model == BUNDLED else f"|m:{model}"  # (the bundled model's keys predate models)
+    return f"{candidate}|{cable}|{targets}|t{target}|T{time_limit:g}{suffix}"
+
+
+def _run(job: tuple[str, str, str, int, float, str, str]) -> dict[str, Any]:
     return diagnose_target(*job)
 
 
 def run_hold_diagnosis(out: str | Path, candidate: str = "move-stop+settle", cable: str = "original",
                        targets: str = "peer", indices: list[int] | None = None, time_limit: float = 15.0,
-                       checkpoint: str | None = None, workers: int = 2) -> Path:
+                       checkpoint: str | None = None, workers: int = 2, model: str | None = None) -> Path:
     """Diagnose ``indices`` (default: the hold study's first 10 targets), resuming ``out``'s journal;
-    writes ``diagnosis.md``."""
-    from tqdm import tqdm
-
+    writes ``diagnosis.md``. ``checkpoint`` (default: the bundled model) and its name ``model``."""
     from dloshape.experiments.presets import TABLE3_PRESETS, cable_named
     from dloshape.experiments.targets import select_targets
-    from dloshape.pretrained import default_checkpoint
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    ckpt, label = model_name(checkpoint, model)
     if indices is None:
         p = TABLE3_PRESETS["peer"]
         indices = (select_targets(cable_named(cable), 10, p.target_motion, p.min_distance) if targets == "peer"
                    else list(range(10)))
     journal = Journal(out / "diagnosis.jsonl")
     done = journal.load()
-    ckpt = str(checkpoint or default_checkpoint())
-    jobs = [(candidate, cable, targets, t, time_limit, ckpt) for t in indices
-            if f"{candidate}|{cable}|{targets}|t{t}|T{time_limit:g}" not in done]
-    bar = tqdm(total=len(jobs), unit="target", desc="hold diagnosis")
-
-    def keep(row: dict[str, Any]) -> None:
-        journal.append(row)
-        done[row["key"]] = row
-        bar.update(1)
-
-    try:
-        run_jobs(_run, jobs, keep, workers=workers, in_flight=1)
-    finally:
-        bar.close()
+    jobs = [(candidate, cable, targets, t, time_limit, ckpt, label) for t in indices
+            if _key(candidate, cable, targets, t, time_limit, label) not in done]
+    run_journaled(_run, jobs, journal, done, workers=workers, desc="hold diagnosis", unit="target")
     md = out / "diagnosis.md"
     md.write_text(diagnosis_markdown(list(done.values())))
     return md
@@ -157,17 +151,18 @@ def diagnosis_markdown(rows: list[dict[str, Any]]) -> str:
     lines = ["| candidate | targets | target | lowest error in the trial [cm] | settled error [cm] | model's, arms "
              "stopped [cm] | drift, cell / model [cm] | max joint distance to the target's [rad] | model J vs "
              "cell J: relative error, cosine min / median |", "|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted(rows, key=lambda r: (r["candidate"], r["targets"], r["target"])):
-        lines.append(f"| {r['candidate']} | {r['targets']} | {r['target']} | {100 * r['trial_min_error_m']:.2f} | "
+    for r in sorted(rows, key=lambda r: (row_label(r), r["targets"], r["target"])):
+        lines.append(f"| {row_label(r)} | {r['targets']} | {r['target']} | {100 * r['trial_min_error_m']:.2f} | "
                      f"{100 * r['settled_error_m']:.2f} | {100 * r['model_stopped_error_m']:.2f} | "
                      f"{100 * r['cell_drift_m']:.2f} / {100 * r['model_drift_m']:.2f} | "
                      f"{r['joint_distance_rad']:.2f} | {r['jacobian_error']:.2f}, "
                      f"{r['cosine_min']:.2f} / {r['cosine_median']:.2f} |")
-    if rows:
-        med = {k: float(np.median([r[k] for r in rows])) for k in ("settled_error_m", "cell_drift_m", "model_drift_m",
+    for label in sorted({row_label(r) for r in rows}):
+        mine = [r for r in rows if row_label(r) == label]
+        med = {k: float(np.median([r[k] for r in mine])) for k in ("settled_error_m", "cell_drift_m", "model_drift_m",
                                                                      "jacobian_error", "joint_distance_rad")}
-        lines.append(f"\nMedians over {len(rows)} targets: settled error {100 * med['settled_error_m']:.2f} cm; "
-                     f"drift with the arms stopped, cell {100 * med['cell_drift_m']:.2f} cm against the model's "
+        lines.append(f"\n{label}, medians over {len(mine)} targets: settled error {100 * med['settled_error_m']:.2f} "
+                     f"cm; drift with the arms stopped, cell {100 * med['cell_drift_m']:.2f} cm against the model's "
                      f"{100 * med['model_drift_m']:.2f} cm; the model's J off the cell's by "
                      f"{100 * med['jacobian_error']:.0f} %; joints {med['joint_distance_rad']:.2f} rad from "
                      "the target's.")
@@ -214,11 +209,13 @@ if __name__ == "__main__":
     parser.add_argument("--indices", type=int, nargs="+", help="target indices (default: the study's first 10)")
     parser.add_argument("--time-limit", type=float, default=15.0)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--checkpoint", help="the model (default: the bundled one)")
+    parser.add_argument("--model-name", help="its name in the table (default: the checkpoint's file stem)")
     parser.add_argument("--results", help="also publish the table into this folder (docs/results)")
     parser.add_argument("--note", default="")
     args = parser.parse_args()
     made = run_hold_diagnosis(args.out, args.candidate, args.cable, args.targets, args.indices, args.time_limit,
-                              workers=args.workers)
+                              checkpoint=args.checkpoint, workers=args.workers, model=args.model_name)
     print(made.read_text())
     if args.results:
         from dloshape.results import publish

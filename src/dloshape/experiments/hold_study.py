@@ -22,10 +22,13 @@ from dloshape.control.controllers import ApproachConfig, SettleConfig
 from dloshape.control.differential_evolution import DEConfig
 from dloshape.control.loop import Method, TrialConfig
 from dloshape.control.mpc import MPCConfig
+from dloshape.errors import ConfigError
 from dloshape.experiments.presets import PAPER_MPC
-from dloshape.jobs import Journal, run_jobs
+from dloshape.jobs import Journal, run_journaled
 
-__all__ = ["CANDIDATES", "StudyTrial", "run_hold_study"]
+__all__ = ["BUNDLED", "CANDIDATES", "StudyTrial", "model_name", "row_label", "run_hold_study"]
+
+BUNDLED = "bundled"  # the name of the default checkpoint in the study tables
 
 # "Move, then stop": one command for 4 steps (0.2 s), then the arms stopped for 12 (0.6 s, about one
 # period of the swing at 1.6 Hz), the last shape weighted: the plan is judged by where the cable
@@ -81,11 +84,37 @@ class StudyTrial:
     target: int
     trial: int
     checkpoint: str
+    model: str = BUNDLED  # the model's name in the table: "bundled" (the default checkpoint) or the user's
 
     def key(self, config: TrialConfig) -> str:
         digest = hashlib.sha256(json.dumps(dataclasses.asdict(config), sort_keys=True, default=str).encode())
+        model = "" if self.model == BUNDLED else f"|m:{self.model}"  # (the bundled model's keys predate models)
         return (f"{self.candidate}|{self.cable}|{self.targets}|t{self.target}|s{self.trial}|"
-                f"{digest.hexdigest()[:10]}")
+                f"{digest.hexdigest()[:10]}{model}")
+
+
+def model_name(checkpoint: str | Path | None, name: str | None = None) -> tuple[str, str]:
+    """(checkpoint path, its name in a study's table): the bundled model unless ``checkpoint`` is
+    given, then ``name`` or the file's stem. A name other than the bundled one needs its own file."""
+    from dloshape.pretrained import default_checkpoint
+
+    if checkpoint is None:
+        if name not in (None, BUNDLED):
+            raise ConfigError(f"--model-name {name!r} needs --checkpoint")
+        return str(default_checkpoint()), BUNDLED
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise ConfigError(f"checkpoint not found: {path}")
+    label = name or path.stem
+    if label == BUNDLED and path.resolve() != Path(default_checkpoint()).resolve():
+        raise ConfigError(f"--model-name {BUNDLED!r} is the bundled model's; give this checkpoint another name")
+    return str(path), label
+
+
+def row_label(row: dict[str, Any]) -> str:
+    """A journal row's candidate as the table names it: with its model unless that is the bundled one."""
+    model = row.get("model", BUNDLED)
+    return row["candidate"] if model == BUNDLED else f"{row['candidate']} @ {model}"
 
 
 def _run(job: tuple[str, StudyTrial, TrialConfig]) -> dict[str, Any]:
@@ -114,17 +143,17 @@ def _run(job: tuple[str, StudyTrial, TrialConfig]) -> dict[str, Any]:
 
 
 def run_hold_study(out: str | Path, candidates: list[str], cable: str = "original", targets: str = "peer",
-                   count: int = 10, trials: int = 1, checkpoint: str | None = None, workers: int = 2) -> Path:
-    """Run (or resume) ``candidates`` on ``count`` targets x ``trials`` starts; writes ``study.md``."""
-    from tqdm import tqdm
+                   count: int = 10, trials: int = 1, checkpoint: str | None = None, workers: int = 2,
+                   model: str | None = None) -> Path:
+    """Run (or resume) ``candidates`` on ``count`` targets x ``trials`` starts; writes ``study.md``.
 
+    ``checkpoint`` (default: the bundled model) and its table name ``model`` (default: the file's stem)."""
     from dloshape.experiments.presets import TABLE3_PRESETS, cable_named
     from dloshape.experiments.targets import select_targets
-    from dloshape.pretrained import default_checkpoint
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ckpt = str(checkpoint or default_checkpoint())
+    ckpt, label = model_name(checkpoint, model)
     if count == 0:  # only the table and the figure, from the journal
         indices = []
     elif targets == "peer":
@@ -138,25 +167,16 @@ def run_hold_study(out: str | Path, candidates: list[str], cable: str = "origina
     for t in indices:
         for j in range(trials):
             for name in candidates:
-                task = StudyTrial(name, cable, targets, t, j, ckpt)
+                task = StudyTrial(name, cable, targets, t, j, ckpt, label)
                 key = task.key(CANDIDATES[name])
                 if key not in done:
                     jobs.append((key, task, CANDIDATES[name]))
-    bar = tqdm(total=len(jobs), unit="trial", desc="hold study")
-
-    def keep(row: dict[str, Any]) -> None:
-        journal.append(row)
-        done[row["key"]] = row
-        bar.update(1)
-
-    try:
-        run_jobs(_run, jobs, keep, workers=workers, in_flight=1)
-    finally:
-        bar.close()
+    run_journaled(_run, jobs, journal, done, workers=workers, desc="hold study", unit="trial")
     rows = list(done.values())
     md = out / "study.md"
-    picture = plot_errors(rows, list(CANDIDATES), out / "errors.png")
-    md.write_text(_HEADER + study_markdown(rows, list(CANDIDATES))
+    labels = _labels(rows)
+    picture = plot_errors(rows, labels, out / "errors.png")
+    md.write_text(_HEADER + study_markdown(rows, labels)
                   + (f"\n![error over time]({picture.name})\n" if picture else ""))
     return md
 
@@ -191,10 +211,22 @@ bound is 0.3 rad/s, so a full reversal is 0.6). Candidates (`dloshape.experiment
   over: J from the model's finite differences there, refined by Broyden's update from the cable's
   measured motion; the MPC again above 4 cm; `TrialConfig.approach`).
 
+`X @ name`: candidate X with the model `name` in place of the bundled one (the note says how that
+model was trained).
+
 Compute per step depends on what else ran on the machine at the time (the stamp and the note say);
 `dloshape bench mpc` is the reference for speed.
 
 """
+
+
+def _labels(rows: list[dict[str, Any]]) -> list[str]:
+    """The table's rows in order: each candidate, the bundled model first, then the others by name."""
+    seen = {row_label(r) for r in rows}
+    ordered = []
+    for name in CANDIDATES:
+        ordered += sorted((x for x in seen if x == name or x.startswith(f"{name} @ ")), key=lambda x: (x != name, x))
+    return ordered
 
 
 def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, period: float = 0.05,
@@ -211,7 +243,7 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
     for ax, (cable, kind) in zip(axes, groups, strict=True):
         for name in candidates:
             mine = [r["errors"] for r in rows
-                    if r["candidate"] == name and r["targets"] == kind and r["cable"] == cable and r.get("errors")]
+                    if row_label(r) == name and r["targets"] == kind and r["cable"] == cable and r.get("errors")]
             if not mine:
                 continue
             length = max(len(e) for e in mine)
@@ -247,7 +279,7 @@ def study_markdown(rows: list[dict[str, Any]], candidates: list[str]) -> str:
              "failures other than timeout |", "|---|---|---|---|---|---|---|---|---|"]
     for cable, kind in sorted({(r["cable"], r["targets"]) for r in rows}, key=lambda g: (g[0] != "original", g)):
         for name in candidates:
-            mine = [r for r in rows if r["candidate"] == name and r["targets"] == kind and r["cable"] == cable]
+            mine = [r for r in rows if row_label(r) == name and r["targets"] == kind and r["cable"] == cable]
             if not mine:
                 continue
             ok = [r for r in mine if r["success"]]
@@ -275,12 +307,14 @@ if __name__ == "__main__":
     parser.add_argument("--count", type=int, default=10, help="targets (0: only write the table from the journal)")
     parser.add_argument("--trials", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--checkpoint", help="the model (default: the bundled one)")
+    parser.add_argument("--model-name", help="its name in the table (default: the checkpoint's file stem)")
     parser.add_argument("--results", help="also publish the study into this folder (docs/results)")
     parser.add_argument("--note", default="", help="a paragraph under the published page's stamp (how the "
                         "journal's trials were run)")
     args = parser.parse_args()
     made = run_hold_study(args.out, args.candidates, args.cable, args.targets, args.count, args.trials,
-                          workers=args.workers)
+                          checkpoint=args.checkpoint, workers=args.workers, model=args.model_name)
     print(made.read_text())
     if args.results:
         from dloshape.results import publish
