@@ -15,6 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from dloshape.control.cost import shape_rmse
+from dloshape.control.ends import EndServo
 from dloshape.control.mpc import MPC
 from dloshape.control.online import OnlineLearner
 from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo
@@ -22,8 +23,8 @@ from dloshape.core import N_JOINTS, Observation
 from dloshape.errors import ConfigError
 from dloshape.models.fast import Predictor
 
-__all__ = ["ApproachConfig", "Controller", "FinalApproach", "JacobianController", "MPCController", "OracleController",
-           "RateLimit", "SettleConfig", "SettleGate", "StepInput"]
+__all__ = ["ApproachConfig", "Controller", "EndController", "FinalApproach", "JacobianController", "MPCController",
+           "OracleController", "RateLimit", "SettleConfig", "SettleGate", "StepInput"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,22 @@ class JacobianController:
 
     def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
         self.servo.learn(states[-1][..., :3], commands[-1], measured[..., :3])
+
+
+class EndController:
+    """The model-free end servo (:class:`~dloshape.control.ends.EndServo`)."""
+
+    def __init__(self, servo: EndServo):
+        self.servo = servo
+        self.last_solve_ms = 0.0
+
+    def step(self, view: StepInput) -> np.ndarray:
+        u = self.servo.step(view.observation.positions, view.observation.velocities)
+        self.last_solve_ms = self.servo.last_solve_ms
+        return u
+
+    def learn(self, states: np.ndarray, commands: np.ndarray, measured: np.ndarray) -> None:
+        pass
 
 
 class OracleController:

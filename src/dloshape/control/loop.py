@@ -17,6 +17,7 @@ import numpy as np
 from dloshape.control.controllers import (
     ApproachConfig,
     Controller,
+    EndController,
     FinalApproach,
     JacobianController,
     MPCController,
@@ -26,6 +27,7 @@ from dloshape.control.controllers import (
     SettleGate,
     StepInput,
 )
+from dloshape.control.ends import EndServo, EndServoConfig, GripperKinematics
 from dloshape.control.interpolate import interpolation_matrix, resample_nodes
 from dloshape.control.judge import TrialJudge
 from dloshape.control.mpc import HOLD_MPC, MPC, ExactCheck, MPCConfig
@@ -49,7 +51,7 @@ class Method:
     target's recorded joints, :class:`~dloshape.control.servo.JointServo`). ``online``: the MPC's
     online learning of the last layer (OL); ``interpolate``: node-count interpolation (I). Written
     as in the paper (``mpc``, ``mpc+ol``, ``mpc+i``, ``mpc+ol+i``; ``jacobian``, ``jacobian+i``,
-    ``oracle``): :meth:`parse` reads that name, ``str`` gives it back.
+    ``ends``, ``oracle``): :meth:`parse` reads that name, ``str`` gives it back.
     """
 
     online: bool = False
@@ -69,7 +71,9 @@ class Method:
         return self.controller + "+ol" * self.online + "+i" * self.interpolate
 
 
-METHODS = ("mpc", "mpc+ol", "mpc+i", "mpc+ol+i", "jacobian", "jacobian+i", "oracle")
+MODEL_FREE = ("ends", "oracle")  # controllers that never call the model
+
+METHODS = ("mpc", "mpc+ol", "mpc+i", "mpc+ol+i", "jacobian", "jacobian+i", "ends", "oracle")
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,7 @@ class TrialConfig:
         online: Online-learning settings.
         jacobian: Jacobian-servo settings.
         oracle: Oracle settings.
+        ends: End-servo settings (``method="ends"``).
         fast_threads: Threads of the model's fast path (1, or 2 where a core is free: not in
             parallel trials).
         precision: The model's arithmetic in the MPC: ``fp32`` (exact), ``bf16`` (bfloat16 GEMMs on
@@ -123,6 +128,7 @@ class TrialConfig:
     online: OnlineConfig = field(default_factory=OnlineConfig)
     jacobian: JacobianConfig = field(default_factory=JacobianConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
+    ends: EndServoConfig = field(default_factory=EndServoConfig)
     fast_threads: int = 1
     precision: str = "auto"
     device: str = "cpu"
@@ -218,11 +224,14 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         raise ConfigError(f"target must have shape ({n_env}, 3) for the {env.cable.name!r} cable, got {target.shape}")
     if not np.isfinite(target).all():
         raise ConfigError("target contains NaN or inf")
-    if n_env != spec.nodes and not method.interpolate and method.controller != "oracle":
+    if n_env != spec.nodes and not method.interpolate and method.controller not in MODEL_FREE:
         raise ConfigError(f"the cable has {n_env} nodes and the model {spec.nodes}: use --method "
                           f"{method.controller}+i" + (" or mpc+ol+i" if method.controller == "mpc" else ""))
     if method.controller == "oracle" and target_joints is None:
         raise ConfigError("the oracle needs the joint configuration recorded with the target")
+    if method.controller == "ends" and not isinstance(env, GripperKinematics):
+        raise ConfigError(f"--method ends needs a cell that knows its arms' kinematics (grip_frames, "
+                          f"twist_to_command); {type(env).__name__} does not")
     if spec.state == "pos-vel":
         state_of = lambda o: np.concatenate([o.positions, o.velocities], axis=-1)  # noqa: E731
     else:
@@ -277,6 +286,9 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
     elif method.controller == "jacobian":
         controller = JacobianController(JacobianServo(predictor, m, to_model(target), np.stack(states[-m:]),
                                                       config.jacobian, device=device))
+    elif method.controller == "ends":
+        assert isinstance(env, GripperKinematics)
+        controller = EndController(EndServo(env, target, seen[0].positions, config.ends))
     else:
         assert target_joints is not None
         controller = OracleController(JointServo(target_joints, config.oracle))

@@ -72,6 +72,11 @@ CANDIDATES: dict[str, TrialConfig] = {
     # the final approach: within 2.5 cm and settled, a Jacobian servo on the cell's measured motion
     # (J from the model there, refined by Broyden's update) instead of the MPC; back above 4 cm
     "move-stop+settle+approach": _peer(mpc=_MOVE_STOP, settle=SettleConfig(), approach=ApproachConfig()),
+    # no model: each gripper servoed, on the arms' kinematics, to the target's end node and end chord,
+    # re-read from the cable whenever it has settled (look-then-move; dloshape.control.ends)
+    "ends": dataclasses.replace(_peer("ends"), settle=None),
+    # the same, smooth: no joint's command changes by more than 0.1 rad/s a step
+    "ends+smooth": dataclasses.replace(_peer("ends"), settle=None, max_command_step=0.1),
     "oracle": _peer("oracle"),
 }
 
@@ -207,6 +212,10 @@ bound is 0.3 rad/s, so a full reversal is 0.6). Candidates (`dloshape.experiment
   error per step is added to the shape the plan aims at, up to 3 cm RMS; `MPCConfig.integral_gain`);
   `+smooth`: no joint's command changes by more than 0.1 rad/s from one step to the next (the MPC
   plans within it; the settle rule's stops become ramps; `TrialConfig.max_command_step`);
+- `ends`: no model (`--method ends`): each gripper is servoed on the arms' kinematics so that the
+  cable's end node and its chord to the next node reach the target's, and the two are re-read in
+  the gripper's frame from the measured cable whenever it has settled (look-then-move; a reading is
+  kept only while the settled error improves); `ends+smooth`: the same within the rate limit above;
 - `+approach`: the final approach (within 2.5 cm and settled, below 2 cm/s, a Jacobian servo takes
   over: J from the model's finite differences there, refined by Broyden's update from the cable's
   measured motion; the MPC again above 4 cm; `TrialConfig.approach`).

@@ -377,6 +377,12 @@ class DualArmCableEnv:
         """(2, 3) positions of the left and right gripper points (where the cable ends are held)."""
         return self.data.site_xpos[list(self.index.grip_sites)].copy()
 
+    def grip_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gripper points (2, 3) and their orientations (2, 3, 3, columns: the gripper's axes in the
+        world frame), left then right."""
+        sites = list(self.index.grip_sites)
+        return self.data.site_xpos[sites].copy(), self.data.site_xmat[sites].reshape(2, 3, 3).copy()
+
     def grip_positions_at(self, joints: np.ndarray) -> np.ndarray:
         """(T, 2, 3) gripper points of the arms at (T, 12) joint angles (forward kinematics on a scratch
         copy of the state: the cell itself does not move)."""
