@@ -409,6 +409,9 @@ def test_the_papers_controller_stays_in_every_table_preset() -> None:
 
     for name, preset in {**TABLE3_PRESETS, **{f"table4-{k}": v for k, v in TABLE4_PRESETS.items()}}.items():
         mpc = preset.protocol.mpc
+        if not any(method.startswith("mpc") for _, method in preset.rows):
+            assert name == "peer-ends", name  # no MPC row: nothing of the MPC's to pin
+            continue
         if name in DEFAULT_CONTROLLER_PRESETS:
             assert mpc == HOLD_MPC and preset.protocol.settle == TrialConfig().settle, name
             continue

@@ -91,5 +91,12 @@ class PerceivedCell:
     def stop(self) -> None:
         self.env.stop()
 
+    def grip_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """The grippers' poses: the arms' own kinematics, not the cameras (``--method ends``)."""
+        return self.env.grip_frames()
+
+    def twist_to_command(self, twists: np.ndarray) -> np.ndarray:
+        return self.env.twist_to_command(twists)
+
     def close(self) -> None:
         self.renderer.close()

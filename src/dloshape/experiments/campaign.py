@@ -345,13 +345,16 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
     title = ("Table III, reproduced" if table == 3 else
              "Table IV's protocol in the simulator, perception in the loop (paper: real world)")
     trial = preset.protocol
+    mpc_rows = any(m.startswith("mpc") for _, m in preset.rows)
     options = [f"held {trial.hold:g} s" if trial.hold else "",
                f"latency K = {trial.latency}" if trial.latency else "",
                f"noise {100 * trial.noise:g} cm" if trial.noise else "",
                f"targets >= {100 * preset.min_distance:g} cm from the start" if preset.min_distance else "",
-               f"MPC model in {trial.precision}" if trial.precision != "fp32" else "",
+               f"MPC model in {trial.precision}" if trial.precision != "fp32" and mpc_rows else "",
                f"MPC horizon H = {trial.mpc.horizon}" if trial.mpc.horizon != 5 and trial.mpc != HOLD_MPC else "",
-               "the default controller (hold: move, then stop, with the settle rule)" if trial.mpc == HOLD_MPC else ""]
+               "the default MPC (hold: move, then stop, with the settle rule)"
+               if trial.mpc == HOLD_MPC and mpc_rows else "",
+               f"commands change by at most {trial.max_command_step:g} rad/s a step" if trial.max_command_step else ""]
     extra = "".join(f", {o}" for o in options if o)
     return (f"# {title} ({name} preset: {preset.targets} targets x {preset.trials} trials, "
             f"T = {trial.time_limit:g} s, e = {100 * trial.tolerance:g} cm{extra})\n\nEach cell: ours (paper). "

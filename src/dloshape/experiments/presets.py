@@ -252,7 +252,10 @@ MISMATCH_ROWS = tuple((cable, method) for cable in MISMATCH_CABLES for method in
 PEER_ROWS = tuple(("original", method) for method in ("mpc", "mpc+ol", "jacobian", "oracle"))
 HOLD_ROWS = tuple((cable, method) for cable in ("original", "heavier", "longer", "shorter", "more_nodes", "less_nodes")
                   for method in ("mpc+i" if cable.endswith("_nodes") else "mpc", "oracle"))
-# Presets that run the default controller rather than the paper's.
+# The end servo (no model) and the oracle on the six cables of Table III and the five mismatch cables.
+ENDS_ROWS = tuple((cable, method) for cable in ("original", "heavier", "longer", "shorter", "more_nodes", "less_nodes",
+                                                *MISMATCH_CABLES) for method in ("ends", "oracle"))
+# Presets whose MPC rows run the default MPC (hold) rather than the paper's.
 DEFAULT_CONTROLLER_PRESETS = ("peer-hold",)
 
 TABLE3_PRESETS = {
@@ -296,6 +299,13 @@ TABLE3_PRESETS = {
     # on the six cables of Table III, beside the oracle (issue 26's target: >= 95 %, at or above the oracle).
     "peer-hold": Table3Preset(rows=HOLD_ROWS, targets=30, trials=3,
                               protocol=TrialConfig(time_limit=30.0, tolerance=0.018, hold=1.0),
+                              target_motion=(8.0, 14.0), min_distance=0.15),
+    # peer's protocol with the end servo (--method ends; no model) and the rate limit of 0.1 rad/s a step,
+    # beside the oracle under the same limit, on the six cables and the five mismatch cables (issue 26:
+    # >= 95 % on the six, >= 90 % on the mismatch cables, at or above the oracle).
+    "peer-ends": Table3Preset(rows=ENDS_ROWS, targets=30, trials=3,
+                              protocol=TrialConfig(time_limit=30.0, tolerance=0.018, hold=1.0, settle=None,
+                                                   max_command_step=0.1),
                               target_motion=(8.0, 14.0), min_distance=0.15),
     # The paper protocol with the real system's loop: each command computed from the measurement one
     # control step old (K = 1, as at the paper's 5 Hz) and 3 mm of Gaussian noise on every observed
