@@ -1,7 +1,8 @@
 """``dloshape demo``: the project's main job on built-in defaults.
 
-The bundled pretrained model controls the original cable from start configuration 0 to the
-bundled target shape with MPC + online learning, printing progress; a Fig. 5-style picture and a
+The default controller (the end servo, ``dloshape.control.ends``; ``--method mpc`` or ``mpc+ol``: the
+bundled pretrained model's MPC, with online learning) drives the original cable from start
+configuration 0 to the bundled target shape, printing progress; a Fig. 5-style picture and a
 video of the trial go to ``./dloshape-demo/``. ``--scripted`` instead runs a scripted motion of
 both arms (no model), which needs nothing but the simulator.
 """
@@ -13,20 +14,22 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DEMO_METHODS", "DEMO_TIME_LIMIT", "run_control_demo", "run_demo"]
+__all__ = ["DEMO_METHOD", "DEMO_METHODS", "DEMO_TIME_LIMIT", "run_control_demo", "run_demo"]
 
-DEMO_METHODS = ("mpc", "mpc+ol")  # the bundled model is of the demo cable's own 24 nodes: no interpolation
+# The bundled model is of the demo cable's own 24 nodes: no interpolation.
+DEMO_METHODS = ("ends", "mpc", "mpc+ol")
+DEMO_METHOD = "ends"  # the default controller (control.loop.DEFAULT_METHOD)
 DEMO_TIME_LIMIT = 30.0  # seconds of simulated time
 
 
-def run_control_demo(out: str | Path = "dloshape-demo", method: str = DEMO_METHODS[-1],
+def run_control_demo(out: str | Path = "dloshape-demo", method: str = DEMO_METHOD,
                      time_limit: float = DEMO_TIME_LIMIT, video: bool = True,
                      checkpoint: str | Path | None = None, log: Any = print) -> dict[str, Any]:
-    """Closed-loop shape control with the bundled model; returns a summary.
+    """Closed-loop shape control on the original cable; returns a summary.
 
     Every setting, the model and the renderer are checked before ``out`` is made.
     """
-    from dloshape.control.loop import Method, TrialConfig
+    from dloshape.control.loop import default_trial
     from dloshape.experiments.harness import TrialOutputs, run_shape_trial
     from dloshape.models import load_model
     from dloshape.models.fast import default_threads
@@ -34,7 +37,7 @@ def run_control_demo(out: str | Path = "dloshape-demo", method: str = DEMO_METHO
     from dloshape.sim import CABLES
     from dloshape.sim.render import check_gl_backend
 
-    config = TrialConfig(method=Method.parse(method), time_limit=time_limit, fast_threads=default_threads())
+    config = default_trial(method, time_limit=time_limit, fast_threads=default_threads())
     model = load_model(checkpoint or default_checkpoint())
     if video:
         check_gl_backend()

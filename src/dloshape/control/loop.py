@@ -39,7 +39,8 @@ from dloshape.models.base import DynamicsModel
 from dloshape.models.fast import PRECISIONS, EagerPredictor, make_fast, resolve_precision
 from dloshape.runtime import check_device, torch_threads
 
-__all__ = ["METHODS", "Method", "TrialConfig", "TrialResult", "run_trial"]
+__all__ = ["DEFAULT_METHOD", "ENDS_MAX_COMMAND_STEP", "METHODS", "Method", "TrialConfig", "TrialResult",
+           "default_trial", "run_trial"]
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,26 @@ class TrialResult:
                 "online_restorations": self.online_restorations, "time_to_threshold_s": self.time_to_threshold_s,
                 "mean_error_m": self.mean_error_m, "settled_steps": self.settled_steps,
                 "max_command_step": self.max_command_step, "rms_command_step": self.rms_command_step}
+
+
+DEFAULT_METHOD = "ends"
+"""What ``dloshape control`` and ``dloshape demo`` run without ``--method``: the end servo, which held
+more targets than any MPC candidate and at least as many as the oracle under the strict protocol
+(docs/results/hold-study.md); the learned model's MPC is ``--method mpc``."""
+ENDS_MAX_COMMAND_STEP = 0.1  # rad/s a step: the end servo's default rate limit (its re-readings are steps)
+
+
+def default_trial(method: str | Method | None = None, **settings: Any) -> TrialConfig:
+    """The trial protocol a method runs by default, with ``settings`` on top.
+
+    The end servo settles by itself (it moves only on the arms' kinematics and re-reads the cable at
+    rest), so it runs without the stop-and-settle gate and within the rate limit; every other method
+    runs as :class:`TrialConfig` sets it (the MPC's plan ``hold`` and the gate)."""
+    parsed = Method.parse(DEFAULT_METHOD if method is None else method)
+    loop: dict[str, Any] = {}
+    if parsed.controller == "ends":
+        loop = {"settle": None, "max_command_step": ENDS_MAX_COMMAND_STEP}
+    return TrialConfig(method=parsed, **{**loop, **settings})
 
 
 def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: TrialConfig,
