@@ -39,7 +39,7 @@ from dloshape.models.base import DynamicsModel
 from dloshape.models.fast import PRECISIONS, EagerPredictor, make_fast, resolve_precision
 from dloshape.runtime import check_device, torch_threads
 
-__all__ = ["DEFAULT_METHOD", "ENDS_MAX_COMMAND_STEP", "METHODS", "Method", "TrialConfig", "TrialResult",
+__all__ = ["DEFAULT_METHOD", "METHODS", "Method", "TrialConfig", "TrialResult",
            "default_trial", "run_trial"]
 
 
@@ -210,19 +210,17 @@ DEFAULT_METHOD = "ends"
 """What ``dloshape control`` and ``dloshape demo`` run without ``--method``: the end servo, which held
 more targets than any MPC candidate and at least as many as the oracle under the strict protocol
 (docs/results/hold-study.md); the learned model's MPC is ``--method mpc``."""
-ENDS_MAX_COMMAND_STEP = 0.1  # rad/s a step: the end servo's default rate limit (its re-readings are steps)
 
 
 def default_trial(method: str | Method | None = None, **settings: Any) -> TrialConfig:
     """The trial protocol a method runs by default, with ``settings`` on top.
 
     The end servo settles by itself (it moves only on the arms' kinematics and re-reads the cable at
-    rest), so it runs without the stop-and-settle gate and within the rate limit; every other method
-    runs as :class:`TrialConfig` sets it (the MPC's plan ``hold`` and the gate)."""
+    rest), so it runs without the stop-and-settle gate, and without the rate limit, which made it
+    overshoot after each reading (the hold study's ``ends+smooth``); every other method runs as
+    :class:`TrialConfig` sets it (the MPC's plan ``hold`` and the gate)."""
     parsed = Method.parse(DEFAULT_METHOD if method is None else method)
-    loop: dict[str, Any] = {}
-    if parsed.controller == "ends":
-        loop = {"settle": None, "max_command_step": ENDS_MAX_COMMAND_STEP}
+    loop: dict[str, Any] = {"settle": None} if parsed.controller == "ends" else {}
     return TrialConfig(method=parsed, **{**loop, **settings})
 
 

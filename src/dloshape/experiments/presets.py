@@ -300,12 +300,11 @@ TABLE3_PRESETS = {
     "peer-hold": Table3Preset(rows=HOLD_ROWS, targets=30, trials=3,
                               protocol=TrialConfig(time_limit=30.0, tolerance=0.018, hold=1.0),
                               target_motion=(8.0, 14.0), min_distance=0.15),
-    # peer's protocol with the end servo (--method ends; no model) and the rate limit of 0.1 rad/s a step,
-    # beside the oracle under the same limit, on the six cables and the five mismatch cables (issue 26:
+    # peer's protocol with the end servo (--method ends, the default controller; no model), beside the
+    # oracle, both without the settle gate, on the six cables and the five mismatch cables (issue 26:
     # >= 95 % on the six, >= 90 % on the mismatch cables, at or above the oracle).
     "peer-ends": Table3Preset(rows=ENDS_ROWS, targets=30, trials=3,
-                              protocol=TrialConfig(time_limit=30.0, tolerance=0.018, hold=1.0, settle=None,
-                                                   max_command_step=0.1),
+                              protocol=TrialConfig(time_limit=30.0, tolerance=0.018, hold=1.0, settle=None),
                               target_motion=(8.0, 14.0), min_distance=0.15),
     # The paper protocol with the real system's loop: each command computed from the measurement one
     # control step old (K = 1, as at the paper's 5 Hz) and 3 mm of Gaussian noise on every observed
