@@ -138,3 +138,16 @@ def test_ends_refuses_a_cell_without_kinematics() -> None:
     assert start is not None
     with pytest.raises(ConfigError, match="needs a cell that knows its arms' kinematics"):
         run_trial(cell, load_model(default_checkpoint()), start.positions, TrialConfig(method=Method.parse("ends")))
+
+
+def test_the_default_is_the_end_servo_without_the_gate_and_the_mpc_keeps_its_own() -> None:
+    from dloshape.control.loop import DEFAULT_METHOD, TrialConfig, default_trial
+    from dloshape.control.mpc import HOLD_MPC
+    from dloshape.demo import DEMO_METHOD, DEMO_METHODS
+
+    assert DEFAULT_METHOD == "ends" and DEMO_METHOD == DEFAULT_METHOD and DEFAULT_METHOD in DEMO_METHODS
+    ends = default_trial(time_limit=30.0)
+    assert str(ends.method) == "ends" and ends.settle is None and ends.time_limit == 30.0
+    mpc = default_trial("mpc")
+    assert str(mpc.method) == "mpc" and mpc.settle == TrialConfig().settle and mpc.mpc == HOLD_MPC
+    assert default_trial("ends", settle=TrialConfig().settle).settle is not None  # what is given wins
