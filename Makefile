@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench docs clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@bash scripts/ensure-gl.sh
@@ -29,6 +29,10 @@ bench: install
 	$(BIN)/dloshape bench model --json --results docs/results
 	$(BIN)/dloshape bench mpc --json --checkpoint src/dloshape/pretrained/default.pt --results docs/results
 	$(BIN)/dloshape bench collect --json --episodes 40 --results docs/results
+
+# docs/cli.md is rendered from the parser (a test fails when it is not current).
+docs: install
+	$(BIN)/python -m dloshape.cli.docs > docs/cli.md.tmp && mv docs/cli.md.tmp docs/cli.md
 
 clean:
 	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache

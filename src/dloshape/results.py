@@ -141,7 +141,8 @@ def publish(markdown: str | Path, name: str, results_dir: str | Path | None, com
             text = text.rstrip() + f"\n\n![{picture.stem}]({name}-{picture.name})\n"
     if command is None:
         script = Path(sys.argv[0])
-        ours = script.name == "dloshape" or script.parts[-2:] == ("dloshape", "cli.py")  # also python -m dloshape.cli
+        # the console script, or python -m dloshape.cli
+        ours = script.name == "dloshape" or script.parts[-3:] == ("dloshape", "cli", "__main__.py")
         command = "dloshape " + shlex.join(sys.argv[1:]) if ours else shlex.join(sys.argv)
     text = text.lstrip()
     title, rest = [*text.split("\n", 1), ""][:2] if text.startswith("# ") else ("", text)

@@ -114,10 +114,10 @@ class TrainConfig:
         return torch.device(self.device)
 
 
-# The paper's schedule, and one that fits a 2-core laptop-class CPU (see README for timings).
+# One schedule that fits a 2-core laptop-class CPU (see README for timings), and the paper's.
 PRESETS = {
-    "paper": TrainConfig(epochs=1000, batch_size=512, lr=1e-4),
     "quick": TrainConfig(epochs=30, batch_size=256, lr=1e-3, checkpoint_every=5),
+    "paper": TrainConfig(epochs=1000, batch_size=512, lr=1e-4),
 }
 
 

@@ -25,11 +25,14 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dloshape.errors import DataError, first_line
+
+if TYPE_CHECKING:
+    from dloshape.sim.cable import CableSpec
 
 __all__ = [
     "EPISODE_FIELDS",
@@ -100,6 +103,32 @@ class DatasetInfo:
         from dataclasses import asdict
 
         return asdict(self)
+
+    def cable_fields(self) -> dict[str, Any]:
+        """The ``cable`` attribute, checked to hold a name and a length, diameter and mass in numbers.
+
+        Raises:
+            DataError: The attribute lacks one of them.
+        """
+        cable = self.cable
+        if not (isinstance(cable.get("name"), str)
+                and all(isinstance(cable.get(k), (int, float)) for k in ("length", "diameter", "mass"))):
+            raise DataError(f"{self.path}: corrupt dataset attribute 'cable' (it needs a name, and a length, "
+                            "diameter and mass in numbers)")
+        return cable
+
+    def cable_spec(self) -> CableSpec:
+        """The dataset's cable, rebuilt from its ``cable`` attribute.
+
+        Raises:
+            DataError: The attribute does not make a valid :class:`~dloshape.sim.cable.CableSpec`.
+        """
+        from dloshape.sim.cable import CableSpec
+
+        try:
+            return CableSpec.from_dict(self.cable)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise DataError(f"{self.path}: corrupt dataset attribute 'cable' ({exc})") from None
 
 
 def _fail(path: Path, problem: str) -> DataError:

@@ -36,6 +36,7 @@ __all__ = [
     "cable_named",
     "paper_protocol",
     "pick",
+    "with_stiffness",
 ]
 
 
@@ -223,9 +224,16 @@ def _mismatch(name: str, **scale: float) -> CableSpec:
     """The original cable with some fields scaled: the model (trained on ``original``) meets another cable."""
     base = CABLES["original"]
     fields = {k: getattr(base, k) * v for k, v in scale.items()}
-    if "bend_stiffness" in fields:  # Kelvin-Voigt: the same retardation time
-        fields["bend_damping"] = base.bend_damping * scale["bend_stiffness"]
+    if "bend_stiffness" in fields:
+        base = with_stiffness(base, fields.pop("bend_stiffness"))
     return dataclasses.replace(base, name=name, source="mismatch", **fields)
+
+
+def with_stiffness(spec: CableSpec, bend_stiffness: float) -> CableSpec:
+    """``spec`` with the bending stiffness E*I = ``bend_stiffness`` (N*m^2) and its damping rescaled to
+    match: the damping is Kelvin-Voigt, so the retardation time ``bend_damping / bend_stiffness`` is kept."""
+    return dataclasses.replace(spec, bend_stiffness=bend_stiffness,
+                               bend_damping=spec.bend_damping * bend_stiffness / spec.bend_stiffness)
 
 
 # Cable mismatch beyond the paper's rows: E*I x0.3 and x3, mass x3, length x0.6 and x1.4 (issue 12).

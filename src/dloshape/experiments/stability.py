@@ -10,7 +10,7 @@ import numpy as np
 from dloshape.control.interpolate import resample_nodes
 from dloshape.control.stability import target_stability
 from dloshape.core import DEFAULT_COMMAND_BOUND
-from dloshape.experiments.targets import make_target
+from dloshape.experiments.targets import TARGETS_PER_CABLE, make_target
 from dloshape.models.base import DynamicsModel
 from dloshape.sim.cable import CableSpec
 
@@ -24,8 +24,8 @@ class TargetStability:
     stable: bool  # below 1: locally asymptotically stable at that target
 
 
-def target_set_stability(model: DynamicsModel, cable: CableSpec, targets: int = 10, bound: float | None = None,
-                         seed: int = 0) -> Iterator[TargetStability]:
+def target_set_stability(model: DynamicsModel, cable: CableSpec, targets: int = TARGETS_PER_CABLE,
+                         bound: float | None = None, seed: int = 0) -> Iterator[TargetStability]:
     """The check at each of the cable's first ``targets`` target shapes, one at a time (on the model's
     node count: a cable of another n is interpolated), at rest; ``bound``: epsilon (default: the MPC's)."""
     spec = model.spec

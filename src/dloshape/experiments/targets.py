@@ -15,11 +15,14 @@ import numpy as np
 
 from dloshape.core import N_JOINTS, Observation
 from dloshape.data.motion import WaypointMotion
-from dloshape.errors import ConfigError
+from dloshape.errors import ConfigError, DataError, first_line
 from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv
 
-__all__ = ["Target", "dataset_targets", "make_target", "rigid_target", "select_targets", "start_trial"]
+__all__ = ["TARGETS_PER_CABLE", "Target", "dataset_targets", "make_target", "read_target_file", "rigid_target",
+           "select_targets", "start_trial"]
+
+TARGETS_PER_CABLE = 10  # a cable's target set: targets 0..9, as in the paper's Table III
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,28 @@ def make_target(cable: CableSpec, index: int, seed: int = 0, max_attempts: int =
         if obs is not None and obs.status.ok and np.abs(obs.velocities).max() < 1e-2:
             return Target(obs.positions.copy(), obs.joint_positions.copy(), index)
     raise ConfigError(f"could not make a feasible target {index} for cable {cable.name!r}")
+
+
+def read_target_file(path: str | Path, cable: CableSpec) -> np.ndarray:
+    """A target shape saved with ``numpy.save``: (n, 3) node positions, m, for ``cable``'s n nodes.
+
+    Raises:
+        DataError: The file cannot be read.
+        ConfigError: It holds no real numbers, the wrong shape for the cable, or NaN or inf.
+    """
+    try:
+        target = np.load(path)
+    except (OSError, ValueError, EOFError) as exc:  # EOFError: an empty file
+        raise DataError(f"{path}: cannot read the target ({first_line(exc)})") from None
+    if not np.issubdtype(target.dtype, np.number) or np.issubdtype(target.dtype, np.complexfloating):
+        raise ConfigError(f"{path}: the target must hold real numbers (node positions, m), got {target.dtype} "
+                          "values")
+    if target.shape != (cable.n_nodes, 3):
+        raise ConfigError(f"{path}: target has shape {target.shape}, the {cable.name!r} cable needs "
+                          f"({cable.n_nodes}, 3)")
+    if not np.isfinite(target).all():
+        raise ConfigError(f"{path}: the target contains NaN or inf")
+    return np.asarray(target)
 
 
 def _yaw(theta: float) -> np.ndarray:

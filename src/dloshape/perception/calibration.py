@@ -14,9 +14,10 @@ import numpy as np
 
 from dloshape.errors import ConfigError, DataError
 from dloshape.perception.camera import CameraModel, StereoRig
-from dloshape.perception.stereo import _cv2
+from dloshape.perception.stereo import require_cv2
 
-__all__ = ["board_points", "check_board", "check_world_from_board", "find_corners", "stereo_calibrate"]
+__all__ = ["board_points", "check_board", "check_world_from_board", "find_corners", "read_image_pairs",
+           "stereo_calibrate"]
 
 
 def board_points(board: tuple[int, int], square: float) -> np.ndarray:
@@ -28,7 +29,7 @@ def board_points(board: tuple[int, int], square: float) -> np.ndarray:
 
 def find_corners(image: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
     """Sub-pixel inner corners (N, 2) of the board in an RGB or grey image, or ``None``."""
-    cv2 = _cv2()
+    cv2 = require_cv2()
     grey = image if image.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
     found, corners = cv2.findChessboardCorners(grey, board, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
                                                | cv2.CALIB_CB_NORMALIZE_IMAGE)
@@ -68,6 +69,28 @@ def check_world_from_board(pose: object) -> np.ndarray:
     return a
 
 
+def read_image_pairs(first: str, second: str) -> tuple[list[np.ndarray], list[np.ndarray], int]:
+    """The grey images matched by the globs ``first`` and ``second`` (each sorted by name), and the
+    number of pairs.
+
+    Raises:
+        DataError: The globs match different numbers of files, or none, or a file is not an image.
+    """
+    import glob
+
+    cv2 = require_cv2()
+    files = [sorted(glob.glob(pattern)) for pattern in (first, second)]
+    if not files[0] or len(files[0]) != len(files[1]):
+        raise DataError(f"need the same, non-zero number of images for both cameras, got {len(files[0])} and "
+                        f"{len(files[1])}")
+    images = [[cv2.imread(f, cv2.IMREAD_GRAYSCALE) for f in group] for group in files]
+    for group, names in zip(images, files, strict=True):
+        for image, name in zip(group, names, strict=True):
+            if image is None:
+                raise DataError(f"{name}: not a readable image")
+    return images[0], images[1], len(files[0])
+
+
 def stereo_calibrate(first: Sequence[np.ndarray], second: Sequence[np.ndarray], board: tuple[int, int],
                      square: float, world_from_board: np.ndarray | None = None,
                      min_pairs: int = 5) -> tuple[StereoRig, float]:
@@ -87,7 +110,7 @@ def stereo_calibrate(first: Sequence[np.ndarray], second: Sequence[np.ndarray], 
     check_board(board, square)
     if world_from_board is not None:
         world_from_board = check_world_from_board(world_from_board)
-    cv2 = _cv2()
+    cv2 = require_cv2()
     if len(first) != len(second):
         raise ConfigError(f"got {len(first)} images from the first camera and {len(second)} from the second")
     obj = board_points(board, square)

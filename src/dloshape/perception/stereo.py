@@ -14,10 +14,11 @@ import numpy as np
 from dloshape.errors import ConfigError
 from dloshape.perception.camera import StereoRig
 
-__all__ = ["PerceptionResult", "StereoPerception", "detect_markers"]
+__all__ = ["PerceptionResult", "StereoPerception", "detect_markers", "require_cv2"]
 
 
-def _cv2() -> Any:
+def require_cv2() -> Any:
+    """The ``cv2`` module, or a ConfigError naming the extra that installs it."""
     try:
         import cv2
     except ImportError:
@@ -33,7 +34,7 @@ def detect_markers(image: np.ndarray, hue: tuple[int, int] = (45, 80), min_satur
     moves towards the light. With ``expected`` markers and fewer blobs, blobs far from round are taken
     for two balls seen overlapping and split in two (k-means on their pixels); the stereo match's
     epipolar and reprojection checks reject a split that does not fit."""
-    cv2 = _cv2()
+    cv2 = require_cv2()
     hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
     lo = np.array([hue[0], min_saturation, min_value], np.uint8)
     hi = np.array([hue[1], 255, 255], np.uint8)
@@ -175,7 +176,7 @@ class StereoPerception:
         return best[1]
 
     def _triangulate(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-        cv2 = _cv2()
+        cv2 = require_cv2()
         hom = cv2.triangulatePoints(self.rig.first.P, self.rig.second.P, x1.T.astype(float), x2.T.astype(float))
         return (hom[:3] / hom[3]).T
 

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from dloshape.errors import ConfigError, DataError
-from dloshape.perception.stereo import _cv2
+from dloshape.perception.stereo import require_cv2
 
 __all__ = ["BaslerCameraPair", "CameraPair", "OpenCVCameraPair", "camera_spec", "open_camera_pair"]
 
@@ -39,8 +39,8 @@ class OpenCVCameraPair:
     """Two ``cv2.VideoCapture`` devices."""
 
     def __init__(self, first: int | str, second: int | str):
-        cv2 = _cv2()
-        self._cv2 = cv2
+        cv2 = require_cv2()
+        self.require_cv2 = cv2
         self._caps = [cv2.VideoCapture(first), cv2.VideoCapture(second)]
         for cap, name in zip(self._caps, (first, second), strict=True):
             if not cap.isOpened():
@@ -54,7 +54,7 @@ class OpenCVCameraPair:
             ok, frame = cap.retrieve()
             if not ok:
                 raise DataError("a camera returned no image")
-            images.append(self._cv2.cvtColor(frame, self._cv2.COLOR_BGR2RGB))
+            images.append(self.require_cv2.cvtColor(frame, self.require_cv2.COLOR_BGR2RGB))
         return images[0], images[1]
 
     def close(self) -> None:
