@@ -1,26 +1,12 @@
+"""``dloshape bench``."""
+
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
-from dloshape import CABLES
 from dloshape.cli import main
-
-
-def test_cables_table(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["cables"]) == 0
-    out = capsys.readouterr().out
-    for name in CABLES:
-        assert name in out
-
-
-def test_cables_json(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["cables", "--json", "--no-pluck"]) == 0
-    data = json.loads(capsys.readouterr().out)
-    assert data["original"]["segments"] == 12 and data["original"]["nodes"] == 24
-    assert "f1_hz" not in data["original"]
 
 
 def test_bench_sim_json(capsys: pytest.CaptureFixture[str]) -> None:
@@ -32,20 +18,6 @@ def test_bench_sim_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert rtf == pytest.approx(result["steps_per_second"] * result["control_period_s"])
     assert rtf == pytest.approx(result["physics_steps_per_second"] * result["timestep_s"])
     assert 0 < rtf < 1e4
-
-
-def test_bad_input_is_one_line_error(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--scripted", "--cable", "spaghetti", "--no-video", "--out", "/tmp/x"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("dloshape: error:") and "spaghetti" in err and "\n" not in err
-
-
-@pytest.mark.render
-def test_demo_writes_picture_and_video(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--scripted", "--out", str(tmp_path), "--duration", "1"]) == 0
-    assert (tmp_path / "scripted_motion.png").stat().st_size > 1000
-    assert (tmp_path / "scripted_motion.mp4").stat().st_size > 1000
-    assert "failures: []" in capsys.readouterr().out
 
 
 def test_bench_collect_json(capsys: pytest.CaptureFixture[str]) -> None:
@@ -79,41 +51,6 @@ def test_bench_model_json(capsys: pytest.CaptureFixture[str]) -> None:
             assert row["max_abs_diff"] < (1e-5 if kernel_paths()[name][1] == "fp32" else 0.05)
 
 
-def test_bundled_model_loads_and_matches_its_card() -> None:
-    import numpy as np
-    import torch
-
-    from dloshape.models import load_model
-    from dloshape.pretrained import default_checkpoint, demo_target
-
-    model = load_model(default_checkpoint(), nodes=24, state="pos")
-    assert model.spec.history == 5 and sum(p.numel() for p in model.parameters()) == 933672
-    assert model.checkpoint is not None and model.checkpoint.fps == 20.0
-    assert "optimizer" not in torch.load(default_checkpoint(), weights_only=True)
-    assert np.load(demo_target()).shape == (24, 3)
-
-
-@pytest.mark.slow
-def test_demo_reaches_the_bundled_target(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--out", str(tmp_path), "--no-video"]) == 0
-    out = capsys.readouterr().out
-    assert "SUCCESS" in out and (tmp_path / "control.png").stat().st_size > 1000
-
-
-def test_control_through_the_stereo_cameras_at_the_models_rate(tmp_path: Path,
-                                                                capsys: pytest.CaptureFixture[str]) -> None:
-    pytest.importorskip("cv2", reason="the perception extra is not installed")
-    from dloshape.models import ModelSpec, build_model
-    from dloshape.models.checkpoint import save_checkpoint
-
-    ckpt = tmp_path / "five.pt"
-    save_checkpoint(ckpt, build_model(ModelSpec("timeseries", "pos", 2, 7, hidden=8, layers=1)).eval(), fps=5.0)
-    assert main(["control", "--checkpoint", str(ckpt), "--cable", "real_original", "--target", "0",
-                 "--perception", "stereo", "--time-limit", "0.4", "--threads", "1", "--json"]) == 0
-    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["steps"] == 2 and result["failure"] == "timeout"  # 0.4 s at 5 Hz, on perceived shapes
-
-
 @pytest.mark.slow
 def test_bench_mpc_names_its_path_and_times_every_kernel_path() -> None:
     from dloshape.bench import bench_mpc
@@ -126,3 +63,33 @@ def test_bench_mpc_names_its_path_and_times_every_kernel_path() -> None:
         assert row["speedup"] == pytest.approx(result["batched_eager_ms"] / row["mpc_step_ms"]), name
     # the default is one of the paths, by the name it runs under
     assert result["path"] in kernel_paths() or result["path"] in ("numba", "onednn", "eager")
+
+
+@pytest.mark.parametrize(("args", "states", "warned"), [(["--states", "7"], 7, False), ([], 200, False),
+                                                         (["--steps", "7"], 7, True)])
+def test_bench_decisions_counts_states_and_steps_is_a_deprecated_alias(
+        args: list[str], states: int, warned: bool, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from dloshape import bench
+
+    calls: list[int] = []
+
+    def fake(states: int, checkpoint: str | None, seed: int) -> dict[str, object]:
+        calls.append(states)
+        return {"states": states}
+
+    monkeypatch.setattr(bench, "bench_decisions", fake)
+    assert main(["bench", "decisions", "--json", *args]) == 0
+    captured = capsys.readouterr()
+    assert calls == [states] and json.loads(captured.out)["states"] == states
+    assert ("dloshape: warning: bench decisions --steps is deprecated" in captured.err) == warned, captured.err
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["decisions", "--steps", "3", "--states", "4"], "bench decisions: give --states alone"),
+    (["sim", "--states", "4"], "--states: only with bench decisions")])
+def test_bench_states_is_refused_where_it_means_nothing(args: list[str], message: str,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"dloshape: error: {message}") and err.count("\n") == 1, err

@@ -1,9 +1,12 @@
 """Bad input to any command ends in one line, ``dloshape: error: ...`` (or argparse's usage error), status 2.
 
-Every row runs the real command line in a subprocess, in an empty folder holding small fixture files,
-and checks the promise: status 2, no traceback, the last line of stderr is the error, a fragment of
-the message, and that the folder is exactly as it was (nothing written, nothing half-made). Every
-check here happens before any long work: no row simulates more than a reset of the cell.
+Every row runs the command line in an empty folder holding small fixture files, and checks the
+promise: status 2, no traceback, the last line of stderr is the error, a fragment of the message,
+and that the folder is exactly as it was (nothing written, nothing half-made). Most rows call
+``main()`` in this process; the rows marked ``subprocess`` (those that set the environment MuJoCo
+reads at import, and a few that check the real exit status of ``python -m dloshape.cli``) start an
+interpreter. Every check here happens before any long work: no row simulates more than a reset of
+the cell.
 """
 
 from __future__ import annotations
@@ -98,11 +101,12 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _row(name: str, args: str | list[str], message: str, *, env: dict[str, str] | None = None,
-         needs: str = "") -> object:
+         needs: str = "", own_process: bool = False) -> object:
     """One probe: the arguments (a string split on spaces, or a list), a fragment of the message,
-    extra environment, and what it needs (``readonly``: a folder the user cannot write; ``cv2``;
-    ``no-ur-rtde``)."""
-    return pytest.param(args.split() if isinstance(args, str) else args, message, env or {}, needs, id=name)
+    extra environment (such a row runs in a subprocess), what it needs (``readonly``: a folder the user
+    cannot write; ``cv2``; ``no-ur-rtde``), and whether it runs in a subprocess (``own_process``)."""
+    return pytest.param(args.split() if isinstance(args, str) else args, message, env or {}, needs,
+                        bool(env) or own_process, id=name)
 
 
 ROWS = [
@@ -138,7 +142,7 @@ ROWS = [
     _row("demo-time-limit-nan", "demo --time-limit nan --out d", "argument --time-limit: must be a finite number"),
     _row("demo-time-limit-0", "demo --time-limit 0 --out d", "argument --time-limit: must be a finite number"),
     _row("collect-ray-unreachable", "collect --backend ray --address 127.0.0.1:1 --out r.h5",
-         "cannot reach the Ray cluster at 127.0.0.1:1 (connection refused within 5 s)"),
+         "cannot reach the Ray cluster at 127.0.0.1:1 (connection refused within 5 s)", own_process=True),
     _row("collect-address-without-ray", "collect --address 127.0.0.1:1 --out r.h5",
          "an address is for the ray backend"),
     _row("collect-duration-inf", "collect --duration inf", "argument --duration: must be a finite number > 0"),
@@ -154,7 +158,7 @@ ROWS = [
     _row("train-rollout-loss-too-long", "train --data tiny.h5 --history 5 --rollout-loss 10 --out t.pt",
          "history + horizon (15) exceeds the 12 frames of an episode"),
     _row("train-rollout-loss-0", "train --data tiny.h5 --rollout-loss 0 --out t.pt",
-         "argument --rollout-loss: must be an integer in 1..1000"),
+         "argument --rollout-loss: must be an integer in 1..1000", own_process=True),
     _row("train-rollout-loss-text", "train --data tiny.h5 --rollout-loss many --out t.pt",
          "argument --rollout-loss: must be an integer in 1..1000, got 'many'"),
     _row("train-patience-0", "train --data tiny.h5 --patience 0 --out t.pt",
@@ -187,6 +191,8 @@ ROWS = [
     # 7. benchmarks and the scripted demo
     _row("bench-sim-steps-negative", "bench sim --steps -5", "argument --steps: must be an integer >= 1"),
     _row("bench-model-repeats-0", "bench model --repeats 0", "argument --repeats: must be an integer >= 1"),
+    _row("bench-decisions-states-0", "bench decisions --states 0", "argument --states: must be an integer >= 1"),
+    _row("bench-sim-states", "bench sim --states 4", "--states: only with bench decisions"),
     _row("bench-allow-busy-without-results", "bench sim --allow-busy", "--allow-busy: only with --results"),
     _row("demo-scripted-duration-0", "demo --scripted --duration 0 --out d", "argument --duration: must be a finite"),
     # 8. the real cell's file
@@ -199,7 +205,8 @@ ROWS = [
     _row("real-robot-unreachable", "control --real cell_ok.json --cable real_original --checkpoint tiny5.pt "
          "--target zeros7.npy", "rtde_control", needs="no-ur-rtde"),
     # 9. corrupt files
-    _row("info-corrupt-cable", "info corrupt.h5", "corrupt.h5: corrupt dataset attribute 'cable' (not JSON"),
+    _row("info-corrupt-cable", "info corrupt.h5", "corrupt.h5: corrupt dataset attribute 'cable' (not JSON",
+         own_process=True),
     _row("info-cable-without-fields", "info no_length.h5", "no_length.h5: corrupt dataset attribute 'cable'"),
     _row("train-corrupt-cable", "train --data corrupt.h5 --out t.pt", "corrupt dataset attribute 'cable'"),
     _row("evaluate-corrupt-cable", "evaluate --data corrupt.h5 --checkpoint tiny.pt",
@@ -227,7 +234,7 @@ ROWS = [
     _row("control-plot-read-only", "control --plot ro/p.png", "--plot ro/p.png: cannot write in ro", needs="readonly"),
     _row("control-video-extension", "control --video v.txt", "--video v.txt: video path must end in .mp4 or .gif"),
     # 13. an empty value is a mistake, not "not given" (collect --out '' wrote data/original.h5)
-    _row("collect-out-empty", ["collect", "--out", ""], "argument --out: must not be empty"),
+    _row("collect-out-empty", ["collect", "--out", ""], "argument --out: must not be empty", own_process=True),
     _row("control-checkpoint-empty", ["control", "--checkpoint", ""], "argument --checkpoint: must not be empty"),
     _row("control-plot-empty", ["control", "--plot", ""], "argument --plot: must not be empty"),
     _row("control-video-empty", ["control", "--video", ""], "argument --video: must not be empty"),
@@ -254,7 +261,7 @@ ROWS = [
     # here); it simulates the few steps each attempt lasts.
     _row("collect-every-attempt-diverges",
          "collect --mass 1e9 --episodes 1 --duration 0.5 --workers 1 --quiet --out d.h5",
-         "every attempt of all 1 episode(s) was dropped"),
+         "every attempt of all 1 episode(s) was dropped", own_process=True),
     # outputs' sidecars of the wrong kind
     _row("collect-parts-is-a-file", "collect --episodes 1 --out p.h5", "p.h5.parts: exists and is not a folder"),
     _row("collect-lock-is-a-folder", "collect --episodes 1 --out l.h5", "l.h5.lock: a folder where l.h5's lock file"),
@@ -331,9 +338,27 @@ def _run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.Complete
                           text=True, timeout=120)
 
 
-@pytest.mark.parametrize(("args", "message", "env", "needs"), ROWS)
+def _main(args: list[str], cwd: Path, monkeypatch: pytest.MonkeyPatch,
+          capsys: pytest.CaptureFixture[str]) -> subprocess.CompletedProcess[str]:
+    """``main(args)`` in this process, in ``cwd``: its exit status (argparse's SystemExit too) and output."""
+    from dloshape.cli import main
+
+    capsys.readouterr()  # what earlier code printed is not this row's
+    with monkeypatch.context() as scoped:
+        scoped.chdir(cwd)
+        try:
+            status = main(args)
+        except SystemExit as exc:
+            status = exc.code if isinstance(exc.code, int) else 1
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(args, status, out, err)
+
+
+@pytest.mark.parametrize(("args", "message", "env", "needs", "in_subprocess"), ROWS)
 def test_bad_input_is_one_line_before_any_work(args: list[str], message: str, env: dict[str, str], needs: str,
-                                               fixtures: Path, tmp_path: Path) -> None:
+                                               in_subprocess: bool, fixtures: Path, tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
     if needs == "cv2":
         pytest.importorskip("cv2", reason="the perception extra is not installed")
     if needs == "no-ur-rtde" and importlib.util.find_spec("rtde_control") is not None:
@@ -357,7 +382,7 @@ def test_bad_input_is_one_line_before_any_work(args: list[str], message: str, en
                     pytest.skip("no folder here refuses this user's writes")
                 (tmp_path / "ro").symlink_to(unwritable)
         before = _snapshot(tmp_path)
-        result = _run(args, tmp_path, env)
+        result = _run(args, tmp_path, env) if in_subprocess else _main(args, tmp_path, monkeypatch, capsys)
         after = _snapshot(tmp_path)
     finally:
         if not (tmp_path / "ro").is_symlink():
