@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from dloshape.cli.docs import render
-from dloshape.cli.main import build_parser
+from dloshape.cli.parser import build_parser
 
 CLI_MD = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from dloshape.cli.main import main
+from dloshape.cli.parser import main
 
 sys.exit(main())

@@ -1,15 +1,14 @@
 """``docs/cli.md``, rendered from the parser: ``python -m dloshape.cli.docs > docs/cli.md`` (``make docs``).
 
-Every command's usage and options come from :func:`~dloshape.cli.main.build_parser`, so the page
+Every command's usage and options come from :func:`~dloshape.cli.parser.build_parser`, so the page
 cannot drift from ``--help``; a test compares the file with :func:`render`.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 
-from dloshape.cli.main import build_parser
+from dloshape.cli.parser import build_parser
 
 __all__ = ["render"]
 
@@ -58,9 +57,16 @@ def _commands(parser: argparse.ArgumentParser) -> dict[str, tuple[str, argparse.
     return {name: (helps.get(name, ""), sub) for name, sub in action.choices.items()}
 
 
+class _Formatter(argparse.HelpFormatter):
+    """argparse's help at :data:`WIDTH` columns, whatever the terminal."""
+
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, width=WIDTH)
+
+
 def _help(parser: argparse.ArgumentParser) -> str:
-    """``parser``'s ``--help`` at :data:`WIDTH` columns, whatever the terminal."""
-    parser.formatter_class = functools.partial(argparse.HelpFormatter, width=WIDTH)  # type: ignore[assignment]
+    """``parser``'s ``--help`` at :data:`WIDTH` columns."""
+    parser.formatter_class = _Formatter
     return parser.format_help().rstrip()
 
 
