@@ -54,6 +54,7 @@ def _commands(parser: argparse.ArgumentParser) -> dict[str, tuple[str, argparse.
     """Each command's name, one-line help and parser, in ``--help``'s order."""
     (action,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     helps = {choice.dest: choice.help or "" for choice in action._choices_actions}
+    assert isinstance(action.choices, dict)  # argparse keeps the subparsers by name
     return {name: (helps.get(name, ""), sub) for name, sub in action.choices.items()}
 
 
