@@ -30,7 +30,7 @@ __all__ = ["add_parser"]
 def add_parser(sub: Any) -> None:
     """Add ``control`` and ``stability`` to the subcommands ``sub``."""
     from dloshape.control.interpolate import METHODS as INTERPOLATIONS
-    from dloshape.control.loop import METHODS, TrialConfig
+    from dloshape.control.loop import DEFAULT_METHOD, METHODS, TrialConfig
     from dloshape.control.mpc import MAX_HORIZON, MPC_PRESETS
     from dloshape.experiments.targets import TARGETS_PER_CABLE
     from dloshape.models.fast import PRECISIONS
@@ -41,8 +41,10 @@ def add_parser(sub: Any) -> None:
     add_cable_args(p)
     p.add_argument("--target", default="0", help=f"index 0..{TARGETS_PER_CABLE - 1} into the cable's target set, "
                    "or an (n, 3) .npy file")
-    p.add_argument("--method", default=str(trial.method), choices=METHODS,
-                   help="MPC, + online learning, + interpolation (default: %(default)s)")
+    p.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS,
+                   help="ends: the end servo (no model; needs the arms' kinematics: the simulator); mpc: DE-MPC over "
+                   "the model, + online learning (ol), + interpolation (i); jacobian: Jacobian servoing; oracle: the "
+                   "joint servo to the target's joints (default: %(default)s)")
     p.add_argument("--interpolation", default=trial.interpolation, choices=INTERPOLATIONS,
                    help="node-count mapping (default: %(default)s)")
     p.add_argument("--time-limit", type=positive(), default=trial.time_limit,
@@ -56,8 +58,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--tolerance", type=positive(), default=trial.tolerance,
                    help="success threshold e, m, > 0 (default: %(default)s)")
     p.add_argument("--controller", choices=list(MPC_PRESETS), default="hold",
-                   help="the MPC's plan: hold (move, then stop, over a 0.8 s horizon, with the stop-and-settle "
-                   "rule) or paper (the paper's H = 5 held command; default: %(default)s)")
+                   help="the MPC's plan (--method mpc...): hold (move, then stop, over a 0.8 s horizon, with the "
+                   "stop-and-settle rule) or paper (the paper's H = 5 held command; default: %(default)s)")
     p.add_argument("--horizon", type=int_in(1, MAX_HORIZON),
                    help=f"MPC horizon h, 1..{MAX_HORIZON} steps (default: the controller's, "
                    f"{'/'.join(str(c.horizon) for c in MPC_PRESETS.values())})")
@@ -116,7 +118,7 @@ def _load_target(spec: str, cable: CableSpec) -> tuple[Any, Any]:
 def _cmd_control(args: argparse.Namespace) -> None:
     import dataclasses
 
-    from dloshape.control.loop import Method, TrialConfig
+    from dloshape.control.loop import Method, TrialConfig, default_trial
     from dloshape.control.mpc import MPC_PRESETS
     from dloshape.experiments.harness import TrialOutputs, run_shape_trial
     from dloshape.experiments.plots import check_plot_path
@@ -148,11 +150,13 @@ def _cmd_control(args: argparse.Namespace) -> None:
         raise ConfigError("--method oracle needs a target with its joint configuration: a target index, not a .npy")
     mpc = MPC_PRESETS[args.controller]
     mpc = dataclasses.replace(mpc, seed=args.seed, horizon=args.horizon or mpc.horizon)
-    config = TrialConfig(method=method, time_limit=args.time_limit, tolerance=args.tolerance, hold=args.hold,
-                         latency=args.latency, noise=args.noise, interpolation=args.interpolation, mpc=mpc,
-                         settle=TrialConfig().settle if args.controller == "hold" else None,
-                         fast_threads=args.threads or default_threads(), precision=args.precision,
-                         device=args.device)
+    # the end servo settles by itself (default_trial); every other method gets the gate with the hold plan
+    hold_gate = TrialConfig().settle if args.controller == "hold" else None
+    gate = {} if method.controller == "ends" else {"settle": hold_gate}
+    config = default_trial(method, time_limit=args.time_limit, tolerance=args.tolerance, hold=args.hold,
+                           latency=args.latency, noise=args.noise, interpolation=args.interpolation, mpc=mpc,
+                           fast_threads=args.threads or default_threads(), precision=args.precision,
+                           device=args.device, **gate)
     run = run_shape_trial(model, cable, target, config, start=args.seed, perception=args.perception == "stereo",
                           real=real, target_joints=target_joints,
                           outputs=TrialOutputs(video=video, plot=plot, progress_every=None if args.json else 1.0,

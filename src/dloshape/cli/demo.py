@@ -12,12 +12,13 @@ __all__ = ["add_parser"]
 
 def add_parser(sub: Any) -> None:
     """Add ``demo`` to the subcommands ``sub``."""
-    from dloshape.demo import DEMO_METHODS, DEMO_TIME_LIMIT
+    from dloshape.demo import DEMO_METHOD, DEMO_METHODS, DEMO_TIME_LIMIT
 
     p = sub.add_parser("demo", help="run the main job on built-in defaults and write results to ./dloshape-demo/")
     p.add_argument("--out", default="dloshape-demo", help="output folder (default: %(default)s)")
-    p.add_argument("--method", default=DEMO_METHODS[-1], choices=DEMO_METHODS,
-                   help="controller (default: %(default)s)")
+    p.add_argument("--method", default=DEMO_METHOD, choices=DEMO_METHODS,
+                   help="controller: ends (the end servo, no model), or the bundled model's MPC, + online learning "
+                   "(default: %(default)s)")
     p.add_argument("--time-limit", type=positive(), default=DEMO_TIME_LIMIT,
                    help="seconds of simulated time, > 0 (default: %(default)s)")
     p.add_argument("--checkpoint", help="model (default: the bundled pretrained model)")

@@ -29,7 +29,8 @@ def add_parser(sub: Any) -> None:
                    "held-out frames of data/<cable>.h5, home starts; near: the paper's sizes on generated targets; "
                    "hard: targets further away; peer: Yu et al.'s e = 1.8 cm held 1 s, every controller (MPC in bf16), "
                    "on the original cable (peer-shorter: on the shorter one; peer-h10: its MPC row with H = 10; "
-                   "peer-hold: the default controller on the six cables, beside the oracle); "
+                   "peer-hold: the MPC's default plan on the six cables, beside the oracle; peer-ends: the end servo, "
+                   "the default controller, on the six cables and the five mismatch cables, beside the oracle); "
                    "realtime: paper with a one-step measurement delay and 3 mm node noise; quick-bf16: quick with "
                    "the MPC's model in bfloat16 (quick-bf16-checked: with precision bf16-checked); "
                    "mismatch: cables the model was not trained on")

@@ -250,7 +250,7 @@ def run_trial(env: Cell, model: DynamicsModel, target: np.ndarray, config: Trial
         raise ConfigError("the oracle needs the joint configuration recorded with the target")
     if method.controller == "ends" and not isinstance(env, GripperKinematics):
         raise ConfigError(f"--method ends needs a cell that knows its arms' kinematics (grip_frames, "
-                          f"twist_to_command); {type(env).__name__} does not")
+                          f"twist_to_command); {type(env).__name__} does not: use --method mpc")
     if spec.state == "pos-vel":
         state_of = lambda o: np.concatenate([o.positions, o.velocities], axis=-1)  # noqa: E731
     else:
