@@ -19,18 +19,20 @@ from typing import TYPE_CHECKING, Any
 from dloshape.errors import ConfigError, DataError, DloShapeError, SimulationDivergedError
 
 if TYPE_CHECKING:
-    from dloshape.sim import CABLES, CableSpec, DualArmCableEnv, EnvConfig, Observation, SceneConfig, Status
+    from dloshape.cable_spec import CableSpec
+    from dloshape.sim import CABLES, DualArmCableEnv, EnvConfig, Observation, SceneConfig, Status
 
-# The simulator's names load MuJoCo: they are imported on first use, so that ``import dloshape.control``
-# (or models, or train) does not load the simulator.
-_FROM_SIM = ("CABLES", "CableSpec", "DualArmCableEnv", "EnvConfig", "Observation", "SceneConfig", "Status")
+# Every name but the errors is imported on first use (PEP 562), so that ``import dloshape.control``
+# (or models, or train) loads no more than it needs: the simulator's names load MuJoCo.
+_LAZY = {"CableSpec": "dloshape.cable_spec", **dict.fromkeys(
+    ("CABLES", "DualArmCableEnv", "EnvConfig", "Observation", "SceneConfig", "Status"), "dloshape.sim")}
 
 
 def __getattr__(name: str) -> Any:
-    if name in _FROM_SIM:
-        import dloshape.sim
+    if name in _LAZY:
+        import importlib
 
-        return getattr(dloshape.sim, name)
+        return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'dloshape' has no attribute {name!r}")
 
 

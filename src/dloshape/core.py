@@ -12,12 +12,11 @@ right's).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-if TYPE_CHECKING:  # a type only: the controller, which drives any cell, does not import the simulator
-    from dloshape.sim.cable import CableSpec
+from dloshape.cable_spec import CableSpec
 
 __all__ = ["ARM_NAMES", "DEFAULT_COMMAND_BOUND", "D_L_RATIO", "JOINTS_PER_ARM", "N_JOINTS", "Cell", "Observation",
            "Status", "end_node_span", "split_arms"]

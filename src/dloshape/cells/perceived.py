@@ -12,11 +12,11 @@ import dataclasses
 
 import numpy as np
 
+from dloshape.cable_spec import CableSpec
 from dloshape.core import Observation
 from dloshape.errors import ConfigError
 from dloshape.perception.camera import StereoRig, mujoco_camera
 from dloshape.perception.stereo import PerceptionResult, StereoPerception
-from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv
 from dloshape.sim.scene import STEREO_CAMERAS
 

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.cable_spec import CableSpec
 from dloshape.core import D_L_RATIO, N_JOINTS, Observation, Status, end_node_span, split_arms
 from dloshape.errors import ConfigError, DataError
 from dloshape.perception.camera import StereoRig
@@ -39,7 +40,6 @@ from dloshape.robots.cameras import CameraPair, OpenCVCameraPair, camera_spec, o
 from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
 from dloshape.robots.safety import SafeArm, SafetyConfig, SafetyStop
 from dloshape.sim import mujoco  # MuJoCo as dloshape.sim imports it: under a checked MUJOCO_GL
-from dloshape.sim.cable import CableSpec
 from dloshape.sim.scene import build_scene
 
 __all__ = ["CameraPair", "NodeSource", "OpenCVCameraPair", "RealCell", "RealCellConfig", "build_real_cell",

@@ -14,8 +14,8 @@ from dloshape.core import N_JOINTS, Observation
 from dloshape.sim.env import DualArmCableEnv
 
 if TYPE_CHECKING:
+    from dloshape.cable_spec import CableSpec
     from dloshape.cells.real import RealCell, RealCellConfig
-    from dloshape.sim.cable import CableSpec
 
 __all__ = ["SimArmDriver", "SimArms", "SimCameras", "dry_run_cell"]
 

@@ -26,13 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from dloshape.cable_spec import CableSpec
 from dloshape.data.motion import MotionConfig, WaypointMotion
 from dloshape.data.store import EPISODE_FIELDS, read_info, write_dataset
 from dloshape.errors import ConfigError, DataError, SimulationDivergedError, first_line
 from dloshape.jobs import check_backend, run_jobs
 from dloshape.locks import output_lock, resolved_output
 from dloshape.runtime import check_memory
-from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 from dloshape.sim.scene import build_scene
 

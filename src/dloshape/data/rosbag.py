@@ -294,7 +294,7 @@ def import_rosbag(bags: list[str | Path], out: str | Path, topics: BagTopics = B
     Returns:
         A summary: episodes, frames per episode, fps, nodes, frames trimmed to the shortest episode.
     """
-    from dloshape.sim.cable import CableSpec
+    from dloshape.cable_spec import CableSpec
 
     paths = _bag_paths(bags)
     names = _joint_names()

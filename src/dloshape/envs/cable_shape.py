@@ -18,11 +18,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from dloshape.cable_spec import CableSpec
 from dloshape.control.judge import TrialJudge, shape_errors
 from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS, Observation
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.experiments.targets import make_target, start_trial
-from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 
 __all__ = ["REWARD_TYPES", "CableShapeEnv"]

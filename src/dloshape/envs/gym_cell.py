@@ -11,9 +11,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dloshape.cable_spec import CableSpec
 from dloshape.core import Observation, Status
 from dloshape.errors import ConfigError, SimulationDivergedError
-from dloshape.sim.cable import CableSpec
 
 __all__ = ["GymCell"]
 

@@ -17,13 +17,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dloshape.cable_spec import CableSpec
 from dloshape.control.loop import TrialConfig, TrialResult, run_trial
 from dloshape.core import Cell, Observation
 from dloshape.errors import ConfigError, DloShapeError
 from dloshape.experiments.targets import start_trial
 from dloshape.models.base import DynamicsModel
 from dloshape.models.checkpoint import check_pairing, model_fps
-from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv, EnvConfig
 from dloshape.sim.scene import SceneConfig
 

@@ -7,12 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dloshape.cable_spec import CableSpec
 from dloshape.control.interpolate import resample_nodes
 from dloshape.control.stability import target_stability
 from dloshape.core import DEFAULT_COMMAND_BOUND
 from dloshape.experiments.targets import make_target
 from dloshape.models.base import DynamicsModel
-from dloshape.sim.cable import CableSpec
 
 __all__ = ["TargetStability", "target_set_stability"]
 

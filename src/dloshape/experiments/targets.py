@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dloshape.cable_spec import CableSpec
 from dloshape.core import N_JOINTS, Observation
 from dloshape.data.motion import WaypointMotion
 from dloshape.errors import ConfigError
-from dloshape.sim.cable import CableSpec
 from dloshape.sim.env import DualArmCableEnv
 
 __all__ = ["Target", "dataset_targets", "make_target", "rigid_target", "select_targets", "start_trial"]

@@ -14,16 +14,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from dloshape.errors import ConfigError
-
-if TYPE_CHECKING:
-    from dloshape.models.checkpoint import CheckpointInfo
+from dloshape.models.checkpoint_info import CheckpointInfo
 
 __all__ = ["N_COMMANDS", "DynamicsModel", "ModelSpec", "Normalization", "rollout"]
 

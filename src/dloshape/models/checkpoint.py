@@ -9,7 +9,6 @@ resuming the optimizer state.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ import torch
 
 from dloshape.errors import DataError, first_line
 from dloshape.models.base import DynamicsModel, ModelSpec
+from dloshape.models.checkpoint_info import DEFAULT_FPS, CheckpointInfo
 from dloshape.models.registry import build_model
 
 __all__ = ["CHECKPOINT_KIND", "CheckpointInfo", "check_pairing", "checked_weights", "load_checkpoint", "load_model",
@@ -24,43 +24,6 @@ __all__ = ["CHECKPOINT_KIND", "CheckpointInfo", "check_pairing", "checked_weight
 
 CHECKPOINT_KIND = "dloshape-checkpoint"
 CHECKPOINT_VERSION = 1
-DEFAULT_FPS = 20.0  # the dataset default: the rate of a model that did not come from a checkpoint
-
-
-@dataclass(frozen=True)
-class CheckpointInfo:
-    """What a loaded model's checkpoint says besides its weights (``model.checkpoint``).
-
-    Attributes:
-        path: The file it was loaded from.
-        fps: The rate of the data it was trained on; a control loop for the model runs at this rate.
-        cable: The training data's cable (``CableSpec.to_dict()``), ``None`` if not recorded.
-        train_config: The ``TrainConfig`` it was trained with, as a dict.
-        data: The training data: path, episodes, seed.
-        epoch: Epochs done when it was saved.
-        epochs: Epochs planned.
-    """
-
-    path: str
-    fps: float = DEFAULT_FPS
-    cable: dict[str, Any] | None = None
-    train_config: dict[str, Any] = field(default_factory=dict)
-    data: dict[str, Any] = field(default_factory=dict)
-    epoch: int | None = None
-    epochs: int | None = None
-
-    @classmethod
-    def from_payload(cls, path: str | Path, payload: dict[str, Any]) -> CheckpointInfo:
-        try:
-            fps = float(payload.get("fps", DEFAULT_FPS))
-        except (TypeError, ValueError):
-            raise DataError(f"{path}: the checkpoint's fps is not a number ({payload.get('fps')!r})") from None
-        if not 0 < fps < float("inf"):
-            raise DataError(f"{path}: the checkpoint's fps must be positive, got {fps}")
-        epoch, epochs = payload.get("epoch"), payload.get("epochs")
-        return cls(path=str(path), fps=fps, cable=payload.get("cable"),
-                   train_config=dict(payload.get("train_config") or {}), data=dict(payload.get("data") or {}),
-                   epoch=None if epoch is None else int(epoch), epochs=None if epochs is None else int(epochs))
 
 
 def save_checkpoint(path: str | Path, model: DynamicsModel, **meta: Any) -> None:
