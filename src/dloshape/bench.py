@@ -12,7 +12,18 @@ from dloshape.core import end_node_span
 from dloshape.errors import ConfigError
 from dloshape.runtime import one_core, torch_threads
 
-__all__ = ["bench_collect", "bench_model", "bench_mpc", "bench_sim"]
+__all__ = ["bench_collect", "bench_decisions", "bench_model", "bench_mpc", "bench_sim"]
+
+# The decision study's parts moved to dloshape.experiments.decisions; the old names still import from here.
+_STUDY = ("approximation_errors", "decision_gaps", "decision_states", "decisions", "gap_summary")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _STUDY:
+        from dloshape.experiments import decisions
+
+        return getattr(decisions, name)
+    raise AttributeError(f"module 'dloshape.bench' has no attribute {name!r}")
 
 
 def _at_least(name: str, value: int, lowest: int) -> None:
@@ -110,7 +121,7 @@ def bench_model(history: int = 5, nodes: int = 24, state: str = "pos", repeats: 
     (``fast_bf16``, ``speedup_bf16``; its error against fp32 is bfloat16's, ``max_abs_diff_bf16``).
 
     ``path`` names the instruction-set path the default (fp32) fast path ran and ``bf16_path`` the
-    bfloat16 one (``fast.path_name``: amx, avx512-bf16, avx512, avx2, numba, eager); ``paths`` times
+    bfloat16 one (``fast.path_name``: amx, avx512-bf16, avx512, avx2, generic, eager); ``paths`` times
     every path of the kernel this CPU can run (``fast.kernel_paths``, each built for its instruction
     set alone), one thread, side by side in this run against the same ``eager`` figures, with each
     one's largest difference from the eager model. PyTorch's thread count is restored after.
@@ -231,7 +242,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     import torch
 
     from dloshape.control.loop import TrialConfig
-    from dloshape.control.mpc import MPC, ExactCheck, rollout
+    from dloshape.control.mpc import MPC, ExactCheck
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
@@ -262,19 +273,9 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     fast_threads = 2 if default_threads >= 2 else 1
 
     def one_by_one(s: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return torch.cat([model(s[i:i + 1], u[i:i + 1]) for i in range(s.shape[0])])
-
-    class PerCandidateMPC(MPC):
-        def evaluate(self, st: torch.Tensor, pc: torch.Tensor, candidates: np.ndarray,
-                     predict: Any = None) -> np.ndarray:
-            seq = self._sequences(candidates)
-            costs = []
-            with torch.no_grad():
-                for k in range(candidates.shape[0]):
-                    cmds = torch.cat([pc, seq[k:k + 1]], dim=1)
-                    pred = rollout(model, st, cmds, self.config.horizon)
-                    costs.append(super()._cost(pred))
-            return np.concatenate(costs)
+        """The textbook objective's model: each candidate alone, at batch 1."""
+        with torch.no_grad():
+            return torch.cat([model(s[i:i + 1], u[i:i + 1]) for i in range(s.shape[0])])
 
     precision = resolve_precision(model, TrialConfig().precision)  # what `dloshape control` runs
     checked = precision == "bf16-checked"
@@ -300,7 +301,7 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
         "default": (lambda: MPC(default, m, target, threshold, config, check=default_check), default_pool, 2),
         "fp32": (lambda: MPC(fast, m, target, threshold, config), quiet_torch, 2),
         "batched": (lambda: MPC(eager, m, target, threshold, config), default_threads, 2),
-        "per_candidate": (lambda: PerCandidateMPC(one_by_one, m, target, threshold, config), default_threads, 1)}
+        "per_candidate": (lambda: MPC(one_by_one, m, target, threshold, config), default_threads, 1)}
     if checked:  # plain bf16: the default's rollouts without the fp32 check
         makers["bf16"] = (lambda: MPC(default, m, target, threshold, config), default_pool, 2)
     if isinstance(default, FastTimeSeries) and default.backend == "native":
@@ -396,170 +397,15 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
     :class:`~dloshape.control.mpc.ExactCheck`'s bounds on states of another dataset (``seed + 1``):
     over fp32 runs of DE, how far bf16 puts each candidate's cost, the difference of every compared
     pair (trial, parent) and each candidate's predicted spans from fp32's (metres, and fractions of
-    d_L; :func:`approximation_errors`).
+    d_L; :func:`~dloshape.experiments.decisions.approximation_errors`). The study itself is
+    :mod:`dloshape.experiments.decisions`; this runs it on ``threads`` torch threads.
     """
+    from dloshape.experiments.decisions import decision_study
+
     _at_least("states", states, 1)
     _at_least("episodes", episodes, 1)
     with torch_threads(threads):
-        return _bench_decisions(states, checkpoint, episodes, seed)
-
-
-def _bench_decisions(n_states: int, checkpoint: str | None, episodes: int, seed: int) -> dict[str, Any]:
-    from dloshape.control.mpc import ExactCheck
-    from dloshape.core import N_JOINTS
-    from dloshape.errors import ConfigError
-    from dloshape.models import load_model
-    from dloshape.models.fast import EagerPredictor, bf16_kernel, bf16_supported, make_fast
-    from dloshape.pretrained import default_checkpoint
-
-    if not bf16_supported():
-        raise ConfigError("bench decisions compares the bfloat16 path with fp32; this CPU has no native bfloat16")
-    model = load_model(checkpoint or default_checkpoint())
-    states = decision_states(model, n_states, episodes, seed)
-    eager = EagerPredictor(model)
-    reference = decisions(model, eager, states)
-    reseeded = decisions(model, eager, states, seed_offset=100_000)
-    bf16_predictor, fp32_predictor = make_fast(model, threads=1, precision="bf16"), make_fast(model, threads=1)
-    bf16 = decisions(model, bf16_predictor, states)
-    checked = decisions(model, bf16_predictor, states, check=ExactCheck(fp32_predictor))
-    # The yardstick: fp32 with another seed, i.e. how much DE's own randomness moves the choice.
-    g, r, c = (decision_gaps(reference, other) for other in (bf16, reseeded, checked))
-
-    def same_first(other: dict[str, np.ndarray]) -> float:
-        return float(np.mean([np.allclose(a[:N_JOINTS], b[:N_JOINTS])
-                              for a, b in zip(reference["decisions"], other["decisions"], strict=True)]))
-
-    calibration = decision_states(model, max(n_states // 2, 1), episodes, seed + 1)
-    single, pairs, spans = approximation_errors(model, bf16_predictor, fp32_predictor, calibration)
-
-    def quantiles(x: np.ndarray) -> dict[str, float]:
-        return {**{f"p{q}": float(np.percentile(x, q)) for q in (50, 90, 99)}, "max": float(x.max())}
-
-    return {"states": len(states), "episodes": episodes, "seed": seed, "cost_gap_bf16": gap_summary(g),
-            "cost_gap_fp32_other_seed": gap_summary(r), "share_same_first_command": same_first(bf16),
-            "cost_gap_bf16_checked": gap_summary(c), "share_same_first_command_bf16_checked": same_first(checked),
-            "exact_evaluations_per_step_bf16_checked": float(np.mean(checked["exact_evaluations"])),
-            "cost_error_bf16": {**quantiles(single), "candidates": int(single.size), "states": len(calibration),
-                                "seed": seed + 1},
-            "comparison_error_bf16": {**quantiles(pairs), "comparisons": int(pairs.size),
-                                      "states": len(calibration), "seed": seed + 1},
-            "span_error_bf16": {**quantiles(spans), "candidates": int(spans.size), "unit": "d_L"},
-            "bf16_kernel": bf16_kernel(),
-            "checkpoint": str(checkpoint or "bundled")}
-
-
-def decision_states(model: Any, n_states: int = 200, episodes: int = 10,
-                    seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """``bench decisions``' states: ``n_states`` windows (the model's history of states, the past
-    commands, the target: the shape 2 s later) spread over ``episodes`` random-motion episodes of
-    the original cable, collected in memory with ``seed``."""
-    from dloshape.data.collect import CollectConfig, run_episode
-    from dloshape.errors import ConfigError
-    from dloshape.sim import CABLES
-
-    m = model.spec.history
-    cable = CABLES["original"]
-    fps = model.checkpoint.fps if model.checkpoint is not None else CollectConfig.fps
-    if model.spec.nodes != cable.n_nodes or model.spec.state != "pos":
-        raise ConfigError(f"bench decisions runs on the original cable's positions (n = {cable.n_nodes}, state "
-                          f"pos); the model has {model.spec.nodes} nodes, state {model.spec.state}")
-    config = CollectConfig(cable=cable, episodes=episodes, seed=seed, fps=fps)
-    lead = round(2.0 * config.fps)
-    windows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    per_episode = -(-n_states // episodes)
-    for e in range(episodes):
-        arrays = run_episode(config, e).arrays
-        if arrays is None:
-            continue
-        x, u = arrays["positions"], arrays["commands"]
-        starts = np.linspace(m - 1, len(x) - 1 - lead, per_episode).astype(int)
-        windows += [(x[t - m + 1: t + 1], u[t - m + 1: t], x[t + lead]) for t in starts]
-    return windows[:n_states]
-
-
-def decisions(model: Any, predictor: Any, states: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-              seed_offset: int = 0, check: Any = None) -> dict[str, np.ndarray]:
-    """For each state, a fresh default MPC (DE seed: the state's index + ``seed_offset``; ``check``
-    its :class:`~dloshape.control.mpc.ExactCheck`) solves once with ``predictor``; returns its
-    decision vectors, their costs scored by ``model`` in fp32 and the candidates scored again."""
-    import torch
-
-    from dloshape.control.mpc import MPC, MPCConfig
-    from dloshape.models.fast import EagerPredictor
-    from dloshape.sim import CABLES
-
-    m = model.spec.history
-    cable = CABLES["original"]
-    threshold = MPCConfig().stretch_ratio * end_node_span(cable)
-    scorer = EagerPredictor(model)
-    chosen, costs, exact = [], [], []
-    for k, (x, past, target) in enumerate(states):
-        mpc = MPC(predictor, m, target, threshold, MPCConfig(seed=k + seed_offset), check=check)
-        mpc.step(x, past)
-        exact.append(mpc.last_exact_evaluations)
-        s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
-        pc = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
-        chosen.append(mpc.last_decision)
-        costs.append(float(mpc.evaluate(s, pc, mpc.last_decision[None], scorer)[0]))
-    return {"decisions": np.stack(chosen), "costs": np.asarray(costs), "exact_evaluations": np.asarray(exact)}
-
-
-def approximation_errors(model: Any, approx: Any, exact: Any,
-                         states: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each state, DE solves the default MPC's first step with ``exact``; every candidate it
-    scores is scored by ``approx`` too. Returns, in metres, |approx's cost - exact's| of every
-    candidate and |approx's cost difference - exact's| of every pair DE compares (a trial and its
-    parent): what :class:`~dloshape.control.mpc.ExactCheck`'s ``cost_error`` must cover against an
-    exact cost and, summed for the two, against another approximate one; and, as a fraction of d_L,
-    each candidate's largest error of a predicted end-to-end span (what ``span_error`` must cover)."""
-    import torch
-
-    from dloshape.control.differential_evolution import differential_evolution
-    from dloshape.control.mpc import MPC, MPCConfig
-    from dloshape.sim import CABLES
-
-    m = model.spec.history
-    cable = CABLES["original"]
-    config = MPCConfig()
-    threshold = config.stretch_ratio * end_node_span(cable)
-    cost_errors: list[np.ndarray] = []
-    pair_errors: list[np.ndarray] = []
-    span_errors: list[np.ndarray] = []
-    for k, (x, past, target) in enumerate(states):
-        mpc = MPC(exact, m, target, threshold, config)
-        s = torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
-        u = torch.as_tensor(np.asarray(past, dtype=np.float32))[None]
-        parents: list[np.ndarray] = []  # the population's exact and approximate costs
-
-        def probe(candidates: np.ndarray, mpc: MPC = mpc, s: torch.Tensor = s, u: torch.Tensor = u,
-                  parents: list[np.ndarray] = parents) -> np.ndarray:
-            (costs, span), (approximate, approximate_span) = (
-                mpc._cost_and_span(mpc._predict(predictor, s, u, candidates)) for predictor in (exact, approx))
-            cost_errors.append(np.abs(approximate - costs))
-            span_errors.append(np.abs(approximate_span - span).max(-1) / threshold)
-            if parents:  # a generation's trials, each compared with its parent
-                pair_errors.append(np.abs((approximate - parents[1]) - (costs - parents[0])))
-                better = costs <= parents[0]  # DE's rule
-                parents[0][better], parents[1][better] = costs[better], approximate[better]
-            else:
-                parents += [costs.copy(), approximate.copy()]
-            return costs
-
-        bound = np.full(mpc.dim, config.command_bound)
-        differential_evolution(probe, -bound, bound, config.de, np.random.default_rng(k), np.zeros((1, mpc.dim)))
-    return np.concatenate(cost_errors), np.concatenate(pair_errors), np.concatenate(span_errors)
-
-
-def decision_gaps(reference: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> np.ndarray:
-    """The relative gap of ``other``'s fp32-scored costs over ``reference``'s, per state."""
-    return (other["costs"] - reference["costs"]) / np.abs(reference["costs"])
-
-
-def gap_summary(x: np.ndarray) -> dict[str, float]:
-    """Median, 95th percentile, max, min and the share within 1 % (a gap of at most 0.01)."""
-    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "max": float(x.max()),
-            "min": float(x.min()), "share_within_1pct": float(np.mean(x <= 0.01))}
+        return decision_study(states, checkpoint, episodes, seed)
 
 
 def _cost_gap(scorer: Any, states: np.ndarray, past: np.ndarray, reference: np.ndarray, other: np.ndarray) -> float:

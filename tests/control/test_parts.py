@@ -514,7 +514,7 @@ def test_the_mpc_scores_a_population_alike_from_numpy_and_from_tensors(mapped: b
     candidates = rng.uniform(-0.3, 0.3, (32, 12))
     mpc = MPC(fast, 3, target, 1.0, to_cost_nodes=to_cost)
     # d_L at the median candidate's largest predicted span, so the stretch penalty splits the population
-    threshold = float(np.median(mpc._cost_and_span(mpc._predict(fast, s, past, candidates))[1].max(-1)))
+    threshold = float(np.median(mpc.costs_and_spans(s, past, candidates)[1].max(-1)))
     costs = [MPC(p, 3, target, threshold, to_cost_nodes=to_cost).evaluate(s, past, candidates)
              for p in (fast, TensorsOnly())]
     assert costs[0].dtype == costs[1].dtype == np.float64

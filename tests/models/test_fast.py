@@ -6,10 +6,9 @@ import torch
 
 from dloshape import ConfigError
 from dloshape.models import ModelSpec, Normalization, build_model, native
-from dloshape.models.fast import EagerPredictor, FastTimeSeries, bf16_supported
+from dloshape.models.fast import EagerPredictor, FastTimeSeries, bf16_supported, make_fast
 
-BACKENDS = [pytest.param("native", marks=pytest.mark.skipif(native.load() is None, reason="no C compiler")),
-            "numba"]
+BACKENDS = [pytest.param("native", marks=pytest.mark.skipif(native.load() is None, reason="no C compiler"))]
 
 
 def _model(state: str, history: int, nodes: int = 24, **kw) -> torch.nn.Module:  # type: ignore[no-untyped-def]
@@ -53,8 +52,6 @@ def test_the_second_thread_takes_a_job_posted_before_it_runs() -> None:
                                                          ("pos", 5, 3), ("pos", 10, 1)])
 @pytest.mark.parametrize("threads", [1, 2])
 def test_fast_path_matches_eager(state: str, history: int, batch: int, backend: str, threads: int) -> None:
-    if threads == 2 and backend != "native":
-        pytest.skip("two threads: native backend only")
     model = _model(state, history)
     fast = FastTimeSeries(model, backend=backend, threads=threads)
     assert fast.backend == backend
@@ -134,9 +131,7 @@ def test_fast_path_takes_longer_command_windows_and_strided_inputs(backend: str)
     assert (fast(states, commands) - expected).abs().max() < 1e-5
 
 
-def test_two_threads_need_the_native_backend() -> None:
-    with pytest.raises(ConfigError, match="native"):
-        FastTimeSeries(_model("pos", 2), backend="numba", threads=2)
+def test_the_fast_path_runs_on_one_or_two_threads() -> None:
     with pytest.raises(ConfigError, match="1 or 2"):
         FastTimeSeries(_model("pos", 2), threads=3)
 
@@ -147,7 +142,7 @@ def test_native_kernel_can_be_switched_off(monkeypatch: pytest.MonkeyPatch, tmp_
     with pytest.raises(ConfigError, match="C compiler"):
         monkeypatch.setattr(native, "load", native.load.__wrapped__)
         FastTimeSeries(_model("pos", 2), backend="native")
-    assert FastTimeSeries(_model("pos", 2)).backend == "numba"
+    assert isinstance(make_fast(_model("pos", 2)), EagerPredictor)  # without a kernel, the eager model
 
 
 @pytest.mark.skipif(native.load() is None, reason="no C compiler")
@@ -500,7 +495,6 @@ def test_a_population_rollout_checks_its_shapes_and_leaves_what_it_cannot_take()
     with pytest.raises(ConfigError, match="population rollout needs"):
         fast.rollout_population(history, past, np.zeros((8, 5, 12), np.float32), 6)  # 5 commands for 6 steps
     assert fast.rollout_population(history, past, np.zeros((65, 6, 12), np.float32), 6) is None  # beyond the kernel
-    assert FastTimeSeries(model, backend="numba").rollout_population(history, past, np.zeros((8, 6, 12)), 6) is None
 
 
 @pytest.mark.parametrize("path", _paths("amx", "avx512-bf16"))

@@ -3,10 +3,10 @@
 The objective takes the whole population at once, ``(P, dim) -> (P,)``, so a generation is one
 batched model call. Only trial vectors are evaluated; parents keep their known costs.
 
-A fast approximate objective can stand in for an exact one: it returns each cost with a bound on
-its error, and the comparisons the bounds cannot settle go to the exact objective (a few candidates
-at a time). DE's random draws do not depend on the costs, so wherever the bounds hold the run takes
-the exact objective's path and ends on its choice.
+The loop (:func:`evolve`) asks a costs object for scores, survivors and the best: :class:`ExactCosts`
+for one objective, :class:`CheckedCosts` where a fast approximate objective stands in for an exact
+one (each cost with a bound on its error; the comparisons the bounds cannot settle go to the exact
+objective, a few candidates at a time).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 from dloshape.errors import ConfigError
 
-__all__ = ["DEConfig", "DEResult", "differential_evolution"]
+__all__ = ["CheckedCosts", "DEConfig", "DEResult", "ExactCosts", "differential_evolution", "evolve"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,129 @@ _clock = time.perf_counter  # what a deadline is measured by (a test's fake cloc
 Objective = Callable[[np.ndarray], np.ndarray] | Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
+Choice = tuple[np.ndarray, float, float, float | None]  # the best's x, cost and bound; the last best cost
+
+
+def _costs_of(values: object, n: int, what: str) -> np.ndarray:
+    costs = np.asarray(values, dtype=float)
+    if costs.shape != (n,):
+        raise ConfigError(f"{what} must return one cost per candidate, shape ({n},), got {costs.shape}")
+    return costs
+
+
+class ExactCosts:
+    """DE's costs from one objective: no error bounds, DE's own survivor rule."""
+
+    settled = 0  # candidates scored again (none: the costs are exact)
+
+    def __init__(self, objective: Objective):
+        self.objective = objective
+
+    def score(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Costs (P,) of candidates ``x (P, dim)``, and their error bounds (zeros)."""
+        scored = self.objective(x)
+        if isinstance(scored, tuple):
+            raise ConfigError("the objective returns (costs, error bounds): pass the exact objective too")
+        return _costs_of(scored, len(x), "the objective"), np.zeros(len(x))
+
+    def survivors(self, trial: np.ndarray, trial_cost: np.ndarray, trial_bound: np.ndarray, pop: np.ndarray,
+                  cost: np.ndarray, bound: np.ndarray, last: bool) -> np.ndarray:
+        """Where each trial replaces its parent: DE's rule, a trial no worse than its parent."""
+        return trial_cost <= cost
+
+    def best(self, pop: np.ndarray, cost: np.ndarray, bound: np.ndarray) -> Choice:
+        """The best of the final population: its x, cost and bound, and the last generation's best
+        cost where choosing changed it (else None)."""
+        if np.isnan(cost).all():
+            raise ConfigError("the objective's cost is NaN for every candidate (a model that diverged?)")
+        best = int(np.nanargmin(cost))
+        return pop[best].copy(), float(cost[best]), float(bound[best]), None
+
+
+class CheckedCosts(ExactCosts):
+    """DE's costs from an approximate objective with error bounds, checked by the exact objective.
+
+    ``approximate(x)`` gives ``(costs, bounds)``, each cost within its bound of ``exact(x)``'s. A
+    trial and its parent closer than their bounds summed are both scored by ``exact`` before DE
+    compares them, and at the end so are the candidates that may be the best, where there are
+    several. DE's random draws do not depend on the costs, so wherever the bounds hold the run takes
+    the exact objective's path and ends on its choice.
+
+    The last generation's close pairs are deferred (``defer_last``): which of a pair survives
+    matters only where one of the two may be the best, so the trial takes the member's place, the
+    parent stands beside the population (``_beside``), and :meth:`best` scores the two only where
+    one may be the best, then applies DE's rule to each pair.
+    """
+
+    def __init__(self, approximate: Objective, exact: Callable[[np.ndarray], np.ndarray], defer_last: bool = True):
+        super().__init__(approximate)
+        self.exact = exact
+        self.defer_last = defer_last
+        self.settled = 0
+        self._paired: np.ndarray | None = None  # the members of the last generation's deferred pairs
+        self._beside: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # their parents: x, costs, bounds
+
+    def score(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        scored = self.objective(x)
+        if not isinstance(scored, tuple) or len(scored) != 2:
+            raise ConfigError("with an exact objective, the objective must return (costs, error bounds)")
+        bounds = np.broadcast_to(np.asarray(scored[1], dtype=float), (len(x),)).copy()
+        if not (bounds >= 0).all():  # NaN fails too
+            raise ConfigError("error bounds must be >= 0 (and not NaN)")
+        return _costs_of(scored[0], len(x), "the objective"), bounds
+
+    def settle(self, *groups: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """For each group ``(x, costs, bounds, which)``, score the candidates ``x[which]`` not yet
+        exact with ``exact`` (one call for all groups; costs and bounds in place)."""
+        picks = [which & (bounds > 0) for _, _, bounds, which in groups]
+        n = sum(int(pick.sum()) for pick in picks)
+        if n == 0:
+            return
+        chosen = np.concatenate([x[pick] for (x, *_), pick in zip(groups, picks, strict=True)])
+        exact_costs = _costs_of(self.exact(chosen), n, "the exact objective")
+        start = 0
+        for (_, costs, bounds, _), pick in zip(groups, picks, strict=True):
+            k = int(pick.sum())
+            costs[pick], bounds[pick] = exact_costs[start:start + k], 0.0
+            start += k
+        self.settled += n
+
+    def survivors(self, trial: np.ndarray, trial_cost: np.ndarray, trial_bound: np.ndarray, pop: np.ndarray,
+                  cost: np.ndarray, bound: np.ndarray, last: bool) -> np.ndarray:
+        unsure = ~(np.abs(trial_cost - cost) > trial_bound + bound)  # NaN: unsure
+        if unsure.any() and not (last and self.defer_last):
+            self.settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
+        better = trial_cost <= cost
+        if unsure.any() and last and self.defer_last:
+            self._paired = np.flatnonzero(unsure)
+            self._beside = pop[self._paired], cost[self._paired], bound[self._paired]
+            better[self._paired] = True
+        return better
+
+    def best(self, pop: np.ndarray, cost: np.ndarray, bound: np.ndarray) -> Choice:
+        p, paired = len(pop), self._paired
+        if paired is not None and self._beside is not None:
+            pop, cost, bound = (np.concatenate([a, b]) for a, b in zip((pop, cost, bound), self._beside, strict=True))
+        top = cost + bound
+        if paired is not None:  # a pair's trial bounds its survivor only where the parent is not NaN
+            top[paired[np.isnan(cost[p:])]] = np.inf  # (DE keeps a NaN parent, which the min skips)
+        # those that may be the best (and approximate costs that came out NaN)
+        contenders = np.isnan(cost) | (cost - bound <= (np.nanmin(top) if not np.isnan(top).all() else np.inf))
+        if contenders.sum() > 1 or np.isnan(cost[contenders]).any():
+            self.settle((pop, cost, bound, contenders))
+        survivors = np.arange(p)  # where each member's survivor is, in the members' order (ties: the first)
+        last_best = None
+        if paired is not None:  # the deferred pairs: DE's rule, on costs exact where it matters
+            parents = np.arange(p, len(cost))
+            kept = cost[paired] <= cost[parents]  # the trial's; NaN: the parent stays, as in DE
+            survivors[paired[~kept]] = parents[~kept]
+            last_best = float(cost[survivors].min())
+        if np.isnan(cost[survivors]).all():
+            raise ConfigError("the objective's cost is NaN for every candidate (a model that diverged?)")
+        best = int(survivors[np.nanargmin(cost[survivors])])
+        return pop[best].copy(), float(cost[best]), float(bound[best]), last_best
+
+
 def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.ndarray,
                            config: DEConfig, rng: np.random.Generator,
                            initial: np.ndarray | None = None,
@@ -83,16 +206,21 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         initial: Optional (K, dim) candidates placed in the first population (warm start); the
             rest is drawn uniformly in the box.
         exact: Optional: the exact objective, of which ``objective`` is then an approximation
-            returning ``(costs, bounds)``, each cost within its bound of the exact one. A trial and
-            its parent closer than their bounds summed are both scored by ``exact`` before they are
-            compared (in the last generation, only where one of the two may be the best: which
-            one survives matters nowhere else), and at the end so are the candidates that may be
-            the best, where there are several.
+            returning ``(costs, bounds)``, each cost within its bound of the exact one; the
+            comparisons the bounds cannot settle go to ``exact`` (:class:`CheckedCosts`).
         deadline: Optional ``time.perf_counter()`` time to end by (an anytime solver): a generation
             starts only where one more, as long as the mean so far (the initial population
             counts as one), ends before it; the initial population is always scored. Where it
             stops the run early, the result depends on the machine's speed.
     """
+    costs = ExactCosts(objective) if exact is None else CheckedCosts(objective, exact)
+    return evolve(costs, lower, upper, config, rng, initial, deadline)
+
+
+def evolve(costs: ExactCosts, lower: np.ndarray, upper: np.ndarray, config: DEConfig, rng: np.random.Generator,
+           initial: np.ndarray | None = None, deadline: float | None = None) -> DEResult:
+    """DE/rand/1/bin on ``costs`` (:class:`ExactCosts` or :class:`CheckedCosts`); the arguments are
+    :func:`differential_evolution`'s."""
     began = _clock()
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     dim, p = lower.shape[0], config.population
@@ -100,50 +228,10 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
     if initial is not None:
         init = np.clip(np.atleast_2d(initial), lower, upper)[:p]
         pop[: len(init)] = init
-    settled = 0
-
-    def costs_of(values: object, n: int, what: str) -> np.ndarray:
-        costs = np.asarray(values, dtype=float)
-        if costs.shape != (n,):
-            raise ConfigError(f"{what} must return one cost per candidate, shape ({n},), got {costs.shape}")
-        return costs
-
-    def score(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Costs of ``x`` and their error bounds (zero for an exact objective)."""
-        scored = objective(x)
-        if exact is None:
-            if isinstance(scored, tuple):
-                raise ConfigError("the objective returns (costs, error bounds): pass the exact objective too")
-            return costs_of(scored, len(x), "the objective"), np.zeros(len(x))
-        if not isinstance(scored, tuple) or len(scored) != 2:
-            raise ConfigError("with an exact objective, the objective must return (costs, error bounds)")
-        bounds = np.broadcast_to(np.asarray(scored[1], dtype=float), (len(x),)).copy()
-        if not (bounds >= 0).all():  # NaN fails too
-            raise ConfigError("error bounds must be >= 0 (and not NaN)")
-        return costs_of(scored[0], len(x), "the objective"), bounds
-
-    def settle(*groups: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> None:
-        """For each group ``(x, costs, bounds, which)``, score the candidates ``x[which]`` not yet
-        exact with ``exact`` (one call for all groups; costs and bounds in place)."""
-        nonlocal settled
-        picks = [which & (bounds > 0) for _, _, bounds, which in groups]
-        n = sum(int(pick.sum()) for pick in picks)
-        if exact is None or n == 0:
-            return
-        chosen = np.concatenate([x[pick] for (x, *_), pick in zip(groups, picks, strict=True)])
-        exact_costs = costs_of(exact(chosen), n, "the exact objective")
-        start = 0
-        for (_, costs, bounds, _), pick in zip(groups, picks, strict=True):
-            k = int(pick.sum())
-            costs[pick], bounds[pick] = exact_costs[start:start + k], 0.0
-            start += k
-        settled += n
-
-    cost, bound = score(pop)
+    cost, bound = costs.score(pop)
     evaluations = p
     history = [float(cost.min())]
     idx, others = np.arange(p), np.tile(np.arange(p - 1), (p, 1))
-    paired = None  # the members of the last generation's close pairs, whose parents stand beside
     for generation in range(config.generations):
         if deadline is not None:
             now = _clock()
@@ -158,42 +246,15 @@ def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.nd
         cross = rng.random((p, dim)) < config.crossover
         cross[idx, rng.integers(0, dim, p)] = True  # at least one gene from the mutant
         trial = np.where(cross, mutant, pop)
-        trial_cost, trial_bound = score(trial)
+        trial_cost, trial_bound = costs.score(trial)
         evaluations += p
-        if exact is not None:
-            unsure = ~(np.abs(trial_cost - cost) > trial_bound + bound)  # NaN: unsure
-            if unsure.any() and generation + 1 < config.generations:
-                settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
-            elif unsure.any():
-                # The last generation: which of a pair survives matters only where one of the two
-                # may be the best. The trial takes the member's place, the parent stands beside
-                # the population, and the final settle below scores the two only where one may be
-                # the best; DE's rule then picks the survivor of each pair.
-                paired = np.flatnonzero(unsure)
-        better = trial_cost <= cost
-        if paired is not None:
-            beside = pop[paired], cost[paired], bound[paired]
-            better[paired] = True
+        better = costs.survivors(trial, trial_cost, trial_bound, pop, cost, bound,
+                                 last=generation + 1 == config.generations)
         np.copyto(pop, trial, where=better[:, None])
         np.copyto(cost, trial_cost, where=better)
         np.copyto(bound, trial_bound, where=better)
-        if paired is not None:
-            pop, cost, bound = (np.concatenate([a, b]) for a, b in zip((pop, cost, bound), beside, strict=True))
         history.append(float(cost.min()))
-    top = cost + bound
-    if paired is not None:  # a pair's trial bounds its survivor only where the parent is not NaN
-        top[paired[np.isnan(cost[p:])]] = np.inf  # (DE keeps a NaN parent, which the min skips)
-    # those that may be the best (and approximate costs that came out NaN)
-    contenders = np.isnan(cost) | (cost - bound <= (np.nanmin(top) if not np.isnan(top).all() else np.inf))
-    if contenders.sum() > 1 or np.isnan(cost[contenders]).any():
-        settle((pop, cost, bound, contenders))
-    survivors = np.arange(p)  # where each member's survivor is, in the members' order (ties: the first)
-    if paired is not None:  # the last generation's close pairs: DE's rule, on costs exact where it matters
-        parents = np.arange(p, len(cost))
-        kept = cost[paired] <= cost[parents]  # the trial's; NaN: the parent stays, as in DE
-        survivors[paired[~kept]] = parents[~kept]
-        history[-1] = float(cost[survivors].min())
-    if np.isnan(cost[survivors]).all():
-        raise ConfigError("the objective's cost is NaN for every candidate (a model that diverged?)")
-    best = int(survivors[np.nanargmin(cost[survivors])])
-    return DEResult(pop[best].copy(), float(cost[best]), evaluations, history, settled, float(bound[best]))
+    x, best_cost, best_bound, last_best = costs.best(pop, cost, bound)
+    if last_best is not None:
+        history[-1] = last_best
+    return DEResult(x, best_cost, evaluations, history, costs.settled, best_bound)

@@ -285,9 +285,16 @@ class MPC:
 
     def evaluate(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray,
                  predict: Predictor | None = None) -> np.ndarray:
-        """Costs (P,) of candidate decision vectors ``(P, dim)`` (by ``predict``, default the MPC's)."""
-        predict = predict or self.predict
-        return self._cost(self._corrected(predict, states, past_commands, candidates))
+        """Costs (P,) of candidate decision vectors ``(P, dim)`` (by ``predict``, default the MPC's),
+        from ``states (1, M, N_model, D)`` and ``past_commands (1, M - 1, 12)`` as tensors on the
+        MPC's device: what :meth:`step` scores."""
+        return self.costs_and_spans(states, past_commands, candidates, predict)[0]
+
+    def costs_and_spans(self, states: torch.Tensor, past_commands: torch.Tensor, candidates: np.ndarray,
+                        predict: Predictor | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`evaluate`'s costs (P,), and each candidate's predicted end-to-end spans (P, H),
+        metres (what the stretch penalty compares with d_L)."""
+        return self._cost_and_span(self._corrected(predict or self.predict, states, past_commands, candidates))
 
     def trajectories(self, states: np.ndarray, past_commands: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """The predicted trajectories (P, H, N_model, D) of decision vectors ``candidates (P, dim)``
@@ -335,13 +342,9 @@ class MPC:
                  candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Approximate costs (P,) and bounds on their errors: ``check.cost_error``, plus the stretch
         penalty where a predicted span is within ``check.span_error`` of d_L."""
-        cost, span = self._cost_and_span(self._corrected(self.predict, states, past_commands, candidates))
+        cost, span = self.costs_and_spans(states, past_commands, candidates)
         near = (np.abs(span - self.stretch_threshold) <= check.span_error * self.stretch_threshold).any(-1)
         return cost, np.where(near, check.cost_error + self.config.stretch_penalty, check.cost_error)
-
-    def _cost(self, preds: torch.Tensor | np.ndarray) -> np.ndarray:
-        """Costs (P,) of predicted trajectories (P, H, N_model, D)."""
-        return self._cost_and_span(preds)[0]
 
     def _cost_and_span(self, preds: torch.Tensor | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Costs (P,) of predicted trajectories (P, H, N_model, D), and their end spans (P, H)

@@ -893,14 +893,23 @@ static void barrier(int lane) {
     }
 }
 
-/* Where the layers' float32 weights end (the head starts). */
-static const float *body_end(const job_t *j) {
-    const float *p = j->packed;
-    for (int l = 0; l < j->L; l++) {
-        const int K = l == 0 ? j->S + j->A : 2 * j->H;
-        p += 2 * panelled(K, 4 * j->H) + 8 * j->H + 2 * panelled(j->H, 4 * j->H);
+/* The packed float32 buffer's layout (see the top). dloshape.models.packing.PackedLayout defines the
+ * same offsets for the writer, and FastTimeSeries refuses a kernel whose offsets differ from it. */
+int dlo_panel_width(void) { return PW; }
+
+/* Where the layers' float32 weights end (the head starts), in floats. */
+long dlo_head_offset(int L, int K0, int H) {
+    long offset = 0;
+    for (int l = 0; l < L; l++) {
+        const int K = l == 0 ? K0 : 2 * H;
+        offset += 2 * panelled(K, 4 * H) + 8 * H + 2 * panelled(H, 4 * H);
     }
-    return p;
+    return offset;
+}
+
+/* Where the bfloat16 path's extras start (the head ends), in floats. */
+long dlo_extras_offset(int L, int K0, int H, int M, int O) {
+    return dlo_head_offset(L, K0, H) + panelled(M * 2 * H, O) + O;
 }
 
 /* One lane's share of the forward pass over the whole batch: both directions with one lane,
@@ -928,7 +937,7 @@ static void run_lane(const job_t *j, int lane) {
     long ldx = K0;
     const float *bias0 = 0;  /* the bfloat16 path's first-layer bias */
     if (pq) {  /* normalise the inputs in float32 (the extras follow the head: see the top) */
-        const float *extras = body_end(j) + panelled(M * 2 * H, O) + O;
+        const float *extras = j->packed + dlo_extras_offset(j->L, K0, H, M, O);
         const float *mean = extras, *inv_std = extras + K0;
         bias0 = extras + 2 * K0;
         for (long r = 0; r < (long)BM; r++)

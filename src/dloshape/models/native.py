@@ -4,7 +4,7 @@ The kernel (``_fastlstm.c``, shipped as source) is built with the system C compi
 CPU (``-O3 -march=native -ffast-math``) into ``$DLOSHAPE_CACHE`` (default ``~/.cache/dloshape``),
 under a name that hashes the source, the flags, the compiler and the CPU, so a cache shared between
 machines never loads a library built for another processor. Without a compiler, or with
-``DLOSHAPE_NATIVE=0``, :func:`load` returns None and the fast path uses its Numba kernels instead.
+``DLOSHAPE_NATIVE=0``, :func:`load` returns None and ``make_fast`` gives the eager model instead.
 
 The kernel's instruction-set path (``KERNEL_ISAS``: ``amx``, ``avx512-bf16``, ``avx512``, ``avx2``,
 ``generic``) is fixed when it is compiled: ``-march=native`` takes the best this CPU has. A lower one
@@ -145,7 +145,7 @@ def load(isa: str | None = None) -> ctypes.CDLL | None:
 def _build(isa: str | None) -> ctypes.CDLL | None:
     cc = _compiler()
     if cc is None:
-        log.info("no C compiler found: the fast path uses its Numba kernels")
+        log.info("no C compiler found: no fast path (the eager model runs)")
         return None
     source = resources.files("dloshape.models").joinpath("_fastlstm.c").read_bytes()
     x86 = platform.machine() in ("x86_64", "AMD64")
@@ -167,12 +167,12 @@ def _build(isa: str | None) -> ctypes.CDLL | None:
                 done = subprocess.run([cc, *flags, str(src), "-o", str(built), "-lm"], capture_output=True,
                                       text=True, timeout=120)
                 if done.returncode != 0:
-                    log.warning("building the native fast path failed (%s); using Numba: %s", cc,
+                    log.warning("building the native fast path failed (%s); using the eager model: %s", cc,
                                 done.stderr.strip()[:500])
                     return None
                 os.replace(built, target)  # atomic: concurrent first uses never load half a file
         except (OSError, subprocess.SubprocessError) as exc:
-            log.warning("building the native fast path failed (%s); using Numba", exc)
+            log.warning("building the native fast path failed (%s); using the eager model", exc)
             return None
     return bind(ctypes.CDLL(str(target)))
 
@@ -202,6 +202,9 @@ SIGNATURES: dict[str, tuple[Any, tuple[tuple[str, Any], ...]]] = {
     "dlo_amx_pack": (None, (("K", _int), ("N", _int), ("w", _ptr), ("out", _ptr))),
     "dlo_scratch_size": (ctypes.c_long, (("B", _int), ("M", _int), ("H", _int), ("K0", _int))),
     "dlo_start_worker": (_int, ()),
+    "dlo_panel_width": (_int, ()),  # the packed layout's, as dloshape.models.packing has it
+    "dlo_head_offset": (ctypes.c_long, (("L", _int), ("K0", _int), ("H", _int))),
+    "dlo_extras_offset": (ctypes.c_long, (("L", _int), ("K0", _int), ("H", _int), ("M", _int), ("O", _int))),
 }
 
 
