@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dloshape.core import end_node_span
 from dloshape.errors import ConfigError
 from dloshape.runtime import one_core, torch_threads
+
+if TYPE_CHECKING:
+    from dloshape.control.mpc import MPCConfig
+    from dloshape.models import ModelSpec
 
 __all__ = ["bench_collect", "bench_decisions", "bench_model", "bench_mpc", "bench_sim"]
 
@@ -197,7 +201,8 @@ def _bench_model(history: int, nodes: int, state: str, repeats: int, threads: in
     return result
 
 
-def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -> dict[str, Any]:
+def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0, *,
+              mpc: MPCConfig | None = None, spec: ModelSpec | None = None) -> dict[str, Any]:
     """One MPC step (default settings: P = 32, G = 10, H = 5), against the baselines a user would write.
 
     All in this process, on the same observation and seed, in ``steps`` rounds; in each, every
@@ -232,13 +237,17 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0) -
     decisions); ``cost_gap`` (and ``cost_gap_bf16``) the fp32-evaluated cost of the path's first
     command against fp32's (relative; 0 where the default is fp32). PyTorch's thread count is
     restored after.
+
+    ``mpc`` (default: what ``dloshape control`` runs, ``TrialConfig().mpc``) and ``spec`` (the model
+    without a checkpoint, default a fresh time-series model of the original cable, M = 5) set a
+    smaller problem, for a test.
     """
     _at_least("steps", steps, 1)
     with torch_threads(threads):
-        return _bench_mpc(steps, checkpoint)
+        return _bench_mpc(steps, checkpoint, mpc, spec)
 
 
-def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
+def _bench_mpc(steps: int, checkpoint: str | None, mpc: MPCConfig | None, spec: ModelSpec | None) -> dict[str, Any]:
     import torch
 
     from dloshape.control.loop import TrialConfig
@@ -260,14 +269,14 @@ def _bench_mpc(steps: int, checkpoint: str | None) -> dict[str, Any]:
     from dloshape.sim import CABLES, DualArmCableEnv
 
     torch.manual_seed(0)
-    model = load_model(checkpoint) if checkpoint else build_model(ModelSpec("timeseries", "pos", 5, 24)).eval()
+    model = load_model(checkpoint) if checkpoint else build_model(spec or ModelSpec("timeseries", "pos", 5, 24)).eval()
     m = model.spec.history
     env = DualArmCableEnv(CABLES["original"])
     obs = start_trial(env, 0)
     target = make_target(CABLES["original"], 0).positions
     states = np.repeat(obs.positions[None], m, axis=0)
     past = np.zeros((m - 1, N_COMMANDS))
-    config = TrialConfig().mpc  # the MPC `dloshape control` runs by default
+    config = mpc or TrialConfig().mpc  # the MPC `dloshape control` runs by default
     threshold = config.stretch_ratio * end_node_span(env.cable)
     default_threads = torch.get_num_threads()
     fast_threads = 2 if default_threads >= 2 else 1

@@ -402,7 +402,7 @@ def test_the_decision_benchmark_scores_both_choices_with_the_fp32_model() -> Non
 
 
 def test_decisions_of_the_same_predictor_and_seed_are_the_same() -> None:
-    from dloshape.bench import decision_gaps, decision_states, decisions, gap_summary
+    from dloshape.experiments.decisions import decision_gaps, decision_states, decisions, gap_summary
     from dloshape.models import load_model
     from dloshape.pretrained import default_checkpoint
 
