@@ -52,3 +52,12 @@ def test_the_numba_backend_is_gone_with_a_sentence() -> None:
 
     with pytest.raises(ConfigError, match="Numba backend was removed"):
         FastTimeSeries(build_model(ModelSpec("timeseries", "pos", 2, 24)), backend="numba")
+
+
+def test_the_c_side_fills_its_jobs_by_field_name() -> None:
+    # A positional initialiser would take a reordered job_t field in silence.
+    source = resources.files("dloshape.models").joinpath("_fastlstm.c").read_text()
+    initialisers = re.findall(r"job_t \w+ = \{([^}]*)\}", source)
+    assert initialisers
+    for fields in initialisers:
+        assert all(re.match(r"\s*\.\w+\s*=", part) for part in fields.split(",") if part.strip()), fields

@@ -66,8 +66,6 @@ class DEResult:
 _clock = time.perf_counter  # what a deadline is measured by (a test's fake clock stands in for it)
 
 Objective = Callable[[np.ndarray], np.ndarray] | Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-
 Choice = tuple[np.ndarray, float, float, float | None]  # the best's x, cost and bound; the last best cost
 
 
@@ -119,7 +117,8 @@ class CheckedCosts(ExactCosts):
     The last generation's close pairs are deferred (``defer_last``): which of a pair survives
     matters only where one of the two may be the best, so the trial takes the member's place, the
     parent stands beside the population (``_beside``), and :meth:`best` scores the two only where
-    one may be the best, then applies DE's rule to each pair.
+    one may be the best, then applies DE's rule to each pair. One object per DE run: it holds the
+    run's deferred pairs and counts the candidates it ``settled``.
     """
 
     def __init__(self, approximate: Objective, exact: Callable[[np.ndarray], np.ndarray], defer_last: bool = True):

@@ -3,7 +3,8 @@
  * Compiled on first use by dloshape.models.native (gcc/cc -O3 -march=native -ffast-math) and loaded
  * with ctypes. Plain C loops written so the compiler vectorises them: every inner loop runs over a
  * contiguous row of weights, four weight rows at a time, so the accumulators are read and written
- * a quarter as often. Weights come packed in one float32 buffer (packed by FastTimeSeries.refresh):
+ * a quarter as often. Weights come packed in one float32 buffer (packed by FastTimeSeries.refresh;
+ * the layout is dloshape.models.packing's, and dlo_head_offset / dlo_extras_offset below export it):
  * per layer  w_ih forward (K_l, 4H) | w_ih backward (K_l, 4H) | bias (8H, forward first) |
  *            w_hh forward (H, 4H) | w_hh backward (H, 4H),
  * then       w_head (M * 2H, O) | b_head (O); every matrix panelled (below), a bias plain.
@@ -949,7 +950,7 @@ static void run_lane(const job_t *j, int lane) {
         const float *w_ih = p, *bias = l == 0 && bias0 ? bias0 : p + 2 * panelled(K, 4 * H);
         const float *w_hh = p + 2 * panelled(K, 4 * H) + 8 * H;
         p = w_hh + 2 * panelled(H, 4 * H);
-        /* the bfloat16 weights: per direction [W_ih; W_hh] packed as one matrix (fast._stacked) */
+        /* the bfloat16 weights: per direction [W_ih; W_hh] packed as one matrix (packing.stacked) */
         const int KX = pad_to(K, 32), ktw = (KX + pad_to(H, 32)) / 32;
         const long cat = dlo_amx_size(KX + pad_to(H, 32), 4 * H);
         const uint16_t *q_cat = pq;

@@ -110,7 +110,7 @@ class FastTimeSeries:
             raise ConfigError("the fast path's bf16 needs AVX512-BF16 or AMX-BF16 (with Linux granting the tile "
                               f"state); the kernel here is {native.kernel_isa(lib)}; use precision fp32")
         self.precision = precision
-        self.isa = native.kernel_isa(lib)  # the kernel's build (native.KERNEL_ISAS)
+        self.isa: str = native.KERNEL_ISAS[lib.dlo_isa()]  # the kernel's build
         self.share_prefix = True  # see rollout; bench mpc measures what it saves
         self._lib = lib
         self.max_batch = self.NATIVE_MAX_BATCH
