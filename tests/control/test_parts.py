@@ -177,46 +177,17 @@ def test_de_with_an_exact_check_takes_the_exact_objectives_path(seed: int) -> No
     plain = differential_evolution(lambda x: approx(x)[0], lo, hi, cfg, np.random.default_rng(seed))
     np.testing.assert_array_equal(checked.x, reference.x)
     assert abs(checked.cost - reference.cost) <= checked.cost_bound  # the best is scored again only if it has rivals
-    # at most one call per generation: the last generation's close calls go with the final one
-    assert checked.exact_evaluations == sum(exact_calls) and 0 < len(exact_calls) <= cfg.generations
+    # at most one call per generation, and one at the end
+    assert checked.exact_evaluations == sum(exact_calls) and 0 < len(exact_calls) <= cfg.generations + 1
     assert checked.exact_evaluations < checked.evaluations / 2  # only the close calls
     # Without the check the same seed goes elsewhere (or the test's approximation is too kind).
     assert not np.array_equal(plain.x, reference.x)
 
 
-def test_de_scores_the_last_generations_close_calls_only_where_one_may_be_the_best() -> None:
-    # x^2, approximated within 0.05: the best (0) and a cluster of members near 0.6, whose trials
-    # in the one generation land near their parents (close calls) or near the best.
-    cfg = DEConfig(population=8, generations=1)
-    initial = np.concatenate([[0.0], 0.6 + 0.01 * np.arange(7)])[:, None]
-    seen: list[np.ndarray] = []
-    scored: list[np.ndarray] = []
-
-    def approx(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        seen.append(x.copy())
-        return x[:, 0] ** 2 + 0.04 * np.sin(1e4 * x[:, 0]), np.full(len(x), 0.05)
-
-    def exact(x: np.ndarray) -> np.ndarray:
-        scored.append(x.copy())
-        return x[:, 0] ** 2
-
-    lo, hi = -np.ones(1), np.ones(1)
-    checked = differential_evolution(approx, lo, hi, cfg, np.random.default_rng(0), initial, exact=exact)
-    reference = differential_evolution(lambda x: x[:, 0] ** 2, lo, hi, cfg, np.random.default_rng(0), initial)
-    np.testing.assert_array_equal(checked.x, reference.x)
-    trials = seen[1]
-    (parent_cost, _), (trial_cost, _) = approx(initial), approx(trials)
-    close = np.abs(trial_cost - parent_cost) <= 0.1
-    hopeless = close & (np.minimum(trial_cost, parent_cost) - 0.05 > checked.cost + 0.05)
-    assert hopeless.sum() >= 2  # close calls that cannot be the best: the case this test is about
-    scored_x = np.concatenate(scored)[:, 0]
-    assert not np.isin(np.concatenate([trials[hopeless, 0], initial[hopeless, 0]]), scored_x).any()
-
-
 @pytest.mark.parametrize("case", ["nan", "plateau"])
 def test_de_keeps_des_rule_for_the_last_generations_pairs(case: str) -> None:
-    # Pairs of the last generation are settled late; the survivor must still be DE's: a parent whose
-    # exact cost is NaN is never replaced, and equal costs go to the first member, as in a population.
+    # The last generation's close pairs: the survivor must be DE's, a parent whose exact cost is NaN
+    # is never replaced, and equal costs go to the first member, as in a population.
     def exact(x: np.ndarray) -> np.ndarray:
         if case == "nan":
             return np.where(x[:, 0] > 0, np.nan, 1 + x[:, 0])

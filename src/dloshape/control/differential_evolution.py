@@ -66,7 +66,6 @@ class DEResult:
 _clock = time.perf_counter  # what a deadline is measured by (a test's fake clock stands in for it)
 
 Objective = Callable[[np.ndarray], np.ndarray] | Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-Choice = tuple[np.ndarray, float, float, float | None]  # the best's x, cost and bound; the last best cost
 
 
 def _costs_of(values: object, n: int, what: str) -> np.ndarray:
@@ -92,17 +91,16 @@ class ExactCosts:
         return _costs_of(scored, len(x), "the objective"), np.zeros(len(x))
 
     def survivors(self, trial: np.ndarray, trial_cost: np.ndarray, trial_bound: np.ndarray, pop: np.ndarray,
-                  cost: np.ndarray, bound: np.ndarray, last: bool) -> np.ndarray:
+                  cost: np.ndarray, bound: np.ndarray) -> np.ndarray:
         """Where each trial replaces its parent: DE's rule, a trial no worse than its parent."""
         return trial_cost <= cost
 
-    def best(self, pop: np.ndarray, cost: np.ndarray, bound: np.ndarray) -> Choice:
-        """The best of the final population: its x, cost and bound, and the last generation's best
-        cost where choosing changed it (else None)."""
+    def best(self, pop: np.ndarray, cost: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """The best of the final population: its x, cost and cost bound."""
         if np.isnan(cost).all():
             raise ConfigError("the objective's cost is NaN for every candidate (a model that diverged?)")
         best = int(np.nanargmin(cost))
-        return pop[best].copy(), float(cost[best]), float(bound[best]), None
+        return pop[best].copy(), float(cost[best]), float(bound[best])
 
 
 class CheckedCosts(ExactCosts):
@@ -112,22 +110,13 @@ class CheckedCosts(ExactCosts):
     trial and its parent closer than their bounds summed are both scored by ``exact`` before DE
     compares them, and at the end so are the candidates that may be the best, where there are
     several. DE's random draws do not depend on the costs, so wherever the bounds hold the run takes
-    the exact objective's path and ends on its choice.
-
-    The last generation's close pairs are deferred (``defer_last``): which of a pair survives
-    matters only where one of the two may be the best, so the trial takes the member's place, the
-    parent stands beside the population (``_beside``), and :meth:`best` scores the two only where
-    one may be the best, then applies DE's rule to each pair. One object per DE run: it holds the
-    run's deferred pairs and counts the candidates it ``settled``.
+    the exact objective's path and ends on its choice. ``settled`` counts the candidates scored again.
     """
 
-    def __init__(self, approximate: Objective, exact: Callable[[np.ndarray], np.ndarray], defer_last: bool = True):
+    def __init__(self, approximate: Objective, exact: Callable[[np.ndarray], np.ndarray]):
         super().__init__(approximate)
         self.exact = exact
-        self.defer_last = defer_last
         self.settled = 0
-        self._paired: np.ndarray | None = None  # the members of the last generation's deferred pairs
-        self._beside: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # their parents: x, costs, bounds
 
     def score(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         scored = self.objective(x)
@@ -155,39 +144,19 @@ class CheckedCosts(ExactCosts):
         self.settled += n
 
     def survivors(self, trial: np.ndarray, trial_cost: np.ndarray, trial_bound: np.ndarray, pop: np.ndarray,
-                  cost: np.ndarray, bound: np.ndarray, last: bool) -> np.ndarray:
+                  cost: np.ndarray, bound: np.ndarray) -> np.ndarray:
         unsure = ~(np.abs(trial_cost - cost) > trial_bound + bound)  # NaN: unsure
-        if unsure.any() and not (last and self.defer_last):
+        if unsure.any():
             self.settle((trial, trial_cost, trial_bound, unsure), (pop, cost, bound, unsure))
-        better = trial_cost <= cost
-        if unsure.any() and last and self.defer_last:
-            self._paired = np.flatnonzero(unsure)
-            self._beside = pop[self._paired], cost[self._paired], bound[self._paired]
-            better[self._paired] = True
-        return better
+        return super().survivors(trial, trial_cost, trial_bound, pop, cost, bound)
 
-    def best(self, pop: np.ndarray, cost: np.ndarray, bound: np.ndarray) -> Choice:
-        p, paired = len(pop), self._paired
-        if paired is not None and self._beside is not None:
-            pop, cost, bound = (np.concatenate([a, b]) for a, b in zip((pop, cost, bound), self._beside, strict=True))
+    def best(self, pop: np.ndarray, cost: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, float, float]:
         top = cost + bound
-        if paired is not None:  # a pair's trial bounds its survivor only where the parent is not NaN
-            top[paired[np.isnan(cost[p:])]] = np.inf  # (DE keeps a NaN parent, which the min skips)
         # those that may be the best (and approximate costs that came out NaN)
         contenders = np.isnan(cost) | (cost - bound <= (np.nanmin(top) if not np.isnan(top).all() else np.inf))
         if contenders.sum() > 1 or np.isnan(cost[contenders]).any():
             self.settle((pop, cost, bound, contenders))
-        survivors = np.arange(p)  # where each member's survivor is, in the members' order (ties: the first)
-        last_best = None
-        if paired is not None:  # the deferred pairs: DE's rule, on costs exact where it matters
-            parents = np.arange(p, len(cost))
-            kept = cost[paired] <= cost[parents]  # the trial's; NaN: the parent stays, as in DE
-            survivors[paired[~kept]] = parents[~kept]
-            last_best = float(cost[survivors].min())
-        if np.isnan(cost[survivors]).all():
-            raise ConfigError("the objective's cost is NaN for every candidate (a model that diverged?)")
-        best = int(survivors[np.nanargmin(cost[survivors])])
-        return pop[best].copy(), float(cost[best]), float(bound[best]), last_best
+        return super().best(pop, cost, bound)
 
 
 def differential_evolution(objective: Objective, lower: np.ndarray, upper: np.ndarray,
@@ -247,13 +216,10 @@ def evolve(costs: ExactCosts, lower: np.ndarray, upper: np.ndarray, config: DECo
         trial = np.where(cross, mutant, pop)
         trial_cost, trial_bound = costs.score(trial)
         evaluations += p
-        better = costs.survivors(trial, trial_cost, trial_bound, pop, cost, bound,
-                                 last=generation + 1 == config.generations)
+        better = costs.survivors(trial, trial_cost, trial_bound, pop, cost, bound)
         np.copyto(pop, trial, where=better[:, None])
         np.copyto(cost, trial_cost, where=better)
         np.copyto(bound, trial_bound, where=better)
         history.append(float(cost.min()))
-    x, best_cost, best_bound, last_best = costs.best(pop, cost, bound)
-    if last_best is not None:
-        history[-1] = last_best
+    x, best_cost, best_bound = costs.best(pop, cost, bound)
     return DEResult(x, best_cost, evaluations, history, costs.settled, best_bound)

@@ -163,10 +163,10 @@ class _ApproximationProbe(ExactCosts):
         return costs, np.zeros(len(x))
 
     def survivors(self, trial: np.ndarray, trial_cost: np.ndarray, trial_bound: np.ndarray, pop: np.ndarray,
-                  cost: np.ndarray, bound: np.ndarray, last: bool) -> np.ndarray:
+                  cost: np.ndarray, bound: np.ndarray) -> np.ndarray:
         assert self._parents is not None and self._approximate is not None
         self.pair_errors.append(np.abs((self._approximate - self._parents) - (trial_cost - cost)))
-        better = super().survivors(trial, trial_cost, trial_bound, pop, cost, bound, last)
+        better = super().survivors(trial, trial_cost, trial_bound, pop, cost, bound)
         self._parents[better] = self._approximate[better]
         return better
 
