@@ -44,7 +44,7 @@ def test_bench_model_json(capsys: pytest.CaptureFixture[str]) -> None:
 
     # every kernel path this CPU runs, timed in the same run; the default's among them by its name
     assert set(result["paths"]) == {"eager", *kernel_paths()}
-    assert result["path"] in result["paths"] or result["backend"] == "numba"
+    assert result["path"] in result["paths"]
     for name, row in result["paths"].items():
         if name != "eager":
             assert row["speedup"] == pytest.approx(result["paths"]["eager"]["latency_ms"] / row["latency_ms"])
@@ -62,7 +62,7 @@ def test_bench_mpc_names_its_path_and_times_every_kernel_path() -> None:
     for name, row in result["paths"].items():
         assert row["speedup"] == pytest.approx(result["batched_eager_ms"] / row["mpc_step_ms"]), name
     # the default is one of the paths, by the name it runs under
-    assert result["path"] in kernel_paths() or result["path"] in ("numba", "onednn", "eager")
+    assert result["path"] in kernel_paths() or result["path"] in ("onednn", "eager")
 
 
 @pytest.mark.parametrize(("args", "states", "warned"), [(["--states", "7"], 7, False), ([], 200, False),
