@@ -12,6 +12,7 @@ from dloshape.experiments.hold_study import (
     CANDIDATES,
     StudyTrial,
     _labels,
+    latest_rows,
     model_name,
     plot_errors,
     row_label,
@@ -86,3 +87,9 @@ def test_another_model_gets_its_own_rows_and_keys(tmp_path: Path) -> None:
     assert _labels(rows) == ["paper", "paper @ r8", "oracle"]
     md = study_markdown(rows, _labels(rows))
     assert "| original | peer | paper | 1/1 [" in md and "| original | peer | paper @ r8 | 0/1 [" in md
+
+
+def test_a_trial_run_again_counts_once_as_its_latest_run() -> None:
+    old, new = _row("oracle", 3, False), _row("oracle", 3, True)
+    other = dict(_row("oracle", 3, False), model="r8")
+    assert latest_rows([old, other, new]) == [new, other]

@@ -177,7 +177,7 @@ def run_hold_study(out: str | Path, candidates: list[str], cable: str = "origina
                 if key not in done:
                     jobs.append((key, task, CANDIDATES[name]))
     run_journaled(_run, jobs, journal, done, workers=workers, desc="hold study", unit="trial")
-    rows = list(done.values())
+    rows = latest_rows(list(done.values()))
     md = out / "study.md"
     labels = _labels(rows)
     picture = plot_errors(rows, labels, out / "errors.png")
@@ -229,6 +229,16 @@ Compute per step depends on what else ran on the machine at the time (the stamp 
 """
 
 
+def latest_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per trial (candidate and model, cable, target set, target, start), the last in the
+    journal: a trial run again under another protocol digest (the protocol gained a setting) is
+    counted once, as its latest run."""
+    latest: dict[tuple[Any, ...], dict[str, Any]] = {}
+    for row in rows:
+        latest[(row_label(row), row["cable"], row["targets"], row["target"], row["trial"])] = row
+    return list(latest.values())
+
+
 def _labels(rows: list[dict[str, Any]]) -> list[str]:
     """The table's rows in order: each candidate, the bundled model first, then the others by name."""
     seen = {row_label(r) for r in rows}
@@ -240,16 +250,23 @@ def _labels(rows: list[dict[str, Any]]) -> list[str]:
 
 def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, period: float = 0.05,
                 tolerance: float = 0.018) -> Path | None:
-    """A PNG: each candidate's shape error over time (median over its trials, and the 25-75 % band;
-    a finished trial keeps its last error), on a log scale, with the tolerance."""
+    """A PNG of the original cable's trials: each candidate's shape error over time (median over its
+    trials, and the 25-75 % band; a finished trial keeps its last error), on a log scale, with the
+    tolerance."""
+    from matplotlib import colormaps
     from matplotlib.figure import Figure
 
-    groups = sorted({(r["cable"], r["targets"]) for r in rows}, key=lambda g: (g[0] != "original", g))
-    if not rows:
+    # the panels of the original cable, where every candidate ran (the table has every cable)
+    groups = sorted({(r["cable"], r["targets"]) for r in rows if r["cable"] == "original"})
+    if not groups:
         return None
-    fig = Figure(figsize=(5.5 * len(groups), 4))
-    axes = fig.subplots(1, len(groups), squeeze=False)[0]
-    for ax, (cable, kind) in zip(axes, groups, strict=True):
+    columns = min(len(groups), 4)
+    lines = -(-len(groups) // columns)
+    fig = Figure(figsize=(5.5 * columns, 4 * lines))
+    axes = fig.subplots(lines, columns, squeeze=False).ravel()
+    for ax in axes[len(groups):]:
+        ax.set_visible(False)
+    for ax, (cable, kind) in zip(axes, groups, strict=False):
         for name in candidates:
             mine = [r["errors"] for r in rows
                     if row_label(r) == name and r["targets"] == kind and r["cable"] == cable and r.get("errors")]
@@ -258,7 +275,7 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
             length = max(len(e) for e in mine)
             padded = np.array([e + [e[-1]] * (length - len(e)) for e in mine])
             t = np.arange(length) * period
-            colour = f"C{candidates.index(name) % 10}"  # one colour per candidate in every panel
+            colour = colormaps["tab20"](candidates.index(name) % 20)  # one colour per candidate in every panel
             ax.plot(t, 100 * np.median(padded, axis=0), color=colour, label=f"{name} ({len(mine)})")
             ax.fill_between(t, 100 * np.quantile(padded, 0.25, axis=0), 100 * np.quantile(padded, 0.75, axis=0),
                             color=colour, alpha=0.15)
@@ -270,7 +287,7 @@ def plot_errors(rows: list[dict[str, Any]], candidates: list[str], path: Path, p
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=90)
     return path
 
 
