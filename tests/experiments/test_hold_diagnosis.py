@@ -34,4 +34,4 @@ def test_the_diagnosis_measures_the_settled_cell_and_the_model() -> None:
     assert 0 < row["jacobian_error"] < np.inf and -1 <= row["cosine_min"] <= row["cosine_median"] <= 1
     assert row["joint_distance_rad"] > 0.05
     md = diagnosis_markdown([row])
-    assert "| move-stop+settle | rigid | 0 |" in md and "bundled, medians over 1 targets" in md
+    assert "| move-stop+settle | rigid | 0 |" in md and "move-stop+settle, medians over 1 targets" in md
