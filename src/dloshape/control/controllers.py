@@ -16,6 +16,7 @@ import numpy as np
 
 from dloshape.control.cost import shape_rmse
 from dloshape.control.ends import EndServo
+from dloshape.control.judge import node_speed
 from dloshape.control.mpc import MPC
 from dloshape.control.online import OnlineLearner
 from dloshape.control.servo import JacobianConfig, JacobianServo, JointServo
@@ -158,7 +159,7 @@ class SettleGate:
         start = time.perf_counter()
         obs = view.observation
         error = float(shape_rmse(obs.positions, self.target))
-        speed = float(np.sqrt((obs.velocities ** 2).sum(-1).mean()))
+        speed = node_speed(obs.velocities)
         cfg = self.config
         if error < cfg.on_target or (error < cfg.near and speed > cfg.speed):
             self.stopped += 1
@@ -248,7 +249,7 @@ class FinalApproach:
         start = time.perf_counter()
         obs = view.observation
         error = float(shape_rmse(obs.positions, self.target_env))
-        speed = float(np.sqrt((obs.velocities ** 2).sum(-1).mean()))
+        speed = node_speed(obs.velocities)
         cfg = self.config
         if self.servo is not None and error > cfg.leave:
             self.servo = None

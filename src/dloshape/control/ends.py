@@ -29,6 +29,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from dloshape.control.judge import node_speed, shape_errors
 from dloshape.core import DEFAULT_COMMAND_BOUND, N_JOINTS
 from dloshape.errors import ConfigError
 
@@ -125,7 +126,7 @@ class EndServo:
     def _look(self, positions: np.ndarray) -> None:
         """Settled on the current reading's fixed point: keep it and read again if the shape is the
         best yet; otherwise go back to the best reading's and stop reading."""
-        error = float(np.sqrt(((np.asarray(positions, dtype=float) - self.target) ** 2).sum(-1).mean()))
+        error = float(shape_errors(positions, self.target))
         if self._best is None or error < self._best[0]:
             self._best = (error, self._local_nodes, self._local_chords, self._lengths)
             self._read(positions)
@@ -144,7 +145,7 @@ class EndServo:
         turn = np.cross(chords, self.goal_chords)  # axis times sin(angle): no roll about the chord
         misaligned = max(float(np.linalg.norm(position_error, axis=1).max()),
                          float((np.linalg.norm(turn, axis=1) * self._lengths).max()))
-        speed = float(np.sqrt((np.asarray(velocities, dtype=float) ** 2).sum(-1).mean()))
+        speed = node_speed(velocities)
         self._since += 1
         if (not self.reading_done and misaligned < cfg.aligned and speed < cfg.settle_speed
                 and self._since >= cfg.min_steps):

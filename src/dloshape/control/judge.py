@@ -13,13 +13,18 @@ import numpy as np
 
 from dloshape.core import Observation
 
-__all__ = ["TrialJudge", "shape_errors"]
+__all__ = ["TrialJudge", "node_speed", "shape_errors"]
 
 
 def shape_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:
     """RMSE(X_d, X): sqrt(mean over the N nodes of ||p_i - t_i||^2), ``positions`` and ``target``
     broadcasting to (..., N, 3) -> (...)."""
     return np.sqrt(((np.asarray(positions) - np.asarray(target)) ** 2).sum(-1).mean(-1))
+
+
+def node_speed(velocities: np.ndarray) -> float:
+    """How fast the cable moves: the RMS over its nodes of their speeds, m/s (``velocities (N, 3)``)."""
+    return float(np.sqrt((np.asarray(velocities, dtype=float) ** 2).sum(-1).mean(-1)))
 
 
 class TrialJudge:

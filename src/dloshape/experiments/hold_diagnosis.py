@@ -42,6 +42,7 @@ def diagnose_target(candidate: str, cable_name: str, targets: str, target: int, 
     """Run ``candidate`` on one target of the hold study and measure the model against the cell
     where it settled (see the module's docstring)."""
     from dloshape.control.cost import shape_rmse
+    from dloshape.control.judge import node_speed
     from dloshape.control.loop import run_trial
     from dloshape.control.mpc import MPC
     from dloshape.core import N_JOINTS, end_node_span
@@ -70,7 +71,7 @@ def diagnose_target(candidate: str, cable_name: str, targets: str, target: int, 
         while len(history) < MAX_SETTLE_STEPS:
             obs = env.step(np.zeros(N_JOINTS))
             history.append(obs.positions)
-            if len(history) >= SETTLE_STEPS and np.sqrt((obs.velocities ** 2).sum(-1).mean()) < SETTLE_SPEED:
+            if len(history) >= SETTLE_STEPS and node_speed(obs.velocities) < SETTLE_SPEED:
                 break
         plan = config.mpc
         m = model.spec.history
