@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from dloshape.experiments.hold_study import BUNDLED, model_name, row_label
+from dloshape.experiments.hold_study import BUNDLED, model_key, model_name, row_label
 from dloshape.jobs import Journal, run_journaled
 
 __all__ = ["diagnose_target", "run_hold_diagnosis"]
@@ -115,8 +115,7 @@ def diagnose_target(candidate: str, cable_name: str, targets: str, target: int, 
 
 
 def _key(candidate: str, cable: str, targets: str, target: int, time_limit: float, model: str) -> str:
-    suffix = "" if model == BUNDLED else f"|m:{model}"  # (the bundled model's keys predate models)
-    return f"{candidate}|{cable}|{targets}|t{target}|T{time_limit:g}{suffix}"
+    return f"{candidate}|{cable}|{targets}|t{target}|T{time_limit:g}{model_key(model)}"
 
 
 def _run(job: tuple[str, str, str, int, float, str, str]) -> dict[str, Any]:

@@ -26,7 +26,7 @@ from dloshape.errors import ConfigError
 from dloshape.experiments.presets import PAPER_MPC
 from dloshape.jobs import Journal, run_journaled
 
-__all__ = ["BUNDLED", "CANDIDATES", "StudyTrial", "model_name", "row_label", "run_hold_study"]
+__all__ = ["BUNDLED", "CANDIDATES", "StudyTrial", "model_key", "model_name", "row_label", "run_hold_study"]
 
 BUNDLED = "bundled"  # the name of the default checkpoint in the study tables
 
@@ -93,9 +93,14 @@ class StudyTrial:
 
     def key(self, config: TrialConfig) -> str:
         digest = hashlib.sha256(json.dumps(dataclasses.asdict(config), sort_keys=True, default=str).encode())
-        model = "" if self.model == BUNDLED else f"|m:{self.model}"  # (the bundled model's keys predate models)
         return (f"{self.candidate}|{self.cable}|{self.targets}|t{self.target}|s{self.trial}|"
-                f"{digest.hexdigest()[:10]}{model}")
+                f"{digest.hexdigest()[:10]}{model_key(self.model)}")
+
+
+def model_key(model: str) -> str:
+    """The part of a journal key that names the model: nothing for the bundled one (its keys
+    predate models), ``|m:<name>`` for another."""
+    return "" if model == BUNDLED else f"|m:{model}"
 
 
 def model_name(checkpoint: str | Path | None, name: str | None = None) -> tuple[str, str]:
