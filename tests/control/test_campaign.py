@@ -326,11 +326,25 @@ def test_every_protocol_setting_is_part_of_a_trials_key(monkeypatch: pytest.Monk
 
     base = TrialTask("original", "mpc", 0, 0, "m.pt", paper_protocol(20.0))
     changed = [paper_protocol(20.0, precision="bf16"), paper_protocol(20.0, horizon=10),
-               paper_protocol(20.0, hold=0.5), paper_protocol(20.0, online_lr=1e-4),
+               paper_protocol(20.0, hold=0.5),
                dataclasses.replace(paper_protocol(20.0), settle=SettleConfig()),
                dataclasses.replace(paper_protocol(20.0), mpc=dataclasses.replace(paper_protocol(20.0).mpc, blocks=5))]
     keys = {dataclasses.replace(base, config=c).key("sha") for c in changed}
     assert len(keys) == len(changed) and base.key("sha") not in keys  # a journal never mixes their trials
+    learning = dataclasses.replace(paper_protocol(20.0), method="mpc+ol")
+    faster = dataclasses.replace(base, config=paper_protocol(20.0, online_lr=1e-4, method="mpc+ol"))
+    assert faster.key("sha") != dataclasses.replace(base, config=learning).key("sha")
+    # the settings of a controller a trial does not run change nothing: tuning the end servo keeps
+    # the oracle's trials, and the MPC's settings the end servo's
+    from dloshape.control.ends import EndServoConfig
+
+    for method, same in (("oracle", True), ("ends", False)):
+        task = dataclasses.replace(base, method=method, config=dataclasses.replace(base.config, method=method))
+        tuned = dataclasses.replace(task, config=dataclasses.replace(task.config, ends=EndServoConfig(gain=0.5)))
+        assert (tuned.key("sha") == task.key("sha")) is same
+    ends = dataclasses.replace(base, method="ends", config=dataclasses.replace(base.config, method="ends"))
+    other_mpc = dataclasses.replace(changed[-1], method="ends")
+    assert dataclasses.replace(ends, config=other_mpc).key("sha") == ends.key("sha")
     bf16 = dataclasses.replace(base, config=changed[0])
     checked = dataclasses.replace(base, config=paper_protocol(20.0, precision="bf16-checked"))
     checked_key = checked.key("sha")

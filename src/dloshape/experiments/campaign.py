@@ -72,12 +72,18 @@ class TrialTask:
 
     def key(self, model_sha256: str) -> str:
         """The journal key: the trial, and a digest of everything else that changes its result (the
-        model file's contents, the whole trial protocol, the target motion, perception, the cable's
-        spec and the physics version). A journal resumed with other settings then never mixes in
-        their trials."""
+        model file's contents, the trial protocol, the target motion, perception, the cable's spec and
+        the physics version). A journal resumed with other settings then never mixes in their
+        trials. The settings of the controllers a trial does not run are left out."""
         from dloshape.sim.scene import PHYSICS_VERSION
 
         settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("checkpoint", "label")}
+        method = self.config.method  # the settings of controllers this trial does not run change nothing:
+        unused = {"mpc", "jacobian", "oracle", "ends"} - {method.controller}  # tuning one keeps the others'
+        unused |= {"online"} if not method.online else set()  # trials
+        unused |= {"approach"} if method.controller != "mpc" else set()
+        for name in unused:
+            del settings["config"][name]
         if self.config.precision != "fp32":  # bf16 trials run on AMX or oneDNN: their journals must not mix
             from dloshape.control.mpc import ExactCheck
             from dloshape.models.fast import bf16_kernel
