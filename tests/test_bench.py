@@ -30,6 +30,15 @@ def test_bench_mpc_reports_its_step_time_horizon_solver_period_and_path() -> Non
     assert result["exact_evaluations_per_step"] >= 0 and result["steps"] == 1
     # the fast path and the baselines make the same decisions (the same seed, the same model)
     assert result["max_command_diff"] < 1e-4
+    # and what `dloshape control` runs without --method, timed on its own closed loop
+    from dloshape.control.loop import DEFAULT_METHOD
+
+    default = result["default"]
+    assert default["method"] == DEFAULT_METHOD and default["control_period_ms"] == pytest.approx(50.0)
+    assert math.isfinite(default["step_ms"]) and default["step_ms"] > 0
+    assert default["fits_control_period"] == (default["step_ms"] <= default["control_period_ms"])
+    if DEFAULT_METHOD == "ends":
+        assert default["horizon"] is None and default["solver"].startswith("none")
 
 
 def test_the_decision_studys_parts_still_import_from_bench() -> None:

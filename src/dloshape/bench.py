@@ -208,7 +208,12 @@ def bench_mpc(steps: int = 5, checkpoint: str | None = None, threads: int = 0, *
     All in this process, on the same observation and seed, in ``steps`` rounds; in each, every
     controller runs a block of steps back to back (medians over all rounds):
 
-    - ``mpc_step_ms``: the package's MPC as ``dloshape control`` runs it by default (``precision auto``:
+    - ``default``: what ``dloshape control`` runs without ``--method``
+      (:data:`~dloshape.control.loop.DEFAULT_METHOD`) and its settings, timed on the simulated
+      cell's own closed loop: ``method``, ``step_ms`` (its decision per control step, median),
+      ``solver``, ``horizon`` (``None`` where it plans none), ``control_period_ms`` and
+      ``fits_control_period``. Where the default is the MPC, these are ``mpc_step_ms``'s;
+    - ``mpc_step_ms``: the package's MPC as ``dloshape control --method mpc`` runs it (``precision auto``:
       where the CPU has AMX, ``bf16-checked``: the AMX bfloat16 kernel, DE's close comparisons
       settled by the fp32 kernel; else the fp32 fast path; two threads where there are two cores);
       ``precision`` says which, ``exact_evaluations_per_step`` counts the candidates it scored again
@@ -373,6 +378,7 @@ def _bench_mpc(steps: int, checkpoint: str | None, mpc: MPCConfig | None, spec: 
         "paths": {"eager": {"mpc_step_ms": med["batched"], "speedup": 1.0},
                   **{name.removeprefix("path "): {"mpc_step_ms": ms_, "speedup": med["batched"] / ms_}
                      for name, ms_ in med.items() if name.startswith("path ")}}}
+    result["default"] = _default_controller(steps, result)
     if checked:
         result.update(mpc_step_ms_bf16=med["bf16"], speedup_bf16=med["batched"] / med["bf16"],
                       cost_gap_bf16=gap("bf16"))
@@ -385,6 +391,37 @@ def _bench_mpc(steps: int, checkpoint: str | None, mpc: MPCConfig | None, spec: 
             result[f"mpc_step_ms_{threads}thread_unshared"] = unshared
             result[f"shared_prefix_saving_{threads}thread"] = 1 - shared / unshared
     return result
+
+
+def _default_controller(steps: int, mpc: dict[str, Any]) -> dict[str, Any]:
+    """``bench mpc``'s ``default`` block: the default method's decision per control step."""
+    from dloshape.control.loop import DEFAULT_METHOD, default_trial
+
+    trial = default_trial()
+    period_ms = mpc["control_period_ms"]
+    if trial.method.controller == "mpc":
+        return {"method": DEFAULT_METHOD, "step_ms": mpc["mpc_step_ms"], "solver": mpc["solver"],
+                "horizon": mpc["horizon"], "control_period_ms": period_ms,
+                "fits_control_period": mpc["fits_control_period"]}
+    if trial.method.controller != "ends":
+        raise ConfigError(f"bench mpc times the default method 'ends' or 'mpc', not {DEFAULT_METHOD!r}")
+    from dloshape.control.ends import EndServo
+    from dloshape.experiments.targets import make_target, start_trial
+    from dloshape.sim import CABLES, DualArmCableEnv
+
+    env = DualArmCableEnv(CABLES["original"])
+    obs = start_trial(env, 0)
+    servo = EndServo(env, make_target(CABLES["original"], 0).positions, obs.positions, trial.ends)
+    times = []
+    for _ in range(40 * steps):  # the closed loop: the servo's steps timed, the simulator's not
+        start = time.perf_counter()
+        u = servo.step(obs.positions, obs.velocities)
+        times.append(1000 * (time.perf_counter() - start))
+        obs = env.step(u)
+    step_ms = float(np.median(times))
+    return {"method": DEFAULT_METHOD, "step_ms": step_ms,
+            "solver": "none: resolved rate on the arms' kinematics, look-then-move (dloshape.control.ends)",
+            "horizon": None, "control_period_ms": period_ms, "fits_control_period": step_ms <= period_ms}
 
 
 def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: int = 10, seed: int = 0,

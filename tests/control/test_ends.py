@@ -26,7 +26,7 @@ class FloatingGrippers:
     def grip_frames(self) -> tuple[np.ndarray, np.ndarray]:
         return self.points.copy(), self.frames.copy()
 
-    def twist_to_command(self, twists: np.ndarray) -> np.ndarray:
+    def twist_to_command(self, twists: np.ndarray, *, limit_zone: float = 0.0) -> np.ndarray:
         return np.asarray(twists, dtype=float).reshape(12)
 
     def apply(self, command: np.ndarray) -> None:
@@ -73,14 +73,21 @@ def test_the_servo_brings_rigid_ends_onto_the_target_and_does_not_turn_about_the
 def test_the_servo_rereads_the_ends_only_when_the_cable_has_settled() -> None:
     local = np.array([[[0.0, 0, 0], [0.02, 0, 0]], [[0.0, 0, 0], [-0.02, 0, 0]]])
     cell = FloatingGrippers(np.array([[0.0, 0, 0.5], [0.4, 0, 0.5]]), np.stack([np.eye(3)] * 2), local)
-    servo = EndServo(cell, cell.nodes(), cell.nodes(), EndServoConfig(min_steps=3))
+    servo = EndServo(cell, cell.nodes(), cell.nodes(), EndServoConfig(min_steps=3, settle_time=0.5))
     assert servo.readings == 1
     moving = np.full((4, 3), 0.05)
     for _ in range(10):
         cell.apply(servo.step(cell.nodes(), moving))
     assert servo.readings == 1  # on target, but the cable swings: no reading
-    for _ in range(3):
+    for _ in range(3):  # a swing's turning points: the nodes stop for a step, between fast motion
         cell.apply(servo.step(cell.nodes(), np.zeros((4, 3))))
+        for _ in range(5):
+            cell.apply(servo.step(cell.nodes(), moving))
+    assert servo.readings == 1
+    for _ in range(9):  # 0.45 s at rest: not yet settle_time
+        cell.apply(servo.step(cell.nodes(), np.zeros((4, 3))))
+    assert servo.readings == 1
+    cell.apply(servo.step(cell.nodes(), np.zeros((4, 3))))
     assert servo.readings == 2
 
 

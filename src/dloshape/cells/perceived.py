@@ -95,8 +95,8 @@ class PerceivedCell:
         """The grippers' poses: the arms' own kinematics, not the cameras (``--method ends``)."""
         return self.env.grip_frames()
 
-    def twist_to_command(self, twists: np.ndarray) -> np.ndarray:
-        return self.env.twist_to_command(twists)
+    def twist_to_command(self, twists: np.ndarray, *, limit_zone: float = 0.0) -> np.ndarray:
+        return self.env.twist_to_command(twists, limit_zone=limit_zone)
 
     def close(self) -> None:
         self.renderer.close()

@@ -49,8 +49,9 @@ class GripperKinematics(Protocol):
         """The grippers' points (2, 3) and orientations (2, 3, 3) in the world frame, left then right."""
         ...
 
-    def twist_to_command(self, twists: np.ndarray) -> np.ndarray:
-        """Joint velocities (12,) that move the grippers with ``twists`` (2, 6): linear, angular."""
+    def twist_to_command(self, twists: np.ndarray, *, limit_zone: float = 0.0) -> np.ndarray:
+        """Joint velocities (12,) that move the grippers with ``twists`` (2, 6): linear, angular;
+        joints within ``limit_zone`` rad of a limit, moving towards it, weighted out (0: none)."""
         ...
 
 
@@ -58,24 +59,34 @@ class GripperKinematics(Protocol):
 class EndServoConfig:
     """Attributes:
         gain: Fraction of the remaining kinematic end error corrected per control step.
-        settle_speed: m/s, RMS over the nodes: the cable has settled and the ends may be re-read.
+        settle_speed: m/s, RMS over the nodes: the cable has settled and the ends may be re-read ...
+        settle_time: ... once it has stayed below ``settle_speed`` this many seconds. A swinging cable
+            passes below any speed at each turning point of its swing; a reading taken there is of a
+            deflected shape. So this is at least half the slowest swing's period (the original
+            cable's first mode: 1.6 Hz, half a period 0.31 s; ``dloshape cables``).
         aligned: Metres: re-read only once the kinematic features are this close to the target's
             (the end node's distance, and the chord's angle times its length).
         min_steps: Control steps between two readings.
+        limit_zone: rad: a joint this close to its limit and moving towards it is weighted out of
+            the resolved rate (``GripperKinematics.twist_to_command``): the target's joints are
+            within the limits, but the straight path of the ends there need not keep them so.
         command_bound: epsilon, rad/s (the command is scaled down as a whole to stay within it).
     """
 
     gain: float = 0.3
     settle_speed: float = 0.01
+    settle_time: float = 0.5
     aligned: float = 0.002
     min_steps: int = 5
+    limit_zone: float = 0.3
     command_bound: float = DEFAULT_COMMAND_BOUND
 
     def __post_init__(self) -> None:
-        if not (0 < self.gain <= 1 and 0 < self.settle_speed < np.inf and 0 < self.aligned < np.inf
-                and self.min_steps >= 1 and 0 < self.command_bound <= np.pi):
-            raise ConfigError("ends: gain in (0, 1], settle_speed > 0, aligned > 0, min_steps >= 1 and "
-                              "command_bound in (0, pi]")
+        if not (0 < self.gain <= 1 and 0 < self.settle_speed < np.inf and 0 <= self.settle_time < np.inf
+                and 0 < self.aligned < np.inf and self.min_steps >= 1 and 0 <= self.limit_zone < np.inf
+                and 0 < self.command_bound <= np.pi):
+            raise ConfigError("ends: gain in (0, 1], settle_speed > 0, settle_time >= 0, aligned > 0, "
+                              "min_steps >= 1, limit_zone >= 0 and command_bound in (0, pi]")
 
 
 def end_features(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,6 +122,7 @@ class EndServo:
         self.reading_done = False  # a reading made the settled shape worse: back to the best, and no more
         self.last_solve_ms = 0.0
         self._since = 0
+        self._slow = 0  # control steps the cable has moved slower than settle_speed
         self._best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._read(positions)
 
@@ -145,15 +157,16 @@ class EndServo:
         turn = np.cross(chords, self.goal_chords)  # axis times sin(angle): no roll about the chord
         misaligned = max(float(np.linalg.norm(position_error, axis=1).max()),
                          float((np.linalg.norm(turn, axis=1) * self._lengths).max()))
-        speed = node_speed(velocities)
+        self._slow = self._slow + 1 if node_speed(velocities) < cfg.settle_speed else 0
         self._since += 1
-        if (not self.reading_done and misaligned < cfg.aligned and speed < cfg.settle_speed
-                and self._since >= cfg.min_steps):
-            self._look(positions)  # the move below already heads for the new fixed point next step
         period = self.kinematics.control_period
+        settled = self._slow * period >= cfg.settle_time - 1e-9
+        if not self.reading_done and misaligned < cfg.aligned and settled and self._since >= cfg.min_steps:
+            self._look(positions)  # the move below already heads for the new fixed point next step
         angular = cfg.gain * turn / period
         linear = cfg.gain * position_error / period - np.cross(angular, offsets)  # the end node, not the point
-        u = np.asarray(self.kinematics.twist_to_command(np.concatenate([linear, angular], axis=1)), dtype=float)
+        u = np.asarray(self.kinematics.twist_to_command(np.concatenate([linear, angular], axis=1),
+                                                              limit_zone=cfg.limit_zone), dtype=float)
         if u.shape != (N_JOINTS,):
             raise ConfigError(f"twist_to_command must return ({N_JOINTS},) joint velocities, got {u.shape}")
         peak = float(np.abs(u).max())

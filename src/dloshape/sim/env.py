@@ -349,25 +349,42 @@ class DualArmCableEnv:
         cvel = d.cvel[bodies]
         return cvel[:, 3:] + np.cross(cvel[:, :3], points - ref)
 
-    def twist_to_command(self, twists: np.ndarray, damping: float = 1e-4) -> np.ndarray:
+    def twist_to_command(self, twists: np.ndarray, damping: float = 1e-4, limit_zone: float = 0.0) -> np.ndarray:
         """Joint velocities (12,) that move the two grippers with the given twists (resolved rate).
 
         Args:
             twists: (2, 6) per gripper: linear velocity (m/s) then angular velocity (rad/s), world frame.
             damping: Damping of the least-squares inverse (keeps it finite near singularities).
+            limit_zone: rad. A joint closer than this to its setpoint limit, and moving towards it,
+                is weighted out of the solution, the more the closer (weighted least norm, Chan and
+                Dubey, IEEE T-RA 1995, with the weight (zone / room)^2): the grippers then follow the
+                twist as well as the other joints can, rather than drive the joint into its limit.
+                0: the plain damped least squares.
         """
         tw = np.asarray(twists, dtype=float)
         if tw.shape != (2, 6) or not np.isfinite(tw).all():
             raise ConfigError(f"twists must be a finite (2, 6) array, got shape {tw.shape}")
+        if not 0 <= limit_zone < np.inf:
+            raise ConfigError(f"limit_zone must be >= 0 rad, got {limit_zone}")
         m, d, idx = self.model, self.data, self.index
         jacp = np.zeros((3, m.nv))
         jacr = np.zeros((3, m.nv))
         u = np.zeros(N_JOINTS)
+        q = self.joint_positions()
         for k in range(2):
             mujoco.mj_jacSite(m, d, jacp, jacr, idx.grip_sites[k])
-            dofs = idx.arm_dof[6 * k: 6 * k + 6]
+            arm = slice(6 * k, 6 * k + 6)
+            dofs = idx.arm_dof[arm]
             jac = np.vstack([jacp[:, dofs], jacr[:, dofs]])
-            u[6 * k: 6 * k + 6] = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), tw[k])
+            qd = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), tw[k])
+            if limit_zone > 0:
+                room = np.where(qd > 0, self._setpoint_hi[arm] - q[arm], q[arm] - self._setpoint_lo[arm])
+                near = room < limit_zone
+                if near.any():
+                    inverse_weight = np.where(near, (np.maximum(room, 0.0) / limit_zone) ** 2, 1.0)
+                    weighted = jac * inverse_weight  # J W^-1
+                    qd = inverse_weight * (jac.T @ np.linalg.solve(weighted @ jac.T + damping * np.eye(6), tw[k]))
+            u[arm] = qd
         return u
 
     def joint_positions(self) -> np.ndarray:
