@@ -158,3 +158,23 @@ def test_the_default_is_the_end_servo_without_the_gate_and_the_mpc_keeps_its_own
     mpc = default_trial("mpc")
     assert str(mpc.method) == "mpc" and mpc.settle == TrialConfig().settle and mpc.mpc == HOLD_MPC
     assert default_trial("ends", settle=TrialConfig().settle).settle is not None  # what is given wins
+
+
+def test_a_bounded_acceleration_brakes_in_time_and_still_arrives() -> None:
+    local = np.array([[[0.0, 0, 0.01], [0.02, 0, 0.01]], [[0.0, 0, 0.01], [-0.02, 0, 0.01]]])
+    cell = FloatingGrippers(np.array([[0.0, 0, 0.5], [0.4, 0, 0.5]]), np.stack([np.eye(3)] * 2), local)
+    goal = FloatingGrippers(np.array([[0.1, 0.05, 0.45], [0.45, -0.05, 0.55]]), np.stack([np.eye(3)] * 2),
+                            local).nodes()
+    servo = EndServo(cell, goal, cell.nodes(), EndServoConfig(max_acceleration=2.0, command_bound=0.3))
+    commands, distances = [np.zeros(12)], [float(np.abs(cell.nodes() - goal).max())]
+    for _ in range(200):
+        commands.append(servo.step(cell.nodes(), np.zeros((4, 3))))
+        cell.apply(commands[-1])
+        distances.append(float(np.abs(cell.nodes() - goal).max()))
+    u = np.array(commands)
+    assert np.abs(np.diff(u, axis=0)).max() <= 2.0 * 0.05 + 1e-12  # 2 rad/s^2 at 20 Hz, reversals included
+    assert np.abs(u).max() <= 0.3 + 1e-12 and np.abs(u).max() > 0.2  # it did speed up
+    assert distances[-1] < 1e-4  # arrived, and braked in time: never farther from the goal than before
+    assert (np.diff(distances) <= 1e-9).all()
+    with pytest.raises(ConfigError, match="max_acceleration"):
+        EndServoConfig(max_acceleration=0.0)

@@ -71,6 +71,10 @@ class EndServoConfig:
             the resolved rate (``GripperKinematics.twist_to_command``): the target's joints are
             within the limits, but the straight path of the ends there need not keep them so.
         command_bound: epsilon, rad/s (the command is scaled down as a whole to stay within it).
+        max_acceleration: rad/s^2, or ``None`` (no bound). Smooth motion: the command's peak follows
+            the braking curve sqrt(2 a d) of the largest joint's remaining travel d (so the arms
+            decelerate in time, rather than overshoot as a rate limit on a proportional command
+            does), and no joint's command changes by more than a times the control period per step.
     """
 
     gain: float = 0.3
@@ -80,13 +84,15 @@ class EndServoConfig:
     min_steps: int = 5
     limit_zone: float = 0.3
     command_bound: float = DEFAULT_COMMAND_BOUND
+    max_acceleration: float | None = None
 
     def __post_init__(self) -> None:
         if not (0 < self.gain <= 1 and 0 < self.settle_speed < np.inf and 0 <= self.settle_time < np.inf
                 and 0 < self.aligned < np.inf and self.min_steps >= 1 and 0 <= self.limit_zone < np.inf
-                and 0 < self.command_bound <= np.pi):
+                and 0 < self.command_bound <= np.pi
+                and (self.max_acceleration is None or 0 < self.max_acceleration < np.inf)):
             raise ConfigError("ends: gain in (0, 1], settle_speed > 0, settle_time >= 0, aligned > 0, "
-                              "min_steps >= 1, limit_zone >= 0 and command_bound in (0, pi]")
+                              "min_steps >= 1, limit_zone >= 0, command_bound in (0, pi] and max_acceleration > 0")
 
 
 def end_features(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,6 +129,7 @@ class EndServo:
         self.last_solve_ms = 0.0
         self._since = 0
         self._slow = 0  # control steps the cable has moved slower than settle_speed
+        self._last_command = np.zeros(N_JOINTS)
         self._best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._read(positions)
 
@@ -170,7 +177,14 @@ class EndServo:
         if u.shape != (N_JOINTS,):
             raise ConfigError(f"twist_to_command must return ({N_JOINTS},) joint velocities, got {u.shape}")
         peak = float(np.abs(u).max())
-        if peak > cfg.command_bound:
-            u = u * (cfg.command_bound / peak)  # scaled as a whole: the direction of the motion is kept
+        allowed = cfg.command_bound
+        if cfg.max_acceleration is not None:  # brake in time: the largest joint's travel left is peak * period / gain
+            allowed = min(allowed, float(np.sqrt(2 * cfg.max_acceleration * peak * period / cfg.gain)))
+        if peak > allowed:
+            u = u * (allowed / peak)  # scaled as a whole: the direction of the motion is kept
+        if cfg.max_acceleration is not None:
+            change = cfg.max_acceleration * period
+            u = self._last_command + np.clip(u - self._last_command, -change, change)
+        self._last_command = u
         self.last_solve_ms = 1000 * (time.perf_counter() - start)
         return u

@@ -20,6 +20,7 @@ import numpy as np
 
 from dloshape.control.controllers import ApproachConfig, SettleConfig
 from dloshape.control.differential_evolution import DEConfig
+from dloshape.control.ends import EndServoConfig
 from dloshape.control.loop import Method, TrialConfig
 from dloshape.control.mpc import MPCConfig
 from dloshape.errors import ConfigError
@@ -77,6 +78,9 @@ CANDIDATES: dict[str, TrialConfig] = {
     "ends": dataclasses.replace(_peer("ends"), settle=None),
     # the same, smooth: no joint's command changes by more than 0.1 rad/s a step
     "ends+smooth": dataclasses.replace(_peer("ends"), settle=None, max_command_step=0.1),
+    # the same, smooth by its own braking: accelerations within 2 rad/s^2, the speed following the
+    # braking curve of the travel left (EndServoConfig.max_acceleration)
+    "ends+accel": dataclasses.replace(_peer("ends"), settle=None, ends=EndServoConfig(max_acceleration=2.0)),
     "oracle": _peer("oracle"),
 }
 
