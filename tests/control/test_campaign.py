@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dloshape.experiments.campaign import TrialRecord, table3_markdown, trial_key
@@ -220,6 +221,13 @@ def test_a_peer_style_campaign_runs_every_controller_on_the_same_trials(tmp_path
     oracle_row = next(line for line in text.splitlines() if line.startswith("| original | oracle | "))
     assert oracle_row.count("(—)") == 4  # a row beyond the paper's: nothing to compare with
     assert "held 0.5 s" in text and "targets >= 15 cm from the start" in text and "## Statistics" in text
+    stats = text.split("## Statistics")[1]
+    assert "time to hold [s], median / p90" in stats
+    for line in (x for x in stats.splitlines() if x.startswith("| original | ")):
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        held = sorted(r["time_s"] for r in rows if r["method"] == cells[1] and r["success"])
+        assert len(cells) == 8 and cells[4] == (f"{np.median(held):.2f} / {np.quantile(held, 0.9):.2f}"
+                                                 if held else "—")
     assert (tmp_path / "peer" / "table3_success.png").stat().st_size > 1000
     for r in rows:  # a success held its error below e for the last 0.5 s
         assert not r["success"] or (r["time_to_threshold_s"] is not None and r["time_s"] >= r["time_to_threshold_s"]

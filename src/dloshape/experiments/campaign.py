@@ -317,8 +317,9 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
     time and the compute per step."""
     paper_table, paper_targets, paper_trials = (PAPER_TABLE3, 10, 30) if table == 3 else (PAPER_TABLE4, 5, 15)
     lines = ["| cable | method | achieved targets | success rate | error [m] | time [s] |", "|---|---|---|---|---|---|"]
-    stats = ["| cable | method | success [95 % CI] | time to threshold [s], median | final error, all runs [cm] | "
-             "error averaged over time [cm] | compute per step [ms] |", "|---|---|---|---|---|---|---|"]
+    stats = ["| cable | method | success [95 % CI] | time to threshold [s], median | time to hold [s], median / p90 | "
+             "final error, all runs [cm] | error averaged over time [cm] | compute per step [ms] |",
+             "|---|---|---|---|---|---|---|---|"]
     for cable, method in preset.rows:
         mine = [r for r in rows if r.cable == cable and r.method == method]
         ok = [r for r in mine if r.success]
@@ -338,12 +339,15 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
         reached = [r.time_to_threshold_s for r in mine if r.time_to_threshold_s is not None]
         to_threshold = (f"{np.median(reached):.2f} ({len(reached)}/{len(mine)} reached)" if reached
                         else f"— (0/{len(mine)} reached)")
+        held = [r.time_s for r in ok]  # a success ends the trial: its time is when the hold was complete
+        to_hold = f"{np.median(held):.2f} / {np.quantile(held, 0.9):.2f}" if held else "—"
         finals = [r.final_error_m for r in mine if np.isfinite(r.final_error_m)]
         averaged = [r.mean_error_m for r in mine if np.isfinite(r.mean_error_m)]
         final = f"{100 * np.mean(finals):.2f}" if finals else "—"
         over_time = f"{100 * np.mean(averaged):.2f}" if averaged else "—"
         compute = f"{np.mean([r.mpc_step_ms_mean for r in mine]):.1f}" if mine else "—"
-        stats.append(f"| {cable} | {method} | {rate} | {to_threshold} | {final} | {over_time} | {compute} |")
+        stats.append(f"| {cable} | {method} | {rate} | {to_threshold} | {to_hold} | {final} | {over_time} "
+                     f"| {compute} |")
     failures: dict[str, int] = {}
     for r in rows:
         if r.failure:
@@ -367,7 +371,8 @@ def table3_markdown(rows: list[TrialRecord], preset: Table3Preset, name: str, ta
             "Error and time are means over successful trials.\n\n" + _oracle_verdict(rows) + "\n".join(lines)
             + f"\n\nFailures: {json.dumps(failures) if failures else 'none'}\n\n## Statistics\n\n"
             "Success rates with 95 % Wilson intervals; time to threshold: the first time the error was below e "
-            "(median over the runs that got there); final error and time-averaged error over all runs; compute: "
+            "(median over the runs that got there); time to hold: when the successful runs had held it (median, "
+            "90th percentile); final error and time-averaged error over all runs; compute: "
             "the controller's mean time per step.\n\n" + "\n".join(stats) + "\n")
 
 
