@@ -39,7 +39,7 @@ from dloshape.perception.stereo import StereoPerception
 from dloshape.robots.cameras import CameraPair, OpenCVCameraPair, camera_spec, open_camera_pair
 from dloshape.robots.drivers import ArmDriver, RB5Driver, URDriver
 from dloshape.robots.safety import SafeArm, SafetyConfig, SafetyStop
-from dloshape.sim import mujoco  # MuJoCo as dloshape.sim imports it: under a checked MUJOCO_GL
+from dloshape.sim.kinematics import ArmKinematics
 from dloshape.sim.scene import build_scene
 
 __all__ = ["CameraPair", "NodeSource", "OpenCVCameraPair", "RealCell", "RealCellConfig", "build_real_cell",
@@ -62,12 +62,18 @@ class RealCell:
         clock: Seconds, for the periods and the observations' times (``time.monotonic``; the dry
             run passes the simulator's clock).
         owned: What :meth:`close` closes besides the arms (the camera pair the cell opened itself).
+        kinematics: The arms' kinematics on the cell's model (:class:`~dloshape.sim.kinematics.ArmKinematics`,
+            on a scratch state), for the controllers that servo the grippers (``--method ends``):
+            :meth:`grip_frames` and :meth:`twist_to_command` read them at the last observation's
+            measured joints. ``None``: the cell offers none (those controllers refuse it).
     """
 
     def __init__(self, left: SafeArm, right: SafeArm, nodes: NodeSource, cable: CableSpec, control_period: float = 0.2,
                  overextension_ratio: float = D_L_RATIO, wait: Callable[[float], None] = time.sleep,
-                 clock: Callable[[], float] = time.monotonic, owned: tuple[Callable[[], None], ...] = ()):
+                 clock: Callable[[], float] = time.monotonic, owned: tuple[Callable[[], None], ...] = (),
+                 kinematics: ArmKinematics | None = None):
         self.left, self.right = left, right
+        self.kinematics = kinematics
         self._owned = owned
         self.nodes = nodes
         self.cable = cable
@@ -109,6 +115,24 @@ class RealCell:
                                  command=np.zeros(N_JOINTS) if command is None else command,
                                  time=self._clock() - self._t0, status=status, end_gap=0.0)
         return self._last
+
+    def _arms_at_last_observation(self) -> ArmKinematics:
+        if self.kinematics is None:
+            raise ConfigError("this real cell was built without the arms' kinematics (RealCell(kinematics=...), as "
+                              "build_real_cell gives it): use --method mpc")
+        last = self._last if self._last is not None else self.observe()
+        self.kinematics.set_joints(last.joint_positions)
+        return self.kinematics
+
+    def grip_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gripper points (2, 3) and orientations (2, 3, 3) at the last observation's measured joints."""
+        return self._arms_at_last_observation().grip_frames()
+
+    def twist_to_command(self, twists: np.ndarray, *, limit_zone: float = 0.0) -> np.ndarray:
+        """Joint velocities (12,) that move the grippers with ``twists`` (2, 6), from the last
+        observation's measured joints (resolved rate; the safety layer's limits less its margin
+        are the joints' bounds)."""
+        return self._arms_at_last_observation().twist_to_command(twists, limit_zone=limit_zone)
 
     def step(self, command: np.ndarray) -> Observation:
         try:
@@ -219,19 +243,6 @@ def _cameras(spec: Any, path: Path) -> Any:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-class _LeftGripper:
-    """Forward kinematics of the left gripper point from measured joint angles (the cell's model)."""
-
-    def __init__(self, cable: CableSpec):
-        self.model, self.index = build_scene(cable)
-        self.data = mujoco.MjData(self.model)
-
-    def __call__(self, q: np.ndarray) -> np.ndarray:
-        self.data.qpos[self.index.arm_qpos] = q
-        mujoco.mj_kinematics(self.model, self.data)
-        return self.data.site_xpos[self.index.grip_sites[0]].copy()
-
-
 def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPair | None = None,
                     drivers: tuple[ArmDriver, ArmDriver] | None = None, rig: StereoRig | None = None,
                     **cell_kw: Any) -> RealCell:
@@ -252,11 +263,13 @@ def build_real_cell(config: RealCellConfig, cable: CableSpec, cameras: CameraPai
     ranges = model.jnt_range[[model.dof_jntid[d] for d in index.arm_dof]]
     left = SafeArm(left_driver, ranges[:6], config.safety, "ur5e")
     right = SafeArm(right_driver, ranges[6:], config.safety, "rb5")
-    gripper = _LeftGripper(cable)
+    margin = config.safety.limit_margin  # SafeArm lets a joint this close to a limit move only away from it
+    kinematics = ArmKinematics(model, index, ranges[:, 0] + margin, ranges[:, 1] - margin)
 
     def nodes() -> np.ndarray | None:
         first, second = camera_pair.grab()
-        q = np.concatenate([left.joint_positions(), right.joint_positions()])
-        return perception(first, second, gripper(q)).nodes
+        kinematics.set_joints(np.concatenate([left.joint_positions(), right.joint_positions()]))
+        return perception(first, second, kinematics.grip_frames()[0][0]).nodes  # the left gripper's point
 
-    return RealCell(left, right, nodes, cable, control_period=config.control_period, **cell_kw)
+    return RealCell(left, right, nodes, cable, control_period=config.control_period,
+                    **{"kinematics": kinematics, **cell_kw})

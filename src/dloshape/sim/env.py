@@ -15,7 +15,7 @@ import numpy as np
 from dloshape.core import D_L_RATIO, DEFAULT_COMMAND_BOUND, N_JOINTS, Observation, Status
 from dloshape.errors import ConfigError, SimulationDivergedError
 from dloshape.sim.cable import CABLES, CableSpec
-from dloshape.sim.kinematics import rot_y, sag_shape, solve_ik
+from dloshape.sim.kinematics import ArmKinematics, rot_y, sag_shape, solve_ik
 from dloshape.sim.mujoco_log import mujoco_warnings_kept
 from dloshape.sim.scene import CellIndex, SceneConfig, build_scene
 
@@ -124,6 +124,7 @@ class DualArmCableEnv:
         lo, hi = self.index.joint_range[:, 0], self.index.joint_range[:, 1]
         self._setpoint_lo = lo + self.config.joint_limit_margin
         self._setpoint_hi = hi - self.config.joint_limit_margin
+        self.kinematics = ArmKinematics(self.model, self.index, self._setpoint_lo, self._setpoint_hi, self.data)
         self._time0 = 0.0
         self._last: Observation | None = None
 
@@ -350,42 +351,10 @@ class DualArmCableEnv:
         return cvel[:, 3:] + np.cross(cvel[:, :3], points - ref)
 
     def twist_to_command(self, twists: np.ndarray, damping: float = 1e-4, limit_zone: float = 0.0) -> np.ndarray:
-        """Joint velocities (12,) that move the two grippers with the given twists (resolved rate).
-
-        Args:
-            twists: (2, 6) per gripper: linear velocity (m/s) then angular velocity (rad/s), world frame.
-            damping: Damping of the least-squares inverse (keeps it finite near singularities).
-            limit_zone: rad. A joint closer than this to its setpoint limit, and moving towards it,
-                is weighted out of the solution, the more the closer (weighted least norm, Chan and
-                Dubey, IEEE T-RA 1995, with the weight (zone / room)^2): the grippers then follow the
-                twist as well as the other joints can, rather than drive the joint into its limit.
-                0: the plain damped least squares.
-        """
-        tw = np.asarray(twists, dtype=float)
-        if tw.shape != (2, 6) or not np.isfinite(tw).all():
-            raise ConfigError(f"twists must be a finite (2, 6) array, got shape {tw.shape}")
-        if not 0 <= limit_zone < np.inf:
-            raise ConfigError(f"limit_zone must be >= 0 rad, got {limit_zone}")
-        m, d, idx = self.model, self.data, self.index
-        jacp = np.zeros((3, m.nv))
-        jacr = np.zeros((3, m.nv))
-        u = np.zeros(N_JOINTS)
-        q = self.joint_positions()
-        for k in range(2):
-            mujoco.mj_jacSite(m, d, jacp, jacr, idx.grip_sites[k])
-            arm = slice(6 * k, 6 * k + 6)
-            dofs = idx.arm_dof[arm]
-            jac = np.vstack([jacp[:, dofs], jacr[:, dofs]])
-            qd = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), tw[k])
-            if limit_zone > 0:
-                room = np.where(qd > 0, self._setpoint_hi[arm] - q[arm], q[arm] - self._setpoint_lo[arm])
-                near = room < limit_zone
-                if near.any():
-                    inverse_weight = np.where(near, (np.maximum(room, 0.0) / limit_zone) ** 2, 1.0)
-                    weighted = jac * inverse_weight  # J W^-1
-                    qd = inverse_weight * (jac.T @ np.linalg.solve(weighted @ jac.T + damping * np.eye(6), tw[k]))
-            u[arm] = qd
-        return u
+        """Joint velocities (12,) that move the two grippers with the given twists (resolved rate;
+        :meth:`ArmKinematics.twist_to_command <dloshape.sim.kinematics.ArmKinematics.twist_to_command>`,
+        with the setpoint limits as the joints' bounds)."""
+        return self.kinematics.twist_to_command(twists, damping=damping, limit_zone=limit_zone)
 
     def joint_positions(self) -> np.ndarray:
         return self.data.qpos[self.index.arm_qpos].copy()
@@ -397,8 +366,7 @@ class DualArmCableEnv:
     def grip_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """The gripper points (2, 3) and their orientations (2, 3, 3, columns: the gripper's axes in the
         world frame), left then right."""
-        sites = list(self.index.grip_sites)
-        return self.data.site_xpos[sites].copy(), self.data.site_xmat[sites].reshape(2, 3, 3).copy()
+        return self.kinematics.grip_frames()
 
     def grip_positions_at(self, joints: np.ndarray) -> np.ndarray:
         """(T, 2, 3) gripper points of the arms at (T, 12) joint angles (forward kinematics on a scratch
