@@ -1,4 +1,5 @@
-"""The MPC's plan shapes: move blocking, "move, then stop", and the settle cost."""
+"""The MPC: its plan shapes (move blocking, "move, then stop", the settle cost), its steps towards a
+target, its input checks, its exact check and its NumPy and tensor scoring paths."""
 
 from __future__ import annotations
 
@@ -10,8 +11,11 @@ import torch
 
 from dloshape.control.cost import settle_cost, shape_rmse
 from dloshape.control.differential_evolution import DEConfig
-from dloshape.control.mpc import MPC, MPCConfig
+from dloshape.control.interpolate import interpolation_matrix, resample_nodes
+from dloshape.control.mpc import MPC, ExactCheck, MPCConfig
 from dloshape.errors import ConfigError
+from dloshape.models import ModelSpec, build_model
+from tests.control.toys import small_model, straight_nodes
 
 
 def _straight(n: int) -> np.ndarray:
@@ -139,3 +143,132 @@ def test_integral_action_removes_the_offset_of_a_biased_model() -> None:
 def test_plan_settings_are_checked(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         MPCConfig(horizon=5, **kwargs)
+
+
+class _LinearCell:
+    """A toy model: every node moves by B @ U per step (B maps the 12 commands to x, y, z)."""
+
+    def __init__(self) -> None:
+        self.b = torch.zeros(3, 12)
+        self.b[0, 0], self.b[1, 1], self.b[2, 2] = 0.05, 0.05, 0.05
+
+    def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        return states[:, -1] + (commands[:, -1] @ self.b.T)[:, None, :]
+
+
+def test_mpc_moves_towards_the_target_within_the_bound() -> None:
+    cell = _LinearCell()
+    target = straight_nodes(6) + np.array([0.01, -0.01, 0.0])
+    mpc = MPC(cell, 2, target, stretch_threshold=10.0, config=MPCConfig(command_bound=0.3))
+    states = np.repeat(straight_nodes(6)[None], 2, axis=0)
+    u = mpc.step(states, np.zeros((1, 12)))
+    assert np.abs(u).max() <= 0.3 + 1e-12
+    assert u[0] > 0.05 and u[1] < -0.05  # pushes x up, y down
+    before = np.sqrt(((states[-1] - target) ** 2).sum(-1).mean())
+    after = np.sqrt(((cell(torch.tensor(states[None], dtype=torch.float32),
+                           torch.tensor(np.stack([np.zeros(12), u])[None], dtype=torch.float32))[0].numpy()
+                      - target) ** 2).sum(-1).mean())
+    assert after < before
+    seq = MPC(cell, 2, target, 10.0, MPCConfig(blocks=3, horizon=3))
+    assert seq.dim == 36 and seq.step(states, np.zeros((1, 12))).shape == (12,)
+
+
+def test_mpc_input_errors() -> None:
+    mpc = MPC(_LinearCell(), 2, straight_nodes(6), 10.0)
+    with pytest.raises(ConfigError, match="NaN"):
+        mpc.step(np.full((2, 6, 3), np.nan), np.zeros((1, 12)))
+    with pytest.raises(ConfigError, match="target"):
+        MPC(_LinearCell(), 2, np.zeros((6, 2)), 10.0)
+    # a target of another node count would broadcast against the predictions: refused
+    with pytest.raises(ConfigError, match="must have 6 nodes"):
+        mpc.step(np.zeros((2, 5, 3)), np.zeros((1, 12)))
+    with pytest.raises(ConfigError, match="must have 1 nodes"):
+        MPC(_LinearCell(), 2, np.zeros((1, 3)), 10.0).step(np.zeros((2, 6, 3)), np.zeros((1, 12)))
+    with pytest.raises(ConfigError, match=r"to_cost_nodes must be a \(6, n_model\)"):
+        MPC(_LinearCell(), 2, straight_nodes(6), 10.0, to_cost_nodes=np.eye(5))
+    mapped = MPC(_LinearCell(), 2, straight_nodes(6), 10.0, to_cost_nodes=np.ones((6, 4)) / 4)
+    with pytest.raises(ConfigError, match="must have 4 nodes"):
+        mapped.step(np.zeros((2, 6, 3)), np.zeros((1, 12)))
+
+
+@pytest.mark.parametrize("stretched", [False, True])
+def test_an_mpc_with_an_exact_check_decides_as_the_exact_model(stretched: bool) -> None:
+    # A model whose predictions are off by at most c per coordinate (deterministic, as rounding
+    # is): over a horizon of one step, its cost is off by at most c sqrt(3) and its span by twice that.
+    model = small_model()
+    c = 2e-3
+
+    def exact(states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return model(states, commands)
+
+    def approx(states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        out = exact(states, commands)
+        return out + c * torch.sin(1e4 * out)
+
+    rng = np.random.default_rng(0)
+    config = MPCConfig(horizon=1, command_bound=0.5)
+    same = plain_same = 0
+    for k in range(6):
+        states = np.repeat(straight_nodes(6)[None], 2, axis=0) + rng.normal(0, 0.01, (2, 6, 3))
+        target = states[-1] + rng.normal(0, 0.05, (6, 3))
+        # stretched: d_L at the cable's present span, so the penalty splits the population
+        span = float(np.linalg.norm(states[-1, 0] - states[-1, -1]))
+        threshold = span if stretched else 10.0
+        check = ExactCheck(exact, cost_error=c * np.sqrt(3), span_error=2 * c * np.sqrt(3) / threshold)
+        past = rng.normal(0, 0.1, (1, 12))
+        decided = [MPC(p, 2, target, threshold, dataclasses.replace(config, seed=k), check=ch).step(states, past)
+                   for p, ch in ((exact, None), (approx, check), (approx, None))]
+        same += np.array_equal(decided[0], decided[1])
+        plain_same += np.array_equal(decided[0], decided[2])
+    assert same == 6
+    assert plain_same < 6  # without the check the approximation decides otherwise somewhere
+
+
+@pytest.mark.parametrize("mapped", [False, True])
+def test_the_mpc_scores_a_population_alike_from_numpy_and_from_tensors(mapped: bool) -> None:
+    # The fast path rolls a population out from NumPy (rollout_population) and the MPC scores it
+    # in NumPy; a predictor without that entry takes the tensor path, here through the same kernel.
+    from dloshape.models.fast import FastTimeSeries
+
+    model = build_model(ModelSpec("timeseries", "pos", 3, 6, hidden=16)).eval()
+    fast = FastTimeSeries(model)
+    if fast.backend != "native":
+        pytest.skip("no C compiler: no population rollouts")
+
+    class TensorsOnly:
+        def __call__(self, states: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+            return fast(states, commands)
+
+        def rollout(self, states: torch.Tensor, commands: torch.Tensor, horizon: int) -> torch.Tensor | None:
+            return fast.rollout(states, commands, horizon)
+
+    rng = np.random.default_rng(0)
+    states = np.repeat(straight_nodes(6)[None], 3, axis=0) + rng.normal(0, 0.01, (3, 6, 3))
+    to_cost = interpolation_matrix(6, 4) if mapped else None
+    target = (resample_nodes(states[-1], 4) if mapped else states[-1]) + rng.normal(0, 0.05, (4 if mapped else 6, 3))
+    s = torch.as_tensor(states, dtype=torch.float32)[None]
+    past = torch.as_tensor(rng.normal(0, 0.1, (1, 2, 12)), dtype=torch.float32)
+    candidates = rng.uniform(-0.3, 0.3, (32, 12))
+    mpc = MPC(fast, 3, target, 1.0, to_cost_nodes=to_cost)
+    # d_L at the median candidate's largest predicted span, so the stretch penalty splits the population
+    threshold = float(np.median(mpc.costs_and_spans(s, past, candidates)[1].max(-1)))
+    costs = [MPC(p, 3, target, threshold, to_cost_nodes=to_cost).evaluate(s, past, candidates)
+             for p in (fast, TensorsOnly())]
+    assert costs[0].dtype == costs[1].dtype == np.float64
+    np.testing.assert_allclose(costs[0], costs[1], rtol=1e-6)
+    tracking = MPC(fast, 3, target, np.inf, to_cost_nodes=to_cost).evaluate(s, past, candidates)
+    assert 0 < int((costs[0] - tracking > 0.5).sum()) < 32
+    # a history per candidate is no population: the tensor path takes it
+    own = s.repeat(4, 1, 1, 1) + torch.linspace(0, 0.05, 4)[:, None, None, None]
+    alike = [MPC(p, 3, target, threshold, to_cost_nodes=to_cost).evaluate(own, past.repeat(4, 1, 1), candidates[:4])
+             for p in (fast, TensorsOnly())]
+    np.testing.assert_allclose(alike[0], alike[1], rtol=1e-6)
+    assert len(set(alike[0].round(6))) == 4
+
+
+def test_an_exact_checks_bounds_are_finite_and_not_negative() -> None:
+    with pytest.raises(ConfigError, match="error bounds"):
+        ExactCheck(_LinearCell(), cost_error=-1.0)
+    with pytest.raises(ConfigError, match="error bounds"):
+        ExactCheck(_LinearCell(), span_error=float("nan"))
