@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -49,16 +48,6 @@ def test_collect_refuses_an_output_another_run_holds_and_overwrite_does_not_touc
                 collect(config, out, workers=1, progress=False, overwrite=overwrite)
     assert out.read_bytes() == b"someone else's file"
     assert not out.with_name(out.name + ".parts").exists()
-
-
-def test_a_resumed_training_keeps_one_metrics_row_per_epoch(tmp_path: Path) -> None:
-    from dloshape.train import _keep_rows_up_to
-
-    path = tmp_path / "m.pt.metrics.jsonl"
-    rows = [json.dumps({"epoch": e, "val_loss": 1.0 / e}) for e in range(1, 6)]
-    path.write_text("\n".join(rows) + '\n{"epoch": 6, "val_lo')  # epoch 6 torn by an interruption
-    _keep_rows_up_to(path, 3)  # the last checkpoint holds epoch 3: epochs 4 to 6 run again
-    assert [json.loads(line)["epoch"] for line in path.read_text().splitlines()] == [1, 2, 3]
 
 
 def test_a_symbolic_link_takes_its_target_s_lock_and_stays_a_link(tmp_path: Path) -> None:

@@ -383,3 +383,13 @@ def test_early_stopping_stops_and_a_rerun_does_not_train_on(tiny_data: Path, tmp
     assert again.epochs_run == 0 and again.stopped_early
     with pytest.raises(ConfigError, match="patience"):
         TrainConfig(patience=0)
+
+
+def test_a_resumed_training_keeps_one_metrics_row_per_epoch(tmp_path: Path) -> None:
+    from dloshape.train import _keep_rows_up_to
+
+    path = tmp_path / "m.pt.metrics.jsonl"
+    rows = [json.dumps({"epoch": e, "val_loss": 1.0 / e}) for e in range(1, 6)]
+    path.write_text("\n".join(rows) + '\n{"epoch": 6, "val_lo')  # epoch 6 torn by an interruption
+    _keep_rows_up_to(path, 3)  # the last checkpoint holds epoch 3: epochs 4 to 6 run again
+    assert [json.loads(line)["epoch"] for line in path.read_text().splitlines()] == [1, 2, 3]
