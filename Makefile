@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench docs clean
+.PHONY: install demo lint test test-all bench docs clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@bash scripts/ensure-gl.sh
@@ -18,10 +18,17 @@ install: $(STAMP)
 demo: install
 	$(BIN)/dloshape demo
 
-test: install
+lint: install
 	$(BIN)/ruff check src tests
 	$(BIN)/mypy
 	$(BIN)/lint-imports
+
+# The loop to run while working: everything but the tests marked slow (referees, campaigns, end to end).
+test: lint
+	$(BIN)/pytest -q -m "not slow" --durations=15
+
+# What CI runs: the same checks and the whole suite, slow tests included.
+test-all: lint
 	$(BIN)/pytest -q --durations=15
 
 bench: install
