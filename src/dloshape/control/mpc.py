@@ -150,13 +150,13 @@ class ExactCheck:
         span_error: Bound on the predicted span's error, as a fraction of d_L: a candidate whose
             span is this close to d_L may have the stretch penalty wrong, and is bounded by it.
 
-    The defaults are the bfloat16 kernel's, for the bundled model at H = 5, measured with ``dloshape
-    bench decisions`` on 100 states of another dataset than its check (``cost_error_bf16``,
-    ``span_error_bf16``; ``docs/control.md``, "MPC speed"): 90 % of candidates' costs were within
-    3.2e-4 of fp32's (against another bf16 cost, two such bounds covered 97 % of the compared
-    differences), and spans within 7e-4 of d_L at worst, bounded here by 2e-3. They are measured,
-    not proved: where a cost is further off, DE may still take another path than fp32's.
-    Another model, horizon or cable has other errors (``bench decisions --checkpoint``).
+    The defaults are the bfloat16 kernel's, for the bundled model at H = 5, as ``dloshape bench
+    decisions`` measures them on another dataset than its check (``cost_error_bf16``,
+    ``span_error_bf16``): ``cost_error`` the 90th percentile of one cost's error, ``span_error``
+    above the largest span error seen. The figures are in ``docs/results/bench-decisions.md``, the
+    reasoning in ``docs/control.md`` ("MPC speed"). They are measured, not proved: where a cost is
+    further off, DE may still take another path than fp32's. Another model, horizon or cable has
+    other errors (``bench decisions --checkpoint``).
     """
 
     predict: Predictor

@@ -14,8 +14,8 @@ Layout (format version 1)::
         time              (T,)      float64  s since the episode's first frame
 
 The file holds no normalisation statistics: a model's come from its own training split (they are in
-its checkpoint). Files written before 2026-12-15 carry a ``/stats`` group over all episodes,
-validation included; it is ignored.
+its checkpoint). Older files may carry a ``/stats`` group over all episodes, validation included;
+it is ignored.
 
 Frame t holds the state X_t observed at time t / fps and the command U_t sent right after it.
 """

@@ -281,16 +281,15 @@ TABLE3_PRESETS = {
     # measures more than gripper matching, the Jacobian servo what a model-free peer achieves.
     "paper": Table3Preset(rows=tuple(PAPER_TABLE3) + BASELINE_ROWS, targets=10, trials=3,
                           protocol=paper_protocol(70.0), targets_from="dataset", home_start=True),
-    # The paper's sizes on generated targets (2-5 s of random motion from perturbed starts): the
-    # protocol this package ran as "paper" before 2026-12-15.
+    # The paper's sizes on generated targets (2-5 s of random motion from perturbed starts).
     "near": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, protocol=paper_protocol(70.0)),
     # The paper's protocol on targets made by 8-14 s of random motion: further from the starts.
     "hard": Table3Preset(rows=tuple(PAPER_TABLE3), targets=10, trials=3, protocol=paper_protocol(70.0),
                          target_motion=(8.0, 14.0)),
     # Yu et al. (T-RO 2023)'s protocol: e = 1.8 cm held for 1 s, T = 30 s, targets at least 15 cm RMS
     # from the start; every controller on the same trials, the oracle as the sanity check.
-    # The MPC's model runs in bf16 (the AMX kernel where the CPU has it; issue 13): 30 x 3 trials of
-    # 30 s, 600 MPC steps each at 20 Hz, are then about 40 minutes on 2 cores instead of about 2 hours.
+    # The MPC's model runs in bf16 (the AMX kernel where the CPU has it; issue 13) for speed: 30 x 3
+    # trials of 30 s are 600 MPC steps each at 20 Hz (step times: docs/results/bench-mpc-*.md).
     "peer": Table3Preset(rows=PEER_ROWS, targets=30, trials=3,
                          protocol=paper_protocol(30.0, 0.018, hold=1.0, precision="bf16"),
                          target_motion=(8.0, 14.0), min_distance=0.15),

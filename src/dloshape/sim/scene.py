@@ -23,10 +23,8 @@ from dloshape.sim.robots import RB5_850E, UR5E, ArmSpec, arm_xml
 __all__ = ["ARMS", "PHYSICS_VERSION", "STEREO_CAMERAS", "CellIndex", "SceneConfig", "build_scene"]
 
 # Raised whenever the simulated physics changes in code (not only in config values), so that stored
-# datasets and campaign journals made on other physics are never resumed into: 1 the creeping chain
-# up to 2026-12-14; 2 the ringing cable of issue 10 (stub ends, stiff weld, Kelvin-Voigt damping);
-# 3 stiff arm servos (2026-12-15); 4 a ten times stiffer weld regularisation (d = 0.9999), whose
-# rest error had turned the right end by 0.3 deg, enough to move shorter's f1 referee by 6 % (2026-12-15).
+# datasets and campaign journals made on other physics are never resumed into. What each version
+# changed: CHANGELOG.md, "Physics versions".
 PHYSICS_VERSION = 4
 
 ARMS: tuple[tuple[str, ArmSpec], ...] = (("left", UR5E), ("right", RB5_850E))
@@ -45,21 +43,18 @@ class SceneConfig:
         weld_timeconst: Time constant of the weld that holds the cable's right end, seconds (>= 2 dt).
         weld_solimp: The weld's impedance (MuJoCo ``solimp``). A cable segment weighs grams, so the
             constraint's regularisation (proportional to 1 - d) would let the bending moment turn
-            the held end tens of degrees out of its gripper at MuJoCo's default d = 0.9-0.95. At
-            d = 0.999 it sat 0.01 mm and 0.3 deg off, and that turn alone moved the Kirchhoff rod's
-            f1 for the stubby ``shorter`` cable by 6 %; at d = 0.9999 it sits within 0.001 mm.
+            the held end tens of degrees out of its gripper at MuJoCo's default d = 0.9-0.95; even a
+            fraction of a degree moves the stubby ``shorter`` cable's f1 (docs/simulator.md, "Cable").
         taut_timestep: Physics step used while a cable joint turns faster than ``taut_joint_speed``
             (a cable snapped straight; see ``DualArmCableEnv``), seconds.
         taut_joint_speed: That joint speed, rad/s. Ordinary motion stays far below it.
         servo_kp: Position gain of the (shoulder/elbow, wrist) joint servos, N*m/rad. The arms are
             stiff position-controlled robots: their harmonic-drive joints alone are of order 1e4 to
             1e5 N*m/rad (the catalogue's torsional stiffness K3 for the gear sizes of 5 kg cobots).
-            At 80000 / 16000, 1 N at a gripper moves it 5 um and 0.1 N*m turns it 7.5 urad. The
-            soft servos used before (5000 / 1000, as in MuJoCo Menagerie) let a swinging 0.3 kg hose
-            move the grippers by 1.4 mm and turn them by 6 mrad; their springs then held about a
-            third of the cable's first-mode energy, lowering real_less_nodes' f1 from 1.44 Hz (arms
-            frozen) to 1.19 Hz and doubling its damping.
-        servo_kv: Damping gain of the servos, N*m*s/rad (the same damping ratio as before: kv
+            At 80000 / 16000, 1 N at a gripper moves it 5 um and 0.1 N*m turns it 7.5 urad. Softer
+            servos (MuJoCo Menagerie's 5000 / 1000) let a swinging hose move the grippers, and their
+            springs take part of its first mode (docs/simulator.md, "Arms").
+        servo_kv: Damping gain of the servos, N*m*s/rad (Menagerie's servos' damping ratio: kv
             scaled with sqrt(kp)).
         cable_armature: Rotor inertia added to each cable joint, kg*m^2; ``None``: ``4 k dt^2`` with
             k the stiffest joint's stiffness, the least that keeps the chain's highest (zig-zag) mode,
