@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo lint test test-all bench docs clean
+.PHONY: install demo lint test test-all bench docs figures clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@bash scripts/ensure-gl.sh
@@ -40,6 +40,12 @@ bench: install
 # docs/cli.md is rendered from the parser (a test fails when it is not current).
 docs: install
 	$(BIN)/python -m dloshape.cli.docs > docs/cli.md.tmp && mv docs/cli.md.tmp docs/cli.md
+
+# The README's pictures: the cell (scripts/render_cell.py) and the demo's trial (`dloshape demo`'s
+# control.png, about a minute on a laptop).
+figures: install
+	$(BIN)/python scripts/render_cell.py docs/cell.png
+	tmp=$$(mktemp -d) && $(BIN)/dloshape demo --no-video --out $$tmp && cp $$tmp/control.png docs/control.png && rm -rf $$tmp
 
 clean:
 	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache
