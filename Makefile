@@ -42,7 +42,7 @@ docs: install
 	$(BIN)/python -m dloshape.cli.docs > docs/cli.md.tmp && mv docs/cli.md.tmp docs/cli.md
 
 # The README's pictures: the cell (scripts/render_cell.py) and the demo's trial (`dloshape demo`'s
-# control.png, about a minute on a laptop).
+# control.png); about 25 s on 2 cores.
 figures: install
 	$(BIN)/python scripts/render_cell.py docs/cell.png
 	tmp=$$(mktemp -d) && $(BIN)/dloshape demo --no-video --out $$tmp && cp $$tmp/control.png docs/control.png && rm -rf $$tmp
