@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench docs clean
+.PHONY: install demo lint test test-all bench docs figures clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@bash scripts/ensure-gl.sh
@@ -18,10 +18,17 @@ install: $(STAMP)
 demo: install
 	$(BIN)/dloshape demo
 
-test: install
+lint: install
 	$(BIN)/ruff check src tests
 	$(BIN)/mypy
 	$(BIN)/lint-imports
+
+# The loop to run while working: everything but the tests marked slow (referees, campaigns, end to end).
+test: lint
+	$(BIN)/pytest -q -m "not slow" --durations=15
+
+# What CI runs: the same checks and the whole suite, slow tests included.
+test-all: lint
 	$(BIN)/pytest -q --durations=15
 
 bench: install
@@ -33,6 +40,12 @@ bench: install
 # docs/cli.md is rendered from the parser (a test fails when it is not current).
 docs: install
 	$(BIN)/python -m dloshape.cli.docs > docs/cli.md.tmp && mv docs/cli.md.tmp docs/cli.md
+
+# The README's pictures: the cell (scripts/render_cell.py) and the demo's trial (`dloshape demo`'s
+# control.png); about 25 s on 2 cores.
+figures: install
+	$(BIN)/python scripts/render_cell.py docs/cell.png
+	tmp=$$(mktemp -d) && $(BIN)/dloshape demo --no-video --out $$tmp && cp $$tmp/control.png docs/control.png && rm -rf $$tmp
 
 clean:
 	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache
