@@ -42,7 +42,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--target", default="0", help=f"index 0..{TARGETS_PER_CABLE - 1} into the cable's target set, "
                    "or an (n, 3) .npy file")
     p.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS,
-                   help="ends: the end servo (no model; needs the arms' kinematics: the simulator); mpc: DE-MPC over "
+                   help="ends: the end servo (no model; on the arms' kinematics, simulated or real); mpc: DE-MPC over "
                    "the model, + online learning (ol), + interpolation (i); jacobian: Jacobian servoing; oracle: the "
                    "joint servo to the target's joints (default: %(default)s)")
     p.add_argument("--interpolation", default=trial.interpolation, choices=INTERPOLATIONS,

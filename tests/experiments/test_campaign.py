@@ -34,6 +34,7 @@ def test_presets_cover_every_row_of_table3() -> None:
     assert trial_key("original", "mpc", 1, 2) == "original|mpc|t1|s2"
 
 
+@pytest.mark.slow  # a whole campaign, end to end: make test-all
 def test_table3_and_interpolation_campaigns_end_to_end(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     import pytest as _pytest
 
@@ -197,6 +198,7 @@ def test_wilson_intervals_hold_their_textbook_values() -> None:
         wilson_interval(45, 90)[0]
 
 
+@pytest.mark.slow  # a whole campaign, end to end: make test-all
 def test_a_peer_style_campaign_runs_every_controller_on_the_same_trials(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     import json
 
