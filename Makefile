@@ -6,7 +6,8 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install demo test bench docs clean
 
-$(STAMP): pyproject.toml constraints.txt
+# setup.py builds the native kernel (src/dloshape/models/kernels/): its sources re-run the install.
+$(STAMP): pyproject.toml constraints.txt setup.py src/dloshape/models/_fastlstm.c src/dloshape/models/kernel_build.py
 	@bash scripts/ensure-gl.sh
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip

@@ -148,6 +148,7 @@ def test_native_kernel_can_be_switched_off(monkeypatch: pytest.MonkeyPatch, tmp_
 @pytest.mark.skipif(native.load() is None, reason="no C compiler")
 def test_native_kernel_is_built_once_into_the_cache(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.setenv("DLOSHAPE_CACHE", str(tmp_path))
+    monkeypatch.setenv("DLOSHAPE_NATIVE", "build")  # past the prebuilt kernels, to the run-time build
     assert native.load.__wrapped__() is not None
     built = list(native.cache_dir().glob("fastlstm-*.so"))
     assert len(built) == 1

@@ -1,6 +1,7 @@
 /* The whole forward pass of the time-series bi-LSTM for small batches, in one call.
  *
- * Compiled on first use by dloshape.models.native (gcc/cc -O3 -march=native -ffast-math) and loaded
+ * Compiled at install time once per instruction-set path (setup.py; dloshape.models.kernel_build),
+ * else on first use by dloshape.models.native (gcc/cc -O3 -march=native -ffast-math); loaded
  * with ctypes. Plain C loops written so the compiler vectorises them: every inner loop runs over a
  * contiguous row of weights, four weight rows at a time, so the accumulators are read and written
  * a quarter as often. Weights come packed in one float32 buffer (packed by FastTimeSeries.refresh;

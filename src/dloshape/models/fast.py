@@ -2,10 +2,10 @@
 
 At batch 1 a PyTorch LSTM spends most of its time in per-operator overhead. The fast path runs the
 whole forward — input projections, both directions of every layer, the gates, the head and the
-residual — and the whole MPC rollout in one call of a small C kernel (``_fastlstm.c``), compiled
-for this CPU on first use (:mod:`dloshape.models.native`; its weight layout:
-:mod:`dloshape.models.packing`). Without a C compiler, :func:`make_fast` gives the model's own
-forward pass (:class:`EagerPredictor`).
+residual — and the whole MPC rollout in one call of a small C kernel (``_fastlstm.c``), prebuilt
+with the package for each instruction-set path, else compiled for this CPU on first use
+(:mod:`dloshape.models.native`; its weight layout: :mod:`dloshape.models.packing`). Without either,
+:func:`make_fast` gives the model's own forward pass (:class:`EagerPredictor`).
 
 The kernel uses a rational tanh (the approximation Eigen uses for float32, error ~1e-7) and folds
 the normalisation into the first projection and the head. ``FastTimeSeries`` takes and returns the
@@ -98,8 +98,8 @@ class FastTimeSeries:
             raise ConfigError(f"unknown fast-path backend {backend!r} (native)")
         lib = native.load(isa)
         if lib is None:
-            raise ConfigError("the fast path needs a C compiler (cc, gcc or clang; see DLOSHAPE_NATIVE); "
-                              "make_fast gives the eager model where there is none")
+            raise ConfigError("the fast path needs the prebuilt kernel or a C compiler (cc, gcc or clang; see "
+                              "DLOSHAPE_NATIVE); make_fast gives the eager model where there is neither")
         if threads not in (1, 2):
             raise ConfigError(f"the fast path runs on 1 or 2 threads, not {threads}")
         if threads == 2 and not lib.dlo_start_worker():
@@ -319,7 +319,7 @@ def resolve_precision(model: DynamicsModel, precision: str) -> str:
 
 
 def make_fast(model: DynamicsModel, threads: int = 1, precision: str = "fp32") -> Predictor:
-    """The fast path where one exists for ``model`` (timeseries, with a C compiler), else
+    """The fast path where one exists for ``model`` (timeseries, with the native kernel), else
     the model's own forward pass (:class:`EagerPredictor`). ``threads=2`` asks for the two-core
     native kernel and falls back to one thread where it cannot run. ``precision``: ``fp32`` (exact,
     the default), ``bf16`` (the native kernel on AMX tiles or AVX512-BF16 where the CPU has them,

@@ -1,16 +1,22 @@
-"""The native (C) kernel of the fast path: compiled on first use, cached, loaded with ctypes.
+"""The native (C) kernel of the fast path: prebuilt with the package, else compiled on first use; loaded with ctypes.
 
-The kernel (``_fastlstm.c``, shipped as source) is built with the system C compiler for this very
-CPU (``-O3 -march=native -ffast-math``) into ``$DLOSHAPE_CACHE`` (default ``~/.cache/dloshape``),
+The package build (``setup.py``) compiles the kernel (``_fastlstm.c``) once for each instruction-set
+path (``KERNEL_ISAS``: ``amx``, ``avx512-bf16``, ``avx512``, ``avx2``, ``generic``) with portable
+flags (:data:`~dloshape.models.kernel_build.PREBUILT_FLAGS`) into ``dloshape/models/kernels/``, so a
+wheel carries them. :func:`load` takes the prebuilt library of the best path this CPU runs. Only
+where there is none (a source checkout that was never built, a compiler that lacked the path's
+flags at install time) or it does not load, it builds the kernel with the system C compiler for this
+very CPU (``-O3 -march=native -ffast-math``) into ``$DLOSHAPE_CACHE`` (default ``~/.cache/dloshape``),
 under a name that hashes the source, the flags, the compiler and the CPU, so a cache shared between
-machines never loads a library built for another processor. Without a compiler, or with
-``DLOSHAPE_NATIVE=0``, :func:`load` returns None and ``make_fast`` gives the eager model instead.
+machines never loads a library built for another processor. Without either, or with
+``DLOSHAPE_NATIVE=0``, :func:`load` returns None and ``make_fast`` gives the eager model instead;
+``DLOSHAPE_NATIVE=build`` skips the prebuilt libraries. :func:`describe` says in one line which
+path runs and where it came from.
 
-The kernel's instruction-set path (``KERNEL_ISAS``: ``amx``, ``avx512-bf16``, ``avx512``, ``avx2``,
-``generic``) is fixed when it is compiled: ``-march=native`` takes the best this CPU has. A lower one
-is built on request (``load(isa=...)``, or ``DLOSHAPE_ISA=avx2`` for the whole process) by switching
-the higher extensions off (``ISA_FLAGS``), so that every path the CPU can run can be timed and
-tested on it; ``DLOSHAPE_AMX=0`` makes the default AVX512-BF16 on an AMX CPU.
+The kernel's path is fixed when it is compiled. The default is the best this CPU has; a lower one is
+loaded on request (``load(isa=...)``, or ``DLOSHAPE_ISA=avx2`` for the whole process; built at run
+time by switching the higher extensions off, ``ISA_FLAGS``), so that every path the CPU can run can
+be timed and tested on it; ``DLOSHAPE_AMX=0`` makes the default AVX512-BF16 on an AMX CPU.
 """
 
 from __future__ import annotations
@@ -20,7 +26,6 @@ import hashlib
 import logging
 import os
 import platform
-import shutil
 import subprocess
 import tempfile
 from functools import cache
@@ -29,20 +34,18 @@ from pathlib import Path
 from typing import Any
 
 from dloshape.errors import ConfigError
+from dloshape.models.kernel_build import COMMON_FLAGS, CPU_NEEDS, KERNEL_ISAS, compile_command, compiler, prebuilt_name
 
 __all__ = ["ISA_FLAGS", "KERNEL_ISAS", "SIGNATURES", "amx_available", "bf16_available", "bind", "cache_dir", "call",
-           "cpu_isas", "default_isa", "kernel_isa", "load", "unavailable"]
+           "cpu_isas", "default_isa", "describe", "kernel_isa", "kernel_origin", "load", "prebuilt", "prebuilt_dir",
+           "unavailable"]
 
 log = logging.getLogger(__name__)
 
-FLAGS = ["-O3", "-march=native", "-mtune=native", "-ffast-math", "-fno-finite-math-only", "-fPIC", "-shared",
-         "-std=gnu11", "-pthread"]
+# The run-time build's flags: for this very CPU.
+FLAGS = [COMMON_FLAGS[0], "-march=native", "-mtune=native", *COMMON_FLAGS[1:]]
 _X86_FLAGS = ["-mprefer-vector-width=512"]  # use the full width where AVX-512 exists (a no-op elsewhere)
 
-# The kernel's paths as dlo_isa() numbers them, and what each needs of the CPU (/proc/cpuinfo flags).
-KERNEL_ISAS = ("generic", "avx2", "avx512", "avx512-bf16", "amx")
-_CPU_NEEDS = {"avx2": {"avx2", "fma"}, "avx512": {"avx512f"}, "avx512-bf16": {"avx512f", "avx512_bf16"},
-              "amx": {"avx512f", "avx512_bf16", "amx_tile", "amx_bf16"}}
 _NO_AMX = ["-mno-amx-tile", "-mno-amx-bf16", "-mno-amx-int8"]
 # Added to -march=native to build a lower path than the CPU's best (x86 only).
 ISA_FLAGS: dict[str, list[str]] = {"amx": [], "avx512-bf16": _NO_AMX, "avx512": ["-mno-avx512bf16", *_NO_AMX],
@@ -62,7 +65,7 @@ def cpu_isas() -> tuple[str, ...]:
     if platform.machine() not in ("x86_64", "AMD64"):
         return ("generic",)
     flags = _cpu_flags()
-    return tuple(isa for isa in reversed(KERNEL_ISAS[1:]) if _CPU_NEEDS[isa] <= flags)
+    return tuple(isa for isa in reversed(KERNEL_ISAS[1:]) if CPU_NEEDS[isa] <= flags)
 
 
 def unavailable(isa: str) -> str | None:
@@ -73,9 +76,9 @@ def unavailable(isa: str) -> str | None:
     runs = cpu_isas()
     if isa in runs:
         return None
-    if isa not in _CPU_NEEDS:
+    if isa not in CPU_NEEDS:
         return f"the generic kernel path is not built on request on x86 (its paths: {', '.join(runs) or 'none'})"
-    return (f"this CPU cannot run the {isa} kernel path: it lacks {', '.join(sorted(_CPU_NEEDS[isa] - _cpu_flags()))} "
+    return (f"this CPU cannot run the {isa} kernel path: it lacks {', '.join(sorted(CPU_NEEDS[isa] - _cpu_flags()))} "
             f"(its paths: {', '.join(runs) or 'none'})")
 
 
@@ -114,40 +117,78 @@ def _cpu_signature() -> str:
         return platform.processor() + platform.machine()
 
 
-def _compiler() -> str | None:
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return name
-    return None
+_compiler = compiler
+_ORIGIN: dict[str, str] = {}  # a loaded library's path -> "prebuilt" or "built at run time"
+
+
+def prebuilt_dir() -> Path:
+    """Where the package build puts the prebuilt kernels (``dloshape/models/kernels/``)."""
+    return Path(__file__).resolve().parent / "kernels"
 
 
 @cache
 def load(isa: str | None = None) -> ctypes.CDLL | None:
-    """The compiled kernel, or None where it cannot be built here (then the caller falls back).
+    """The kernel, prebuilt or else built here, or None where there is neither (then the caller falls back).
 
     Args:
-        isa: The path to build (``KERNEL_ISAS``; refused where the CPU cannot run it), or None: the
+        isa: The path to load (``KERNEL_ISAS``; refused where the CPU cannot run it), or None: the
             default (:func:`default_isa`; on an AMX CPU whose tile state Linux refuses, AVX512-BF16).
     """
     if os.environ.get("DLOSHAPE_NATIVE", "1") == "0":
         return None
     if isa is None:
         isa = default_isa()
-        lib = _build(isa)
+        lib = _open(isa)
         if isa == "amx" and lib is not None and not lib.dlo_amx_init():
             log.info("Linux refused the AMX tile state: the kernel's bfloat16 path uses AVX512-BF16")
-            return _build("avx512-bf16")
+            lib = _open("avx512-bf16")
+        _announce(lib)
         return lib
     _check_isa(isa)
+    return _open(isa)
+
+
+def _open(isa: str | None) -> ctypes.CDLL | None:
+    """The prebuilt library of path ``isa`` (None: the generic one) where one loads, else one built here."""
+    if os.environ.get("DLOSHAPE_NATIVE", "1") != "build":
+        lib = prebuilt(isa or "generic")
+        if lib is not None:
+            return lib
     return _build(isa)
 
 
+def _source() -> bytes:
+    return resources.files("dloshape.models").joinpath("_fastlstm.c").read_bytes()
+
+
+def prebuilt(isa: str) -> ctypes.CDLL | None:
+    """The library of path ``isa`` the package build made for this source, or None where there is
+    none or it does not load here (said in the log). The CPU is not checked: see :func:`load`."""
+    path = prebuilt_dir() / prebuilt_name(isa, _source())
+    if not path.exists():
+        stale = any(prebuilt_dir().glob(f"fastlstm-{isa}-*.so"))
+        log.info("no prebuilt %s kernel%s (the fallback: building it at run time)", isa,
+                 " of this source (the one there is of another: reinstall to rebuild it)" if stale else "")
+        return None
+    try:
+        lib = bind(ctypes.CDLL(str(path)))
+    except (OSError, AttributeError) as exc:  # not loadable here, or missing an entry point
+        log.warning("the prebuilt %s kernel does not load (%s); the fallback: building it at run time", isa, exc)
+        return None
+    if KERNEL_ISAS[lib.dlo_isa()] != isa:
+        log.warning("the prebuilt %s kernel runs the %s path; the fallback: building it at run time", isa,
+                    KERNEL_ISAS[lib.dlo_isa()])
+        return None
+    _ORIGIN[str(path)] = "prebuilt"
+    return lib
+
+
 def _build(isa: str | None) -> ctypes.CDLL | None:
-    cc = _compiler()
+    source = _source()
+    cc = compiler()
     if cc is None:
         log.info("no C compiler found: no fast path (the eager model runs)")
         return None
-    source = resources.files("dloshape.models").joinpath("_fastlstm.c").read_bytes()
     x86 = platform.machine() in ("x86_64", "AMD64")
     flags = FLAGS + (_X86_FLAGS + ISA_FLAGS.get(isa or "", []) if x86 else [])
     try:
@@ -164,8 +205,8 @@ def _build(isa: str | None) -> ctypes.CDLL | None:
                 src = Path(tmp) / "fastlstm.c"
                 src.write_bytes(source)
                 built = Path(tmp) / "fastlstm.so"
-                done = subprocess.run([cc, *flags, str(src), "-o", str(built), "-lm"], capture_output=True,
-                                      text=True, timeout=120)
+                done = subprocess.run(compile_command(cc, flags, src, built), capture_output=True, text=True,
+                                      timeout=120)
                 if done.returncode != 0:
                     log.warning("building the native fast path failed (%s); using the eager model: %s", cc,
                                 done.stderr.strip()[:500])
@@ -174,7 +215,39 @@ def _build(isa: str | None) -> ctypes.CDLL | None:
         except (OSError, subprocess.SubprocessError) as exc:
             log.warning("building the native fast path failed (%s); using the eager model", exc)
             return None
-    return bind(ctypes.CDLL(str(target)))
+    lib = bind(ctypes.CDLL(str(target)))
+    _ORIGIN[str(target)] = "built at run time"
+    return lib
+
+
+def _announce(lib: ctypes.CDLL | None) -> None:
+    """Log which kernel the default is, once per library (``load()`` and ``load(None)`` are cached apart)."""
+    line = _describe(lib)
+    if line not in _ANNOUNCED:
+        _ANNOUNCED.add(line)
+        log.info("%s", line)
+
+
+_ANNOUNCED: set[str] = set()
+
+
+def kernel_origin(lib: ctypes.CDLL) -> str:
+    """Where ``lib`` came from: ``prebuilt`` (with the package) or ``built at run time`` (into the cache)."""
+    return _ORIGIN.get(lib._name, "loaded by the caller")
+
+
+def describe(lib: ctypes.CDLL | None = None) -> str:
+    """One line naming the kernel path that runs and whether it is prebuilt or built at run time
+    (default: :func:`load`'s kernel)."""
+    return _describe(load() if lib is None else lib)
+
+
+def _describe(lib: ctypes.CDLL | None) -> str:
+    if lib is None:
+        why = ("DLOSHAPE_NATIVE=0" if os.environ.get("DLOSHAPE_NATIVE", "1") == "0"
+               else "no prebuilt kernel loads and no C compiler builds one")
+        return f"native kernel: none ({why}); the eager model runs"
+    return f"native kernel: {KERNEL_ISAS[lib.dlo_isa()]} path, {kernel_origin(lib)} ({Path(lib._name).name})"
 
 
 def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
