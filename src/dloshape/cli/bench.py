@@ -106,6 +106,10 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     if args.results and not args.allow_busy:
         _refuse_busy(before, "before the run")
     result = _BENCHES[args.target](args)
+    if args.target in ("model", "mpc", "decisions"):  # which kernel the timings are of, and where it came from
+        from dloshape.models.native import describe
+
+        result["kernel"] = describe()
     result["conditions"] = conditions(before, load_average())  # every bench: CPU, load before and after
     if args.json:
         print(as_json(result))
