@@ -260,6 +260,7 @@ def _bench_mpc(steps: int, checkpoint: str | None, mpc: MPCConfig | None, spec: 
     from dloshape.experiments.targets import make_target, start_trial
     from dloshape.models import ModelSpec, build_model, load_model
     from dloshape.models.base import N_COMMANDS
+    from dloshape.models.checkpoint import check_pairing, model_fps
     from dloshape.models.fast import (
         BF16Predictor,
         EagerPredictor,
@@ -277,6 +278,10 @@ def _bench_mpc(steps: int, checkpoint: str | None, mpc: MPCConfig | None, spec: 
     model = load_model(checkpoint) if checkpoint else build_model(spec or ModelSpec("timeseries", "pos", 5, 24)).eval()
     m = model.spec.history
     env = DualArmCableEnv(CABLES["original"])
+    if checkpoint:  # the cell's rate and nodes, and the positions-only history below, must be the model's
+        check_pairing(str(checkpoint), model.spec, model_fps(model), against="bench mpc's cell (the original cable)",
+                      nodes=env.n_nodes, state="pos", data_fps=1 / env.control_period,
+                      nodes_hint=f"bench mpc times a model of the original cable's {env.n_nodes} nodes")
     obs = start_trial(env, 0)
     target = make_target(CABLES["original"], 0).positions
     states = np.repeat(obs.positions[None], m, axis=0)

@@ -29,9 +29,10 @@ def run_control_demo(out: str | Path = "dloshape-demo", method: str = DEMO_METHO
 
     Every setting, the model and the renderer are checked before ``out`` is made.
     """
-    from dloshape.control.loop import default_trial
+    from dloshape.control.loop import MODEL_FREE, default_trial
     from dloshape.experiments.harness import TrialOutputs, run_shape_trial
     from dloshape.models import load_model
+    from dloshape.models.checkpoint import check_pairing, model_fps
     from dloshape.models.fast import default_threads
     from dloshape.pretrained import default_checkpoint, demo_target
     from dloshape.sim import CABLES
@@ -39,6 +40,13 @@ def run_control_demo(out: str | Path = "dloshape-demo", method: str = DEMO_METHO
 
     config = default_trial(method, time_limit=time_limit, fast_threads=default_threads())
     model = load_model(checkpoint or default_checkpoint())
+    cable = CABLES["original"]
+    if config.method.controller not in MODEL_FREE:  # as `control`: the end servo never calls the model
+        # (its rate needs no check: the simulated cell runs at the model's)
+        check_pairing(str(checkpoint or default_checkpoint()), model.spec, model_fps(model),
+                      against="the demo's cable", nodes=cable.n_nodes,
+                      nodes_hint=f"the demo has no interpolation: give a model of {cable.n_nodes} nodes, or run "
+                                 f"dloshape control --method {method}+i")
     if video:
         check_gl_backend()
     out = Path(out)
@@ -47,7 +55,7 @@ def run_control_demo(out: str | Path = "dloshape-demo", method: str = DEMO_METHO
     outputs = TrialOutputs(video=out / "control.mp4" if video else None, plot=out / "control.png", progress_every=0.5)
     log(f"dloshape demo: {method} drives the original cable to the bundled target (tolerance "
         f"{100 * config.tolerance:g} cm, limit {time_limit:g} s)")
-    run = run_shape_trial(model, CABLES["original"], target, config, start=0, outputs=outputs, log=log)
+    run = run_shape_trial(model, cable, target, config, start=0, outputs=outputs, log=log)
     summary = run.summary()
     summary["start_error_m"] = run.result.errors[0]
     summary["picture"] = summary.pop("plot")

@@ -284,6 +284,15 @@ ROWS = [
          "tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
     _row("train-init-other-fps", "train --data tiny.h5 --init tiny10.pt --history 2 --epochs 1 --out t.pt",
          "--init tiny10.pt: the model was trained at 10 fps, the data runs at 20 fps"),
+    # ... and a model paired with a benchmark's or the demo's cell (check_pairing, as control does)
+    _row("bench-mpc-other-fps", "bench mpc --checkpoint tiny10.pt",
+         "tiny10.pt: the model was trained at 10 fps, bench mpc's cell (the original cable) runs at 20 fps"),
+    _row("bench-mpc-other-nodes", "bench mpc --checkpoint tiny5.pt",
+         "tiny5.pt: the model is for 7 nodes, bench mpc's cell (the original cable) has 24"),
+    _row("bench-decisions-other-nodes", "bench decisions --checkpoint tiny5.pt",
+         "tiny5.pt: the model is for 7 nodes, bench decisions' data (the original cable) has 24"),
+    _row("demo-other-nodes", "demo --method mpc --checkpoint tiny5.pt --out d",
+         "tiny5.pt: the model is for 7 nodes, the demo's cable has 24 (the demo has no interpolation"),
     # ROS 2 bags (issue 28): the dataset, the episodes and the outputs are checked before a bag is written
     _row("export-missing-data", "export nothing.h5 --rosbag bags", "nothing.h5: no such file"),
     _row("export-episode-out-of-range", "export tiny.h5 --rosbag bags --episodes 9",

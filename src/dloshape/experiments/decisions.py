@@ -18,6 +18,7 @@ from dloshape.core import N_JOINTS, end_node_span
 from dloshape.data.collect import CollectConfig, run_episode
 from dloshape.errors import ConfigError
 from dloshape.models import load_model
+from dloshape.models.checkpoint import check_pairing, model_fps
 from dloshape.models.fast import EagerPredictor, bf16_kernel, bf16_supported, make_fast
 from dloshape.pretrained import default_checkpoint
 from dloshape.sim.cable import CABLES
@@ -31,9 +32,10 @@ def decision_study(n_states: int = 200, checkpoint: str | None = None, episodes:
                    seed: int = 0) -> dict[str, Any]:
     """``bench decisions``' figures (see :func:`dloshape.bench.bench_decisions`, which runs it on
     a set number of torch threads)."""
+    model = load_model(checkpoint or default_checkpoint())
+    _check_model(model, str(checkpoint or default_checkpoint()))
     if not bf16_supported():
         raise ConfigError("bench decisions compares the bfloat16 path with fp32; this CPU has no native bfloat16")
-    model = load_model(checkpoint or default_checkpoint())
     states = decision_states(model, n_states, episodes, seed)
     eager = EagerPredictor(model)
     reference = decisions(model, eager, states)
@@ -67,6 +69,14 @@ def decision_study(n_states: int = 200, checkpoint: str | None = None, episodes:
             "checkpoint": str(checkpoint or "bundled")}
 
 
+def _check_model(model: Any, label: str) -> None:
+    """Refuse a model that does not fit the study's data: the original cable's positions (the data
+    is collected at the model's own rate, so any rate fits)."""
+    check_pairing(label, model.spec, model_fps(model), against="bench decisions' data (the original cable)",
+                  nodes=CABLES["original"].n_nodes, state="pos",
+                  nodes_hint="bench decisions runs on the original cable's positions")
+
+
 def decision_states(model: Any, n_states: int = 200, episodes: int = 10,
                     seed: int = 0) -> list[State]:
     """``bench decisions``' states: ``n_states`` windows (the model's history of states, the past
@@ -75,9 +85,7 @@ def decision_states(model: Any, n_states: int = 200, episodes: int = 10,
     m = model.spec.history
     cable = CABLES["original"]
     fps = model.checkpoint.fps if model.checkpoint is not None else CollectConfig.fps
-    if model.spec.nodes != cable.n_nodes or model.spec.state != "pos":
-        raise ConfigError(f"bench decisions runs on the original cable's positions (n = {cable.n_nodes}, state "
-                          f"pos); the model has {model.spec.nodes} nodes, state {model.spec.state}")
+    _check_model(model, model.checkpoint.path if model.checkpoint is not None else "the model")
     config = CollectConfig(cable=cable, episodes=episodes, seed=seed, fps=fps)
     lead = round(2.0 * config.fps)
     windows: list[State] = []

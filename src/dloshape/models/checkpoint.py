@@ -58,7 +58,8 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 def check_pairing(label: str, spec: ModelSpec, fps: float, *, against: str = "the data", nodes: int | None = None,
-                  state: str | None = None, data_fps: float | None = None) -> None:
+                  state: str | None = None, data_fps: float | None = None,
+                  nodes_hint: str = "use interpolation to control a cable of another node count") -> None:
     """Refuse a model for data or a cell it does not fit: the one check of every command that pairs them.
 
     A model predicts one step of its training rate, on its node count and state type; scored or run at
@@ -72,13 +73,13 @@ def check_pairing(label: str, spec: ModelSpec, fps: float, *, against: str = "th
         nodes: If given, the other side's node count.
         state: If given, the other side's state type (``pos`` / ``pos-vel``).
         data_fps: If given, the other side's rate, frames (or control steps) per second.
+        nodes_hint: What to do about another node count (where the command has no interpolation).
 
     Raises:
         DataError: Naming the first field that differs, with both values.
     """
     if nodes is not None and nodes != spec.nodes:
-        raise DataError(f"{label}: the model is for {spec.nodes} nodes, {against} has {nodes} "
-                        "(use interpolation to control a cable of another node count)")
+        raise DataError(f"{label}: the model is for {spec.nodes} nodes, {against} has {nodes} ({nodes_hint})")
     if state is not None and state != spec.state:
         raise DataError(f"{label}: the model is for state type {spec.state!r}, {against} is {state!r}")
     if data_fps is not None and abs(data_fps - fps) > 1e-9 * max(fps, data_fps):
