@@ -138,3 +138,15 @@ def test_a_kernel_library_names_its_path() -> None:
         pytest.skip("no native kernel here")
     assert isinstance(lib, ctypes.CDLL)
     assert native.describe().startswith(f"native kernel: {native.kernel_isa(lib)} path, ")
+
+
+def test_bench_names_the_kernel_its_timings_are_of(monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from dloshape import bench
+    from dloshape.cli import main
+
+    monkeypatch.setattr(bench, "bench_model", lambda repeats: {"repeats": repeats})
+    assert main(["bench", "model", "--json", "--repeats", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["kernel"] == native.describe()
