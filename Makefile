@@ -36,4 +36,4 @@ docs: install
 	$(BIN)/python -m dloshape.cli.docs > docs/cli.md.tmp && mv docs/cli.md.tmp docs/cli.md
 
 clean:
-	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache build src/dloshape/models/kernels

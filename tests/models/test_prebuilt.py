@@ -102,10 +102,14 @@ def _build_ext(tmp_path: Path, path: str, cc: str | None) -> subprocess.Complete
 def _setup_skip() -> str | None:
     if not SETUP.exists():
         return "no setup.py: the tests run from an installed package, not a source tree"
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
-        from setuptools.command import bdist_wheel  # noqa: F401  (setuptools >= 70.1, what pyproject asks)
-    except ImportError:
-        return "no setuptools >= 70.1 here (the package build's tools)"
+        major = int(version("setuptools").split(".")[0])
+    except (PackageNotFoundError, ValueError):
+        return "no setuptools here (the package build's tool)"
+    if major < 77:  # pip builds in its own environment, with what pyproject.toml asks for
+        return f"setuptools {version('setuptools')} here reads no PEP 639 license (pyproject.toml asks for >= 77)"
     return None
 
 
