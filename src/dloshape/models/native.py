@@ -244,8 +244,10 @@ def describe(lib: ctypes.CDLL | None = None) -> str:
 
 def _describe(lib: ctypes.CDLL | None) -> str:
     if lib is None:
-        why = ("DLOSHAPE_NATIVE=0" if os.environ.get("DLOSHAPE_NATIVE", "1") == "0"
-               else "no prebuilt kernel loads and no C compiler builds one")
+        mode = os.environ.get("DLOSHAPE_NATIVE", "1")
+        why = {"0": "DLOSHAPE_NATIVE=0",
+               "build": "DLOSHAPE_NATIVE=build skips the prebuilt kernels and no C compiler builds one"}.get(
+            mode, "no prebuilt kernel loads and no C compiler builds one")
         return f"native kernel: none ({why}); the eager model runs"
     return f"native kernel: {KERNEL_ISAS[lib.dlo_isa()]} path, {kernel_origin(lib)} ({Path(lib._name).name})"
 
