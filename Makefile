@@ -6,7 +6,8 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install demo lint test test-all bench docs figures clean
 
-$(STAMP): pyproject.toml constraints.txt
+# setup.py builds the native kernel (src/dloshape/models/kernels/): its sources re-run the install.
+$(STAMP): pyproject.toml constraints.txt setup.py src/dloshape/models/_fastlstm.c src/dloshape/models/kernel_build.py
 	@bash scripts/ensure-gl.sh
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
@@ -48,4 +49,4 @@ figures: install
 	tmp=$$(mktemp -d) && $(BIN)/dloshape demo --no-video --out $$tmp && cp $$tmp/control.png docs/control.png && rm -rf $$tmp
 
 clean:
-	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) dloshape-demo .pytest_cache .mypy_cache .ruff_cache build src/dloshape/models/kernels
