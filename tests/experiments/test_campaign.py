@@ -443,3 +443,28 @@ def test_the_papers_controller_stays_in_every_table_preset() -> None:
         expected = 10 if name == "peer-h10" else 5
         assert mpc == PAPER_MPC.__class__(**{**PAPER_MPC.__dict__, "horizon": expected}), name
     assert TrialConfig().mpc == HOLD_MPC and TrialConfig().settle is not None
+
+
+def test_a_campaigns_target_choice_is_kept_for_its_resume(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+    import json
+
+    from dloshape.experiments import campaign, targets
+
+    calls: list[tuple[str, float]] = []
+
+    def choose(cable, count, motion, min_distance, **_kw):  # type: ignore[no-untyped-def]
+        calls.append((cable.name, min_distance))
+        return [3 * k + 1 for k in range(count)]
+
+    monkeypatch.setattr(targets, "select_targets", choose)
+    far = dataclasses.replace(TABLE3_PRESETS["peer-ends"], targets=4)
+    first = campaign._targets("original", far, None, tmp_path)
+    assert first == [(1, {}), (4, {}), (7, {}), (10, {})] and len(calls) == 1
+    assert campaign._targets("original", far, None, tmp_path) == first and len(calls) == 1  # read back
+    campaign._targets("heavier", far, None, tmp_path)  # another cable, another distance: chosen anew
+    campaign._targets("original", dataclasses.replace(far, min_distance=0.2), None, tmp_path)
+    assert calls[1:] == [("heavier", 0.15), ("original", 0.2)]
+    assert len(json.loads((tmp_path / "targets.json").read_text())) == 3
+    assert campaign._targets("original", dataclasses.replace(far, min_distance=0.0), None, tmp_path) == \
+        [(k, {}) for k in range(4)] and len(calls) == 3  # no distance rule: the first ones, nothing simulated

@@ -237,8 +237,9 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = str(checkpoint or default_checkpoint())
+    chosen = {c: _targets(c, p, data, out) for c in dict.fromkeys(c for c, _ in p.rows)}  # each cable once
     tasks = [preset_task(p, c, m, t, j, ckpt, **given)
-             for c, m in p.rows for t, given in _targets(c, p, data) for j in range(p.trials)]
+             for c, m in p.rows for t, given in chosen[c] for j in range(p.trials)]
     records = _campaign(tasks, out, workers, backend, quiet, "table3")
     md = out / "table3.md"
     md.write_text(table3_markdown(records, p, preset))
@@ -246,14 +247,33 @@ def run_table3(preset: str, out: str | Path, checkpoint: str | Path | None = Non
     return md
 
 
-def _targets(cable: str, preset: Table3Preset, data: str | Path | None) -> list[tuple[int, dict[str, Any]]]:
-    """The preset's targets of ``cable``: (index, the target as data where it comes from a dataset)."""
+def _targets(cable: str, preset: Table3Preset, data: str | Path | None,
+             out: Path | None = None) -> list[tuple[int, dict[str, Any]]]:
+    """The preset's targets of ``cable``: (index, the target as data where it comes from a dataset).
+
+    Generated targets chosen by their distance from the start are simulated one by one until enough
+    qualify (minutes for a preset of many cables); ``out/targets.json`` keeps the choice, under a
+    digest of everything it depends on, so that a resumed campaign does not simulate them again."""
     from dloshape.errors import ConfigError
     from dloshape.experiments.targets import dataset_targets, select_targets
 
     if preset.targets_from == "generator":
-        return [(k, {}) for k in select_targets(cable_named(cable), preset.targets, preset.target_motion,
-                                                 preset.min_distance)]
+        if preset.min_distance <= 0:
+            return [(k, {}) for k in range(preset.targets)]
+        from dloshape.sim.scene import PHYSICS_VERSION
+
+        spec = cable_named(cable)
+        key = hashlib.sha256(json.dumps([spec.to_dict(), preset.targets, preset.target_motion, preset.min_distance,
+                                         PHYSICS_VERSION], sort_keys=True).encode()).hexdigest()[:16]
+        cache = out / "targets.json" if out is not None else None
+        known = json.loads(cache.read_text()) if cache is not None and cache.is_file() else {}
+        if key not in known:
+            known[key] = select_targets(spec, preset.targets, preset.target_motion, preset.min_distance)
+            if cache is not None:  # written whole, then moved in place: never half a file
+                part = cache.with_suffix(".json.part")
+                part.write_text(json.dumps(known, indent=1))
+                part.replace(cache)
+        return [(int(k), {}) for k in known[key]]
     path = Path(data or DEFAULT_TARGET_DATA) / f"{cable}.h5"
     if not path.is_file():
         raise ConfigError(f"the {preset.targets_from} protocol draws {cable}'s targets from {path}, which does not "
