@@ -30,6 +30,7 @@ def test_training_writes_checkpoint_and_metrics(trained: Path) -> None:
     rows = [json.loads(x) for x in trained.with_name(trained.name + ".metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2]
     assert all(np.isfinite(r["train_loss"]) and r["val_rmse_cm_h1"] > 0 for r in rows)
+    assert all(0 < r["train_seconds"] <= r["seconds"] for r in rows)  # the pass over the training windows alone
     model = load_model(trained)
     info = model.checkpoint
     assert info is not None and info.path == str(trained)

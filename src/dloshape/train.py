@@ -7,8 +7,10 @@ predictions fed back (see :func:`rollout_loss`). Adam, fixed learning rate, no d
 augmentation; 7:3 split by episode with a fixed seed. Early stopping (``patience``) is off unless
 asked for: training then stops once the validation RMSE at h = 1 has not improved on its best by
 more than ``min_delta`` (relative) for ``patience`` epochs in a row; the last weights are kept.
-Every epoch appends a row to ``<out>.metrics.jsonl``; a checkpoint with the optimizer state is
-written atomically every ``checkpoint_every`` epochs and at the end, and training resumes from it.
+Every epoch appends a row to ``<out>.metrics.jsonl`` (``seconds``: the whole epoch;
+``train_seconds``: its pass over the training windows alone, without the validation); a checkpoint
+with the optimizer state is written atomically every ``checkpoint_every`` epochs and at the end, and
+training resumes from it.
 """
 
 from __future__ import annotations
@@ -289,9 +291,10 @@ def _train(data: str | Path, spec: ModelSpec, config: TrainConfig, out: Path, pr
                 optimizer.step()
                 running += loss.item() * len(s)
                 count += len(s)
+            train_seconds = time.perf_counter() - t0
             val_loss, val_cm = _evaluate_one_step(model, val_set, device)
             last = {"epoch": epoch + 1, "train_loss": running / count, "val_loss": val_loss, "val_rmse_cm_h1": val_cm,
-                    "seconds": time.perf_counter() - t0}
+                    "seconds": time.perf_counter() - t0, "train_seconds": train_seconds}
             with metrics_path.open("a") as f:
                 f.write(json.dumps(last) + "\n")
             bar.set_postfix(train=f"{last['train_loss']:.4f}", val_cm=f"{val_cm:.3f}")
