@@ -13,10 +13,16 @@ from dloshape.errors import ConfigError
 from dloshape.runtime import one_core, torch_threads
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from dloshape.control.mpc import MPCConfig
     from dloshape.models import ModelSpec
+    from dloshape.train import TrainConfig
 
-__all__ = ["bench_collect", "bench_decisions", "bench_model", "bench_mpc", "bench_sim"]
+__all__ = ["bench_collect", "bench_decisions", "bench_model", "bench_mpc", "bench_sim", "bench_train"]
+
+# The horizons ``bench train`` scores the trained model at (those its episodes are long enough for).
+TRAIN_HORIZONS = (1, 5, 10)
 
 # The decision study's parts moved to dloshape.experiments.decisions; the old names still import from here.
 _STUDY = ("approximation_errors", "decision_gaps", "decision_states", "decisions", "gap_summary")
@@ -457,6 +463,142 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
     _at_least("episodes", episodes, 1)
     with torch_threads(threads):
         return decision_study(states, checkpoint, episodes, seed)
+
+
+def bench_train(epochs: int = 3, data: str | Path | None = None, episodes: int = 40, seed: int = 0,
+                workers: int = 2, threads: int = 0, *, duration: float | None = None,
+                spec: ModelSpec | None = None) -> dict[str, Any]:
+    """The epoch time of the bundled model's architecture, trained from scratch, and the error it reaches.
+
+    The architecture and the schedule are the bundled checkpoint's (``_bundled_training``: model,
+    state, history, sizes, batch size, learning rate, seed, split), run by the one training loop
+    (:func:`dloshape.train.train`) for ``epochs`` epochs, on the CPU in fp32 (the default path; no
+    autocast), on ``threads`` PyTorch threads (0: PyTorch's default, as ``dloshape train``).
+
+    The data is ``data`` if given (refused where its node count or rate does not suit the
+    architecture: :func:`~dloshape.models.checkpoint.check_pairing`), else ``episodes`` episodes of
+    the bundled model's cable collected into a temporary folder by ``dloshape collect``'s code
+    (:func:`~dloshape.data.collect.collect`, seed ``seed``, on ``workers`` processes, of ``duration``
+    seconds: default the collection's 9 s); ``collect_s`` says how long that took, outside every timing.
+
+    Reports ``epoch_s`` (the median over the epochs of each epoch's pass over the training windows,
+    the validation after it left out: ``train_seconds`` of the metrics rows) and ``epochs_s`` (each
+    epoch's), ``validation_s`` (the median per-epoch validation pass), ``samples_per_second``
+    (training windows per second of ``epoch_s``), ``projected_epoch_s_1000`` (an epoch on 1000
+    episodes of this length, the bundled model's data), and after the last epoch the validation
+    position RMSE in cm at h = 1, 5 and 10 (``val_rmse_cm``, by :func:`dloshape.evaluate.evaluate`,
+    on the 7:3 split of training; horizons longer than the episodes allow are left out) beside the
+    training loop's own one-step figure (``val_rmse_cm_h1_training``, the model card's). ``threads``
+    is ``torch.get_num_threads()`` during training, ``isa_class`` the CPU's vector class
+    (:func:`dloshape.results.isa_class`, as ``bench model`` and ``bench mpc`` name their pages).
+
+    ``spec`` replaces the bundled architecture (and ``duration`` shortens the episodes), for a test.
+
+    Raises:
+        ConfigError: ``epochs`` or ``episodes`` below 1.
+        DataError: ``data`` missing or unreadable, or not of the architecture's node count and rate.
+    """
+    _at_least("epochs", epochs, 1)
+    _at_least("episodes", episodes, 1)
+    with torch_threads(threads):
+        return _bench_train(epochs, data, episodes, seed, workers, threads, duration, spec)
+
+
+def _bundled_training() -> tuple[ModelSpec, float, TrainConfig, str]:
+    """The bundled model's architecture, rate, training settings and cable name, from its checkpoint."""
+    import dataclasses
+
+    from dloshape.models import ModelSpec
+    from dloshape.models.checkpoint import CheckpointInfo, load_checkpoint
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.train import TrainConfig
+
+    path = default_checkpoint()
+    payload = load_checkpoint(path)
+    info = CheckpointInfo.from_payload(path, payload)
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    # a setting the checkpoint predates was run at its default, as resuming reads it
+    config = TrainConfig(**{k: v for k, v in info.train_config.items() if k in names})
+    return ModelSpec(**payload["spec"]), info.fps, config, str((info.cable or {}).get("name", "original"))
+
+
+def _bench_train(epochs: int, data: str | Path | None, episodes: int, seed: int, workers: int, threads: int,
+                 duration: float | None, spec: ModelSpec | None) -> dict[str, Any]:
+    import dataclasses
+    import json
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from dloshape.data.collect import CollectConfig, collect
+    from dloshape.data.store import DatasetInfo, read_info
+    from dloshape.data.windows import WindowDataset
+    from dloshape.evaluate import evaluate
+    from dloshape.models import load_model
+    from dloshape.models.checkpoint import check_pairing
+    from dloshape.results import isa_class
+    from dloshape.sim import CABLES
+    from dloshape.train import train
+
+    bundled, fps, schedule, cable = _bundled_training()
+    spec = spec or bundled
+    # from scratch, a fixed number of epochs, the default CPU fp32 path; saved once, at the end
+    config = dataclasses.replace(schedule, epochs=epochs, checkpoint_every=epochs, device="cpu", threads=threads,
+                                 precision="fp32", patience=None, init=None, freeze=None, renormalize=False)
+
+    def paired(path: Path) -> DatasetInfo:
+        """The dataset's summary, refused where the architecture does not suit it."""
+        info = read_info(path)
+        check_pairing("bench train (the bundled model's architecture)", spec, fps, against=str(path),
+                      nodes=info.nodes, data_fps=info.fps,
+                      nodes_hint=f"bench train trains the bundled architecture, for {spec.nodes} nodes")
+        return info
+
+    info = None if data is None else paired(Path(data))  # before any work
+    with tempfile.TemporaryDirectory(prefix="dloshape-bench-train-") as tmp:
+        collected: dict[str, Any] | None = None
+        if data is None:
+            collection = CollectConfig(cable=CABLES[cable], episodes=episodes, fps=fps, seed=seed)
+            if duration is not None:
+                collection = dataclasses.replace(collection, duration=duration)
+            data = Path(tmp) / "bench.h5"
+            start = time.perf_counter()
+            collect(collection, data, workers=workers, progress=False)
+            collected = {"cable": cable, "episodes": episodes, "duration_s": collection.duration,
+                         "fps": collection.fps, "seed": seed, "workers": workers,
+                         "seconds": time.perf_counter() - start}
+            info = paired(data)
+        assert info is not None
+        out = Path(tmp) / "bench.pt"
+        train(data, spec, config, out, progress=False)
+        rows = [json.loads(line) for line in out.with_name(out.name + ".metrics.jsonl").read_text().splitlines()]
+        horizons = [h for h in TRAIN_HORIZONS if spec.history + h <= info.frames_per_episode]
+        scored = evaluate(data, out, horizons, timing=False)  # what `dloshape evaluate` reports
+        model = load_model(out)
+        windows = WindowDataset(data, spec.history, spec.state, config.rollout_loss, "train", config.val_fraction,
+                                config.split_seed)
+        used_threads = torch.get_num_threads()
+    epoch_s = float(np.median([r["train_seconds"] for r in rows]))
+    return {
+        "model": spec.model, "state": spec.state, "history": spec.history, "nodes": info.nodes,
+        "hidden": getattr(model, "hidden", spec.hidden), "layers": getattr(model, "layers", spec.layers),
+        "params": scored.params, "batch_size": config.batch_size, "lr": config.lr, "seed": config.seed,
+        "rollout_loss": config.rollout_loss, "precision": "fp32", "device": "cpu",
+        "epochs": epochs, "epoch_s": epoch_s, "epochs_s": [r["train_seconds"] for r in rows],
+        "validation_s": float(np.median([r["seconds"] - r["train_seconds"] for r in rows])),
+        "samples_per_second": len(windows) / epoch_s,
+        "projected_epoch_s_1000": epoch_s * 1000 / info.episodes,
+        "val_rmse_cm": {str(h): v for h, v in scored.rmse_cm.items()},
+        "val_rmse_cm_h1_training": rows[-1]["val_rmse_cm_h1"], "train_loss": rows[-1]["train_loss"],
+        "episodes": info.episodes, "frames_per_episode": info.frames_per_episode,
+        "train_episodes": len(windows.episodes), "train_windows": len(windows), "val_windows": scored.windows,
+        "val_fraction": config.val_fraction, "split_seed": config.split_seed,
+        "data": "collected" if collected is not None else str(data), "collect": collected,
+        "collect_s": None if collected is None else collected["seconds"],
+        "threads": used_threads, "isa_class": isa_class(),
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+    }
 
 
 def _cost_gap(scorer: Any, states: np.ndarray, past: np.ndarray, reference: np.ndarray, other: np.ndarray) -> float:
