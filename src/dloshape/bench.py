@@ -21,7 +21,9 @@ if TYPE_CHECKING:
 
 __all__ = ["bench_collect", "bench_decisions", "bench_model", "bench_mpc", "bench_sim", "bench_train"]
 
-# The horizons ``bench train`` scores the trained model at (those its episodes are long enough for).
+# ``bench train``'s defaults: the epochs it times and the episodes of the dataset it collects without
+# one given; and the horizons it scores the trained model at (those its episodes are long enough for).
+TRAIN_EPOCHS, TRAIN_EPISODES = 3, 40
 TRAIN_HORIZONS = (1, 5, 10)
 
 # The decision study's parts moved to dloshape.experiments.decisions; the old names still import from here.
@@ -465,8 +467,8 @@ def bench_decisions(states: int = 200, checkpoint: str | None = None, episodes: 
         return decision_study(states, checkpoint, episodes, seed)
 
 
-def bench_train(epochs: int = 3, data: str | Path | None = None, episodes: int = 40, seed: int = 0,
-                workers: int = 2, threads: int = 0, *, duration: float | None = None,
+def bench_train(epochs: int = TRAIN_EPOCHS, data: str | Path | None = None, episodes: int = TRAIN_EPISODES,
+                seed: int = 0, workers: int = 2, threads: int = 0, *, duration: float | None = None,
                 spec: ModelSpec | None = None) -> dict[str, Any]:
     """The epoch time of the bundled model's architecture, trained from scratch, and the error it reaches.
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -93,3 +94,46 @@ def test_bench_states_is_refused_where_it_means_nothing(args: list[str], message
     assert main(["bench", *args]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"dloshape: error: {message}") and err.count("\n") == 1, err
+
+
+def test_bench_train_json_trains_the_bundled_architecture(tiny_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from dloshape.models import load_model
+    from dloshape.pretrained import default_checkpoint
+    from dloshape.results import isa_class
+
+    assert main(["bench", "train", "--json", "--data", str(tiny_data), "--epochs", "1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    bundled = load_model(default_checkpoint()).checkpoint
+    assert bundled is not None
+    assert (result["model"], result["state"], result["history"]) == ("timeseries", "pos", 5)
+    assert (result["hidden"], result["layers"]) == (150, 2)  # the sim preset's sizes, as the model card says
+    assert result["batch_size"] == bundled.train_config["batch_size"] and result["lr"] == bundled.train_config["lr"]
+    assert result["epochs"] == 1 and result["precision"] == "fp32" and result["data"] == str(tiny_data)
+    assert set(result["val_rmse_cm"]) == {"1", "5", "10"} and result["samples_per_second"] > 0
+    assert result["isa_class"] == isa_class() == result["conditions"]["isa_class"]
+
+
+@pytest.mark.parametrize(("args", "called"), [
+    ([], {"epochs": 3, "data": None, "episodes": 40, "seed": 0, "workers": 2}),
+    (["--epochs", "2", "--episodes", "5", "--workers", "1", "--seed", "3"],
+     {"epochs": 2, "data": None, "episodes": 5, "seed": 3, "workers": 1}),
+    (["--data", "d.h5"], {"epochs": 3, "data": "d.h5", "episodes": 40, "seed": 0, "workers": 2})])
+def test_bench_train_defaults_and_its_page_per_instruction_set_class(
+        args: list[str], called: dict[str, object], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from dloshape import bench
+    from dloshape.results import isa_class
+
+    calls: list[dict[str, object]] = []
+
+    def fake(**kwargs: object) -> dict[str, object]:
+        calls.append(kwargs)
+        return {"epoch_s": 1.0}
+
+    monkeypatch.setattr(bench, "bench_train", fake)
+    monkeypatch.setattr("dloshape.results.load_average", lambda: 0.1)  # a quiet machine
+    monkeypatch.chdir(tmp_path)
+    assert main(["bench", "train", "--json", "--results", "out", *args]) == 0
+    assert calls == [called]
+    assert "\"epoch_s\": 1.0" in (tmp_path / "out" / f"bench-train-{isa_class()}.md").read_text()
+    capsys.readouterr()

@@ -50,6 +50,11 @@ def _write_fixtures(root: Path) -> None:
     attrs = {"cable": cable.to_dict(), "fps": 20.0, "seed": 0, "generator": {}, "package_version": "test",
              "created": "test", "nodes": n, "frames_per_episode": frames, "dropped": {}, "episodes_requested": 4}
     write_dataset(root / "tiny.h5", attrs, iter(episodes), 4)
+    write_dataset(root / "tiny10.h5", {**attrs, "fps": 10.0}, iter(episodes), 4)
+    short = CABLES["less_nodes"]  # 12 nodes
+    write_dataset(root / "tiny12.h5", {**attrs, "cable": short.to_dict(), "nodes": short.n_nodes},
+                  iter([{**e, **{k: np.asarray(e[k])[:, :short.n_nodes] for k in ("positions", "velocities")}}
+                        for e in episodes]), 4)
     for name, cable_attr in (("corrupt.h5", "{not json"), ("no_length.h5", json.dumps({"name": "x"}))):
         (root / name).write_bytes((root / "tiny.h5").read_bytes())
         with h5py.File(root / name, "a") as f:
@@ -193,6 +198,12 @@ ROWS = [
     _row("bench-model-repeats-0", "bench model --repeats 0", "argument --repeats: must be an integer >= 1"),
     _row("bench-decisions-states-0", "bench decisions --states 0", "argument --states: must be an integer >= 1"),
     _row("bench-sim-states", "bench sim --states 4", "--states: only with bench decisions"),
+    _row("bench-train-missing-data", "bench train --data nothing.h5", "nothing.h5: no such file"),
+    _row("bench-train-epochs-0", "bench train --epochs 0", "argument --epochs: must be an integer >= 1"),
+    _row("bench-train-data-and-episodes", "bench train --data tiny.h5 --episodes 5",
+         "bench train: --episodes counts the episodes it collects; with --data it collects none"),
+    _row("bench-sim-data", "bench sim --data tiny.h5", "--data: only with bench train"),
+    _row("bench-model-epochs", "bench model --epochs 2", "--epochs: only with bench train"),
     _row("bench-allow-busy-without-results", "bench sim --allow-busy", "--allow-busy: only with --results"),
     _row("demo-scripted-duration-0", "demo --scripted --duration 0 --out d", "argument --duration: must be a finite"),
     # 8. the real cell's file
@@ -291,6 +302,10 @@ ROWS = [
          "tiny5.pt: the model is for 7 nodes, bench mpc's cell (the original cable) has 24"),
     _row("bench-decisions-other-nodes", "bench decisions --checkpoint tiny5.pt",
          "tiny5.pt: the model is for 7 nodes, bench decisions' data (the original cable) has 24"),
+    _row("bench-train-other-fps", "bench train --data tiny10.h5",
+         "bench train (the bundled model's architecture): the model was trained at 20 fps, tiny10.h5 runs at 10 fps"),
+    _row("bench-train-other-nodes", "bench train --data tiny12.h5",
+         "bench train (the bundled model's architecture): the model is for 24 nodes, tiny12.h5 has 12"),
     _row("demo-other-nodes", "demo --method mpc --checkpoint tiny5.pt --out d",
          "tiny5.pt: the model is for 7 nodes, the demo's cable has 24 (the demo has no interpolation"),
     # ROS 2 bags (issue 28): the dataset, the episodes and the outputs are checked before a bag is written

@@ -24,7 +24,8 @@ def _sim(args: argparse.Namespace) -> dict[str, Any]:
 def _collect(args: argparse.Namespace) -> dict[str, Any]:
     from dloshape import bench
 
-    return bench.bench_collect(episodes=args.episodes, workers=args.workers, cable=args.cable, seed=args.seed)
+    episodes = _COLLECT_EPISODES if args.episodes is None else args.episodes
+    return bench.bench_collect(episodes=episodes, workers=args.workers, cable=args.cable, seed=args.seed)
 
 
 def _model(args: argparse.Namespace) -> dict[str, Any]:
@@ -45,16 +46,31 @@ def _decisions(args: argparse.Namespace) -> dict[str, Any]:
     return bench.bench_decisions(states=args.states or 200, checkpoint=args.checkpoint, seed=args.seed)
 
 
+def _train(args: argparse.Namespace) -> dict[str, Any]:
+    from dloshape import bench
+
+    episodes = bench.TRAIN_EPISODES if args.episodes is None else args.episodes
+    return bench.bench_train(epochs=args.epochs or bench.TRAIN_EPOCHS, data=args.data, episodes=episodes,
+                             seed=args.seed, workers=args.workers)
+
+
 # The benchmarks by name, in the order ``--help`` lists them.
 _BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
-    "sim": _sim, "collect": _collect, "model": _model, "mpc": _mpc, "decisions": _decisions}
+    "sim": _sim, "collect": _collect, "model": _model, "mpc": _mpc, "decisions": _decisions, "train": _train}
+# Their figures depend on the CPU's vector class: one published page per class (bench-mpc-avx2.md, ...).
+_PER_ISA = ("mpc", "model", "train")
+_COLLECT_EPISODES = 100  # bench collect's default
 
 
 def add_parser(sub: Any) -> None:
     """Add ``bench`` to the subcommands ``sub``."""
+    from dloshape.bench import TRAIN_EPISODES, TRAIN_EPOCHS
+
     p = sub.add_parser("bench", help="speed benchmarks, JSON output with --json")
     p.add_argument("target", choices=list(_BENCHES),
-                   help="what to benchmark (decisions: the bf16 path's MPC decisions against fp32's on 200 states)")
+                   help="what to benchmark (decisions: the bf16 path's MPC decisions against fp32's on 200 states; "
+                   "train: the bundled model's architecture and schedule trained from scratch, CPU fp32: epoch "
+                   "time and the validation RMSE it reaches)")
     p.add_argument("--repeats", type=int_in(1), default=500,
                    help="timed calls per case, >= 1 (model; default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -64,10 +80,14 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--states", type=int_in(1), help="decisions: dataset states compared, >= 1 (default: 200)")
     p.add_argument("--checkpoint", help="model for the mpc benchmark (default: untrained weights; timing only) and "
                    "for decisions (default: the bundled model)")
-    p.add_argument("--episodes", type=int_in(1), default=100,
-                   help="episodes to collect, >= 1 (collect; default: %(default)s)")
+    p.add_argument("--episodes", type=int_in(1),
+                   help=f"episodes to collect, >= 1 (collect; default: {_COLLECT_EPISODES}; train without --data: "
+                   f"default {TRAIN_EPISODES} of the original cable, in a temporary folder, not timed)")
     p.add_argument("--workers", type=int_in(1, MAX_WORKERS), default=2,
-                   help=f"worker processes, 1..{MAX_WORKERS} (collect; default: %(default)s)")
+                   help=f"worker processes, 1..{MAX_WORKERS} (collect, and train's own dataset; default: %(default)s)")
+    p.add_argument("--data", metavar="FILE.h5", help="train: the dataset to train on (its node count and rate must "
+                   "be the bundled model's; default: collect one, see --episodes)")
+    p.add_argument("--epochs", type=int_in(1), help=f"train: epochs to time, >= 1 (default: {TRAIN_EPOCHS})")
     p.add_argument("--seed", type=int_in(0, SEED_MAX), default=0, help="random seed, >= 0 (default: %(default)s)")
     p.add_argument("--results", metavar="DIR", help="also publish the figures, stamped with date, machine and "
                    "command, into DIR (e.g. docs/results); refused where the load average exceeds the core count "
@@ -92,6 +112,11 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
     if args.states is not None and args.target != "decisions":
         raise ConfigError("--states: only with bench decisions (it counts the states compared)")
+    for option, value in (("--data", args.data), ("--epochs", args.epochs)):
+        if value is not None and args.target != "train":
+            raise ConfigError(f"{option}: only with bench train")
+    if args.target == "train" and args.data is not None and args.episodes is not None:
+        raise ConfigError("bench train: --episodes counts the episodes it collects; with --data it collects none")
     if args.target == "decisions" and args.steps is not None:
         if args.states is not None:
             raise ConfigError("bench decisions: give --states alone (--steps is its deprecated alias)")
@@ -119,8 +144,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     if args.results:
         from dloshape.results import isa_class, publish
 
-        # speed depends on the CPU's vector class: one published run per class (bench-mpc-avx2.md, ...)
-        name = f"bench-{args.target}-{isa_class()}" if args.target in ("mpc", "model") else f"bench-{args.target}"
+        name = f"bench-{args.target}-{isa_class()}" if args.target in _PER_ISA else f"bench-{args.target}"
         load = result["conditions"]
         if not args.allow_busy:
             _refuse_busy(load["load_average_after"], "after the run; the figures above are not published")
