@@ -37,6 +37,7 @@ bench: install
 	$(BIN)/dloshape bench model --json --results docs/results
 	$(BIN)/dloshape bench mpc --json --checkpoint src/dloshape/pretrained/default.pt --results docs/results
 	$(BIN)/dloshape bench collect --json --episodes 40 --results docs/results
+	$(BIN)/dloshape bench train --json --results docs/results
 
 # docs/cli.md is rendered from the parser (a test fails when it is not current).
 docs: install
