@@ -202,6 +202,8 @@ ROWS = [
     _row("bench-train-epochs-0", "bench train --epochs 0", "argument --epochs: must be an integer >= 1"),
     _row("bench-train-data-and-episodes", "bench train --data tiny.h5 --episodes 5",
          "bench train: --episodes counts the episodes it collects; with --data it collects none"),
+    _row("bench-train-checkpoint", "bench train --checkpoint tiny.pt",
+         "bench train: no --checkpoint; it trains the bundled model's architecture from scratch"),
     _row("bench-sim-data", "bench sim --data tiny.h5", "--data: only with bench train"),
     _row("bench-model-epochs", "bench model --epochs 2", "--epochs: only with bench train"),
     _row("bench-allow-busy-without-results", "bench sim --allow-busy", "--allow-busy: only with --results"),

@@ -115,6 +115,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     for option, value in (("--data", args.data), ("--epochs", args.epochs)):
         if value is not None and args.target != "train":
             raise ConfigError(f"{option}: only with bench train")
+    if args.target == "train" and args.checkpoint is not None:
+        raise ConfigError("bench train: no --checkpoint; it trains the bundled model's architecture from scratch")
     if args.target == "train" and args.data is not None and args.episodes is not None:
         raise ConfigError("bench train: --episodes counts the episodes it collects; with --data it collects none")
     if args.target == "decisions" and args.steps is not None:
