@@ -223,8 +223,11 @@ bound is 0.3 rad/s, so a full reversal is 0.6). Candidates (`dloshape.experiment
   plans within it; the settle rule's stops become ramps; `TrialConfig.max_command_step`);
 - `ends`: no model (`--method ends`): each gripper is servoed on the arms' kinematics so that the
   cable's end node and its chord to the next node reach the target's, and the two are re-read in
-  the gripper's frame from the measured cable whenever it has settled (look-then-move; a reading is
-  kept only while the settled error improves); `ends+smooth`: the same within the rate limit above;
+  the gripper's frame from the measured cable whenever it has settled (below 1 cm/s for 0.5 s;
+  look-then-move; a reading is kept only while the settled error improves; joints within 0.3 rad
+  of a limit weighted out); `ends+smooth`: the same within the rate limit above; `ends+accel`: the
+  same with its own acceleration bound, 2 rad/s^2, braking on the travel left
+  (`EndServoConfig.max_acceleration`);
 - `+approach`: the final approach (within 2.5 cm and settled, below 2 cm/s, a Jacobian servo takes
   over: J from the model's finite differences there, refined by Broyden's update from the cable's
   measured motion; the MPC again above 4 cm; `TrialConfig.approach`).
